@@ -1,0 +1,198 @@
+"""Run configuration: one frozen dataclass, two presets, and validation that runs before any compile.
+
+Every field is a plain Python value so that the config round-trips through JSON (``config.json`` in a
+run folder) and hashes stably (checkpoints refuse to load under a different config).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from typing import Optional, Tuple
+
+ENVS = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid", "inverted_pendulum", "swimmer")
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+# brax's swimmer is written against the generalized pipeline only; the others default to MJX.
+DEFAULT_BACKEND = {name: ("generalized" if name == "swimmer" else "mjx") for name in ENVS}
+METHODS = ("pr", "nr", "baseline")
+EXPLORATIONS = ("none", "ou", "param")
+
+
+class ConfigError(ValueError):
+    """A bad configuration value. The message names the field and the allowed range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    # --- environment
+    env: str = "hopper"
+    backend: str = ""  # "" picks DEFAULT_BACKEND[env]
+    episode_length: int = 1000
+    num_envs: int = 1024
+    mass_scale: float = 1.0  # relative mass of every body during training
+    mass_range: Optional[Tuple[float, float]] = None  # domain randomisation: m ~ U(lo, hi) at each reset
+    train_action_noise_prob: float = 0.0  # w.p. p the executed action is replaced by U(-1, 1)
+    ls_iterations: Optional[int] = None  # opt-in: override the MJX line-search iterations (changes physics)
+    # --- the action-robust criterion (paper, Section 3-4)
+    method: str = "pr"  # pr | nr | baseline (DDPG, adversary never built)
+    alpha: float = 0.1
+    ratio: int = 10  # N: actor updates per adversary update (Algorithm 1)
+    flipped: bool = False  # N adversary updates per actor update (the paper's MaxMin experiment)
+    off_policy: bool = False  # act with the actor alone, learn the robust criterion (Section 6.3)
+    # --- exploration
+    exploration: str = "param"
+    ou_theta: float = 0.15
+    ou_sigma: float = 0.2
+    ou_dt: float = 1e-2
+    param_sigma: float = 0.2  # initial parameter-noise std
+    param_desired_sigma: float = 0.2  # target std of the action-space distance
+    param_adapt: float = 1.01
+    param_interval: int = 50  # vectorised env steps between re-perturbing and adapting
+    param_groups: int = 1  # independent perturbations, each shared by num_envs / param_groups envs
+    noisy_adversary: bool = False  # under param noise, let the perturbed adversary act too
+    # --- networks and optimisation
+    hidden: Tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    critic_layer_norm: bool = True
+    actor_lr: float = 1e-4
+    adversary_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    critic_weight_decay: float = 1e-2
+    gamma: float = 0.99
+    tau: float = 0.01
+    batch_size: int = 64
+    replay_capacity: int = 1_000_000
+    rounds_per_step: int = 1  # update rounds (N major + 1 minor update) per vectorised env step
+    obs_norm: bool = True
+    obs_clip: float = 10.0
+    # --- schedule of the run
+    total_steps: int = 1_000_000  # env steps summed over all envs
+    steps_per_epoch: int = 100  # vectorised env steps per compiled epoch
+    learning_starts: int = 10_000  # env steps of uniform-random acting before the first update
+    eval_every: int = 1  # epochs between evaluations (0: never during training)
+    eval_envs: int = 16
+    checkpoint_every: int = 10  # epochs between checkpoints (0: only at the end)
+    seed: int = 0
+
+    # ------------------------------------------------------------------ derived values
+    @property
+    def resolved_backend(self) -> str:
+        return self.backend or DEFAULT_BACKEND.get(self.env, "mjx")
+
+    @property
+    def uses_adversary(self) -> bool:
+        return self.method != "baseline"
+
+    @property
+    def epochs(self) -> int:
+        per_epoch = self.num_envs * self.steps_per_epoch
+        return max(1, -(-max(self.total_steps - self.prefill_steps * self.num_envs, 0) // per_epoch))
+
+    @property
+    def prefill_steps(self) -> int:
+        """Vectorised steps of random acting that fill the buffer before learning."""
+        needed = max(self.learning_starts, self.batch_size)
+        return -(-needed // self.num_envs)
+
+    def replace(self, **changes) -> "Config":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Config":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"config: unknown field(s) {unknown}")
+        data = dict(data)
+        for name in ("hidden", "mass_range"):
+            if data.get(name) is not None:
+                data[name] = tuple(data[name])
+        return cls(**data)
+
+    def digest(self) -> str:
+        """Stable hash of the fields that shape the train state (used to refuse foreign checkpoints)."""
+        shape_fields = {k: v for k, v in self.to_dict().items()
+                        if k not in ("total_steps", "eval_every", "checkpoint_every", "eval_envs")}
+        return hashlib.sha256(json.dumps(shape_fields, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _require(cond: bool, field: str, allowed: str, value) -> None:
+    if not cond:
+        raise ConfigError(f"{field}={value!r} is out of range: {field} must be {allowed}")
+
+
+def validate(c: Config) -> Config:
+    """Raise ConfigError naming the first bad field. Pure Python: nothing here touches JAX."""
+    _require(c.env in ENVS, "env", f"one of {', '.join(ENVS)}", c.env)
+    _require(c.backend in ("",) + BACKENDS, "backend", f"one of {', '.join(BACKENDS)}", c.backend)
+    if c.env == "swimmer":
+        _require(c.resolved_backend == "generalized", "backend",
+                 "'generalized' for swimmer (brax's swimmer supports only that pipeline)", c.backend)
+    _require(c.method in METHODS, "method", f"one of {', '.join(METHODS)}", c.method)
+    _require(c.exploration in EXPLORATIONS, "exploration", f"one of {', '.join(EXPLORATIONS)}", c.exploration)
+    _require(isinstance(c.alpha, (int, float)) and 0.0 <= c.alpha <= 1.0, "alpha", "in [0, 1]", c.alpha)
+    _require(isinstance(c.ratio, int) and c.ratio >= 1, "ratio", "an integer >= 1", c.ratio)
+    _require(c.num_envs >= 1, "num_envs", ">= 1", c.num_envs)
+    _require(c.episode_length >= 1, "episode_length", ">= 1", c.episode_length)
+    _require(c.mass_scale > 0, "mass_scale", "> 0", c.mass_scale)
+    if c.mass_range is not None:
+        lo, hi = c.mass_range
+        _require(0 < lo <= hi, "mass_range", "a pair 0 < lo <= hi", c.mass_range)
+    _require(0.0 <= c.train_action_noise_prob <= 1.0, "train_action_noise_prob", "in [0, 1]",
+             c.train_action_noise_prob)
+    if c.ls_iterations is not None:
+        _require(c.ls_iterations >= 1, "ls_iterations", ">= 1 (or None)", c.ls_iterations)
+    _require(c.ou_theta > 0 and c.ou_sigma >= 0 and c.ou_dt > 0, "ou_theta/ou_sigma/ou_dt",
+             "theta > 0, sigma >= 0, dt > 0", (c.ou_theta, c.ou_sigma, c.ou_dt))
+    _require(c.param_sigma > 0, "param_sigma", "> 0", c.param_sigma)
+    _require(c.param_desired_sigma > 0, "param_desired_sigma", "> 0", c.param_desired_sigma)
+    _require(c.param_adapt > 1.0, "param_adapt", "> 1", c.param_adapt)
+    _require(c.param_interval >= 1, "param_interval", ">= 1", c.param_interval)
+    _require(c.param_groups >= 1 and c.num_envs % c.param_groups == 0, "param_groups",
+             f"a divisor of num_envs={c.num_envs}", c.param_groups)
+    _require(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), "hidden", "a non-empty tuple of widths >= 1",
+             c.hidden)
+    _require(c.activation in ("tanh", "relu", "elu", "silu"), "activation", "one of tanh, relu, elu, silu",
+             c.activation)
+    for name in ("actor_lr", "adversary_lr", "critic_lr"):
+        _require(getattr(c, name) > 0, name, "> 0", getattr(c, name))
+    _require(c.critic_weight_decay >= 0, "critic_weight_decay", ">= 0", c.critic_weight_decay)
+    _require(0.0 <= c.gamma < 1.0, "gamma", "in [0, 1)", c.gamma)
+    _require(0.0 < c.tau <= 1.0, "tau", "in (0, 1]", c.tau)
+    _require(c.batch_size >= 1, "batch_size", ">= 1", c.batch_size)
+    _require(c.replay_capacity >= c.num_envs, "replay_capacity", f">= num_envs={c.num_envs}", c.replay_capacity)
+    _require(c.batch_size <= c.replay_capacity, "batch_size", f"<= replay_capacity={c.replay_capacity}",
+             c.batch_size)
+    _require(c.rounds_per_step >= 1, "rounds_per_step", ">= 1", c.rounds_per_step)
+    _require(c.obs_clip > 0, "obs_clip", "> 0", c.obs_clip)
+    _require(c.total_steps >= 1, "total_steps", ">= 1", c.total_steps)
+    _require(c.steps_per_epoch >= 1, "steps_per_epoch", ">= 1", c.steps_per_epoch)
+    _require(c.learning_starts >= 0, "learning_starts", ">= 0", c.learning_starts)
+    _require(c.eval_every >= 0, "eval_every", ">= 0", c.eval_every)
+    _require(c.eval_envs >= 1, "eval_envs", ">= 1", c.eval_envs)
+    _require(c.checkpoint_every >= 0, "checkpoint_every", ">= 0", c.checkpoint_every)
+    _require(c.seed >= 0, "seed", ">= 0", c.seed)
+    return c
+
+
+# The published code's settings (DESIGN.md). It ran one environment; num_envs stays overridable.
+PAPER = Config(num_envs=1, batch_size=64, hidden=(64, 64), activation="tanh", steps_per_epoch=1000,
+               learning_starts=1000, rounds_per_step=1, eval_envs=10)
+
+# Tuned for thousands of envs on one GPU. With 1024 envs each vectorised step yields 1024 transitions,
+# so the paper's batch of 64 would see each sample a fraction of a time: a 1024 batch and wider ReLU
+# nets with 3e-4 learning rates keep the update-to-data ratio useful without starving the env floor.
+FAST = Config(num_envs=1024, batch_size=1024, hidden=(256, 256), activation="relu", actor_lr=3e-4,
+              adversary_lr=3e-4, critic_lr=3e-4, critic_weight_decay=0.0, tau=0.005, rounds_per_step=1,
+              steps_per_epoch=100, learning_starts=20_000, total_steps=20_000_000, eval_envs=64,
+              param_groups=16)
+
+# A CPU-sized variant of FAST: MJX Hopper runs ~2k steps/s on 2 cores.
+CPU = FAST.replace(num_envs=32, batch_size=256, hidden=(64, 64), steps_per_epoch=50, learning_starts=2000,
+                   total_steps=200_000, eval_envs=8, param_groups=4)
+
+PRESETS = {"paper": PAPER, "fast": FAST, "cpu": CPU}

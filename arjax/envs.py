@@ -1,0 +1,208 @@
+"""brax environments as pure, batched functions with per-env mass scaling and a truncation-aware
+auto-reset that keeps the final observation.
+
+What mass scaling does. ``scale_mass(sys, m)`` multiplies every body's mass and inertia by m (MJX:
+``body_mass``, ``body_inertia``; generalized/positional/spring: ``link.inertia.mass`` and ``.i``) and
+divides the cached inverse weights ``body_invweight0``/``dof_invweight0`` by m. Scaling all masses and
+inertias by m scales the joint-space mass matrix by m exactly, so the inverse weights (used by MJX's
+constraint regularisation) scale exactly by 1/m where joint armature is zero; where armature is non-zero
+(hopper's, walker's, cheetah's hinges) the 1/m rule is an approximation, since armature is not scaled.
+Nothing else is recomputed: actuator gears, joint damping, friction and geometry are unchanged, so a
+heavier robot is a weaker one.
+
+Auto-reset. brax's wrapper overwrites the final observation of an episode with the reset one, which
+makes bootstrapping on truncation impossible. ``step`` returns both: ``next_obs`` is the true s' of the
+transition, and the state carries the reset observation. A done env restarts from its cached initial
+state (as brax's wrapper does), so episode starts do not cost an extra forward pass per step.
+"""
+
+from __future__ import annotations
+
+import types
+from typing import Any, Callable, NamedTuple, Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+
+from arjax.config import DEFAULT_BACKEND, ENVS
+
+# brax registry names of our envs.
+_BRAX_NAMES = {"hopper": "hopper", "walker2d": "walker2d", "halfcheetah": "halfcheetah", "ant": "ant",
+               "humanoid": "humanoid", "inverted_pendulum": "inverted_pendulum", "swimmer": "swimmer"}
+
+
+class EnvState(NamedTuple):
+    brax_state: Any  # batched brax State of the running episodes
+    first_state: Any  # batched initial states, restored when an episode ends
+    steps: jnp.ndarray  # (n,) int32 steps into the current episode
+    mass: jnp.ndarray  # (n,) relative mass of each env
+    episode_return: jnp.ndarray  # (n,) return of the running episode so far
+
+
+class StepResult(NamedTuple):
+    obs: jnp.ndarray  # s
+    next_obs: jnp.ndarray  # s' of this transition (the final observation when the episode ended)
+    reward: jnp.ndarray
+    terminal: jnp.ndarray  # bool: the MDP terminated (no bootstrap)
+    truncated: jnp.ndarray  # bool: the time limit ended the episode (bootstrap)
+    done: jnp.ndarray  # terminal | truncated
+    episode_return: jnp.ndarray  # return of the episode that ended here (valid where done)
+
+
+class VecEnv(NamedTuple):
+    name: str
+    backend: str
+    obs_size: int
+    action_size: int
+    episode_length: int
+    reset: Callable  # (key, mass (n,)) -> EnvState
+    step: Callable  # (EnvState, action (n, k), key) -> (EnvState, StepResult)
+    reset_single: Callable  # (key, mass) -> brax State, for evaluation rollouts
+    step_single: Callable  # (brax State, action, mass) -> brax State
+
+
+def _patch_swimmer_fluid():
+    """brax 0.14.2's fluid model calls ``jnp.clip(x, a_min=...)``, a keyword jax has removed, so the
+    swimmer crashes. Hand brax.fluid a jnp namespace whose clip accepts the old keywords."""
+    from brax import fluid
+    if getattr(fluid.jp, "_arjax_clip_shim", False):
+        return
+    shim = types.ModuleType("jnp_with_legacy_clip")
+    shim.__dict__.update(jnp.__dict__)
+    shim.clip = lambda x, a_min=None, a_max=None, **kw: jnp.clip(x, kw.pop("min", a_min), kw.pop("max", a_max))
+    shim._arjax_clip_shim = True
+    fluid.jp = shim
+
+
+def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = None):
+    """The unwrapped brax env. ``ls_iterations`` (opt-in) overrides MJX's line-search iterations."""
+    if name not in ENVS:
+        raise ValueError(f"env={name!r}: must be one of {', '.join(ENVS)}")
+    from brax import envs as brax_envs
+    backend = backend or DEFAULT_BACKEND[name]
+    if name == "swimmer":
+        _patch_swimmer_fluid()
+    env = brax_envs.get_environment(_BRAX_NAMES[name], backend=backend)
+    if ls_iterations is not None:
+        env.unwrapped.sys = env.sys.replace(opt=env.sys.opt.replace(ls_iterations=ls_iterations))
+    return env
+
+
+def scale_mass(sys, m):
+    """The system with every body's mass and inertia multiplied by m (see the module docstring)."""
+    return sys.tree_replace({
+        "body_mass": sys.body_mass * m,
+        "body_inertia": sys.body_inertia * m,
+        "body_invweight0": sys.body_invweight0 / m,
+        "dof_invweight0": sys.dof_invweight0 / m,
+        "link.inertia.mass": sys.link.inertia.mass * m,
+        "link.inertia.i": sys.link.inertia.i * m,
+    })
+
+
+def perturb_action(key, action, prob):
+    """W.p. ``prob`` per env step, the whole action is replaced by U(-1, 1)^k."""
+    k_coin, k_act = jax.random.split(key)
+    coin = jax.random.uniform(k_coin, action.shape[:-1]) < prob
+    random = jax.random.uniform(k_act, action.shape, minval=-1.0, maxval=1.0)
+    return jnp.where(coin[..., None], random, action)
+
+
+def _as_float32(state):
+    # brax's reset gives float32 reward/done and its step weak-typed floats; fixing them keeps a jitted
+    # step from recompiling on its second call.
+    return state.replace(obs=state.obs.astype(jnp.float32), reward=jnp.asarray(state.reward, jnp.float32),
+                         done=jnp.asarray(state.done, jnp.float32))
+
+
+def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
+                 ls_iterations: Optional[int] = None,
+                 mass_range: Optional[Tuple[float, float]] = None) -> VecEnv:
+    """Batched pure functions over one brax env. ``mass_range`` re-draws an env's mass from U(lo, hi)
+    each time its episode ends (domain randomisation)."""
+    env = make_brax_env(name, backend, ls_iterations)
+    base_sys = env.sys
+
+    def with_sys(sys, fn, *args):
+        # brax envs read self.sys; swap in this env's scaled system while tracing (brax's own
+        # DomainRandomizationVmapWrapper does the same).
+        unwrapped = env.unwrapped
+        saved = unwrapped.sys
+        unwrapped.sys = sys
+        try:
+            return fn(*args)
+        finally:
+            unwrapped.sys = saved
+
+    def reset_single(key, mass):
+        return _as_float32(with_sys(scale_mass(base_sys, mass), env.reset, key))
+
+    def step_single(state, action, mass):
+        return _as_float32(with_sys(scale_mass(base_sys, mass), env.step, state, action))
+
+    shape = jax.eval_shape(reset_single, jax.random.PRNGKey(0), jnp.float32(1.0))
+    obs_size = int(shape.obs.shape[-1])
+    action_size = int(env.action_size)
+
+    def reset(key, mass):
+        mass = jnp.asarray(mass, jnp.float32)
+        keys = jax.random.split(key, mass.shape[0])
+        first = jax.vmap(reset_single)(keys, mass)
+        n = mass.shape[0]
+        return EnvState(brax_state=first, first_state=first, steps=jnp.zeros(n, jnp.int32), mass=mass,
+                        episode_return=jnp.zeros(n, jnp.float32))
+
+    def step(state: EnvState, action, key):
+        nxt = jax.vmap(step_single)(state.brax_state, action, state.mass)
+        steps = state.steps + 1
+        terminal = nxt.done > 0.5
+        truncated = jnp.logical_and(steps >= episode_length, jnp.logical_not(terminal))
+        done = jnp.logical_or(terminal, truncated)
+        ep_return = state.episode_return + nxt.reward
+
+        def pick(reset_leaf, run_leaf):
+            d = done.reshape(done.shape + (1,) * (run_leaf.ndim - 1))
+            return jnp.where(d, reset_leaf, run_leaf)
+
+        restarted = jax.tree.map(pick, state.first_state, nxt)
+        mass = state.mass
+        if mass_range is not None:
+            fresh = jax.random.uniform(key, mass.shape, minval=mass_range[0], maxval=mass_range[1])
+            mass = jnp.where(done, fresh, mass)
+        new_state = EnvState(brax_state=restarted, first_state=state.first_state,
+                             steps=jnp.where(done, 0, steps), mass=mass,
+                             episode_return=jnp.where(done, 0.0, ep_return))
+        result = StepResult(obs=state.brax_state.obs, next_obs=nxt.obs, reward=nxt.reward, terminal=terminal,
+                            truncated=truncated, done=done, episode_return=ep_return)
+        return new_state, result
+
+    return VecEnv(name=name, backend=backend or DEFAULT_BACKEND[name], obs_size=obs_size,
+                  action_size=action_size, episode_length=episode_length, reset=reset, step=step,
+                  reset_single=reset_single, step_single=step_single)
+
+
+def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
+    """``episode_return(params, key, mass, noise_prob) -> return`` of one episode from a fresh reset.
+
+    ``policy(params, obs) -> action`` is deterministic. W.p. ``noise_prob`` per step the action is
+    replaced by U(-1, 1). The return counts the rewards up to and including the first done step; the
+    episode is stepped on to the time limit (fixed-length scan) but later rewards are masked out.
+    """
+
+    def episode_return(params, key, mass, noise_prob):
+        k_reset, k_run = jax.random.split(key)
+        state = env.reset_single(k_reset, jnp.asarray(mass, jnp.float32))
+
+        def body(carry, k):
+            state, alive, total = carry
+            action = perturb_action(k, policy(params, state.obs), noise_prob)
+            state = env.step_single(state, action, mass)
+            total = total + jnp.where(alive, state.reward, 0.0)  # where, not *, so a NaN after done is dropped
+            alive = jnp.logical_and(alive, state.done < 0.5)
+            return (state, alive, total), None
+
+        init = (state, jnp.asarray(True), jnp.zeros((), jnp.float32))
+        (_, _, total), _ = jax.lax.scan(body, init, jax.random.split(k_run, env.episode_length))
+        return total
+
+    return episode_return

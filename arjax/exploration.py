@@ -1,0 +1,78 @@
+"""Exploration as pure state + step functions: none, Ornstein-Uhlenbeck action noise, and adaptive
+parameter-space noise (Plappert et al. 2017).
+
+OU: one process per env, dx = theta (0 - x) dt + sigma sqrt(dt) N(0, 1), reset to 0 when its episode ends.
+
+Parameter noise: ``groups`` perturbed copies of the actor (and of the adversary), each acting for
+num_envs / groups envs. Every ``interval`` vectorised steps the action-space distance between each
+perturbed copy and its clean network is measured on replay states, sigma is divided by ``adapt`` when
+the distance exceeds the desired sigma and multiplied by it otherwise, and fresh perturbations are drawn.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+# ------------------------------------------------------------------ Ornstein-Uhlenbeck
+def ou_init(num_envs: int, action_size: int):
+    return jnp.zeros((num_envs, action_size))
+
+
+def ou_step(x, key, theta: float, sigma: float, dt: float):
+    noise = jax.random.normal(key, x.shape)
+    return x + theta * (0.0 - x) * dt + sigma * jnp.sqrt(dt) * noise
+
+
+def ou_reset_done(x, done):
+    return jnp.where(done[:, None], 0.0, x)
+
+
+# ------------------------------------------------------------------ adaptive parameter noise
+class ParamNoise(NamedTuple):
+    sigma: jnp.ndarray  # current std of the parameter perturbation
+    perturbed: Any  # params with a leading axis of size `groups`
+    distance: jnp.ndarray  # last measured action-space distance (for logging)
+
+
+def perturb(key, params, sigma, groups: int):
+    """``groups`` copies of params + sigma * N(0, I), one independent draw per copy."""
+    leaves, treedef = jax.tree.flatten(params)
+    keys = jax.random.split(key, len(leaves))
+    noisy = [p[None] + sigma * jax.random.normal(k, (groups,) + p.shape, p.dtype) for p, k in zip(leaves, keys)]
+    return jax.tree.unflatten(treedef, noisy)
+
+
+def param_noise_init(key, params, sigma: float, groups: int) -> ParamNoise:
+    sigma = jnp.asarray(sigma, jnp.float32)
+    return ParamNoise(sigma=sigma, perturbed=perturb(key, params, sigma, groups), distance=jnp.zeros(()))
+
+
+def adapt_sigma(sigma, distance, desired: float, factor: float):
+    """Plappert et al.'s rule: shrink when the policy moves too far in action space, else grow."""
+    return jnp.where(distance > desired, sigma / factor, sigma * factor)
+
+
+def action_distance(apply_fn, params, perturbed, obs):
+    """sqrt(mean((mu_perturbed(s) - mu(s))^2)) over the states and all perturbed copies."""
+    clean = apply_fn(params, obs)
+    noisy = jax.vmap(lambda p: apply_fn(p, obs))(perturbed)
+    return jnp.sqrt(jnp.mean(jnp.square(noisy - clean[None])))
+
+
+def param_noise_refresh(noise: ParamNoise, key, apply_fn, params, obs, desired: float, factor: float,
+                        groups: int) -> ParamNoise:
+    """Measure the current perturbation, adapt sigma, then draw new perturbations with the new sigma."""
+    distance = action_distance(apply_fn, params, noise.perturbed, obs)
+    sigma = adapt_sigma(noise.sigma, distance, desired, factor)
+    return ParamNoise(sigma=sigma, perturbed=perturb(key, params, sigma, groups), distance=distance)
+
+
+def grouped_apply(apply_fn, perturbed, obs, groups: int):
+    """Act with each perturbed copy on its slice of envs: obs (num_envs, d) -> actions (num_envs, k)."""
+    obs_g = obs.reshape((groups, obs.shape[0] // groups) + obs.shape[1:])
+    act_g = jax.vmap(apply_fn)(perturbed, obs_g)
+    return act_g.reshape((obs.shape[0],) + act_g.shape[2:])

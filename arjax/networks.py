@@ -1,0 +1,81 @@
+"""Flax modules for the actor, the adversary and the critic, and their init/apply as pure functions.
+
+The actor and the adversary share one architecture (the paper trains two copies of DDPG's actor).
+Parameters are plain pytrees; inputs are already-normalised observations.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu, "elu": nn.elu, "silu": nn.silu}
+# DDPG's final-layer initialisation keeps the initial policy and Q near zero.
+_FINAL_INIT = nn.initializers.uniform(scale=6e-3)
+
+
+def _final_dense(features: int) -> nn.Dense:
+    return nn.Dense(features, kernel_init=lambda k, s, d: _FINAL_INIT(k, s, d) - 3e-3,
+                    bias_init=lambda k, s, d: _FINAL_INIT(k, s, d) - 3e-3)
+
+
+class Policy(nn.Module):
+    """s -> a in [-1, 1]^d."""
+    action_size: int
+    hidden: Sequence[int]
+    activation: Callable
+
+    @nn.compact
+    def __call__(self, obs):
+        x = obs
+        for width in self.hidden:
+            x = self.activation(nn.Dense(width)(x))
+        return jnp.tanh(_final_dense(self.action_size)(x))
+
+
+class Critic(nn.Module):
+    """(s, a) -> Q(s, a), with optional LayerNorm after each hidden layer (as the published critic)."""
+    hidden: Sequence[int]
+    activation: Callable
+    layer_norm: bool
+
+    @nn.compact
+    def __call__(self, obs, action):
+        x = jnp.concatenate([obs, action], axis=-1)
+        for width in self.hidden:
+            x = nn.Dense(width)(x)
+            if self.layer_norm:
+                x = nn.LayerNorm()(x)
+            x = self.activation(x)
+        return _final_dense(1)(x)[..., 0]
+
+
+class Networks(NamedTuple):
+    """init/apply pairs; apply functions are pure: apply(params, inputs...)."""
+    policy_init: Callable
+    policy_apply: Callable
+    critic_init: Callable
+    critic_apply: Callable
+
+
+def make_networks(obs_size: int, action_size: int, hidden: Sequence[int], activation: str,
+                  critic_layer_norm: bool) -> Networks:
+    act = ACTIVATIONS[activation]
+    policy = Policy(action_size=action_size, hidden=tuple(hidden), activation=act)
+    critic = Critic(hidden=tuple(hidden), activation=act, layer_norm=critic_layer_norm)
+    dummy_obs = jnp.zeros((1, obs_size))
+    dummy_act = jnp.zeros((1, action_size))
+    return Networks(
+        policy_init=lambda key: policy.init(key, dummy_obs),
+        policy_apply=policy.apply,
+        critic_init=lambda key: critic.init(key, dummy_obs, dummy_act),
+        critic_apply=critic.apply,
+    )
+
+
+def soft_update(target, online, tau):
+    """Polyak averaging: target <- tau * online + (1 - tau) * target."""
+    return jax.tree.map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)

@@ -1,0 +1,100 @@
+"""The action-robust criteria: the table of DESIGN.md, beside Algorithm 1 of the paper.
+
+|                      | PR-MDP (probabilistic)                       | NR-MDP (noisy)                          |
+|----------------------|----------------------------------------------|-----------------------------------------|
+| executed action      | mu(s) w.p. 1-alpha, else mu_bar(s)           | (1-alpha) mu(s) + alpha mu_bar(s)       |
+| critic target        | r + g[(1-alpha)Q'(s',mu'(s')) + alpha Q'(s',mu_bar'(s'))] | r + g Q'(s', (1-alpha)mu'(s') + alpha mu_bar'(s')) |
+| actor objective (max)| (1-alpha) Q(s, mu(s))                        | Q(s, (1-alpha) mu(s) + alpha mu_bar(s)) |
+| adversary obj. (min) | alpha Q(s, mu_bar(s))                        | Q(s, (1-alpha) mu(s) + alpha mu_bar(s)) |
+
+"baseline" is DDPG: the adversary is never consulted. Every function is pure; ``q`` is a callable
+``q(obs, action) -> (batch,)`` with the critic's parameters already bound, so gradients flow through
+whatever the caller differentiates. Objectives are evaluated at the *sampled* states s (the published
+code evaluated the policies at s', which is a bug).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+
+QFn = Callable[[jax.Array, jax.Array], jax.Array]
+
+
+def mixed_action(alpha, actor_action, adversary_action):
+    """The NR joint action (1 - alpha) a + alpha a_bar."""
+    return (1.0 - alpha) * actor_action + alpha * adversary_action
+
+
+def joint_action(kind: str, alpha, actor_action, adversary_action, adversary_acts: Optional[jax.Array] = None):
+    """The executed action of the joint policy.
+
+    ``adversary_acts`` is the PR coin (bool, one per row, True w.p. alpha); it is ignored by NR and DDPG.
+    """
+    if kind == "baseline":
+        return actor_action
+    if kind == "nr":
+        return mixed_action(alpha, actor_action, adversary_action)
+    if kind == "pr":
+        return jnp.where(adversary_acts[..., None], adversary_action, actor_action)
+    raise ValueError(f"unknown criterion {kind!r}")
+
+
+def pr_coin(key, alpha, shape):
+    """One Bernoulli(alpha) per env step: True where the adversary's action replaces the agent's."""
+    return jax.random.uniform(key, shape) < alpha
+
+
+def _q_pair(q: QFn, obs, action_a, action_b):
+    """Q(s, a) and Q(s, b) in one critic pass: stacking the two batches halves the kernel launches."""
+    n = obs.shape[0]
+    both = q(jnp.concatenate([obs, obs]), jnp.concatenate([action_a, action_b]))
+    return both[:n], both[n:]
+
+
+def next_value(kind: str, alpha, q_target: QFn, next_obs, next_actor_action, next_adversary_action=None):
+    """The bootstrap value of the joint target policy at s' (the bracket of the critic target)."""
+    if kind == "baseline":
+        return q_target(next_obs, next_actor_action)
+    if kind == "nr":
+        return q_target(next_obs, mixed_action(alpha, next_actor_action, next_adversary_action))
+    if kind == "pr":
+        q_actor, q_adversary = _q_pair(q_target, next_obs, next_actor_action, next_adversary_action)
+        return (1.0 - alpha) * q_actor + alpha * q_adversary
+    raise ValueError(f"unknown criterion {kind!r}")
+
+
+def critic_target(kind: str, alpha, gamma, reward, discount, q_target: QFn, next_obs, next_actor_action,
+                  next_adversary_action=None):
+    """y = r + gamma * discount * V'(s'). ``discount`` is 0 at termination and 1 otherwise (truncation
+    bootstraps). The target carries no gradient."""
+    v = next_value(kind, alpha, q_target, next_obs, next_actor_action, next_adversary_action)
+    return jax.lax.stop_gradient(reward + gamma * discount * v)
+
+
+def critic_loss(q: QFn, obs, action, target):
+    return jnp.mean(jnp.square(q(obs, action) - target))
+
+
+def actor_objective(kind: str, alpha, q: QFn, obs, actor_action, adversary_action=None):
+    """The quantity the actor maximises (mean over the batch). The adversary's action is held fixed."""
+    if kind == "baseline":
+        return jnp.mean(q(obs, actor_action))
+    if kind == "pr":
+        return (1.0 - alpha) * jnp.mean(q(obs, actor_action))
+    if kind == "nr":
+        fixed = jax.lax.stop_gradient(adversary_action)
+        return jnp.mean(q(obs, mixed_action(alpha, actor_action, fixed)))
+    raise ValueError(f"unknown criterion {kind!r}")
+
+
+def adversary_objective(kind: str, alpha, q: QFn, obs, adversary_action, actor_action=None):
+    """The quantity the adversary minimises (mean over the batch). The actor's action is held fixed."""
+    if kind == "pr":
+        return alpha * jnp.mean(q(obs, adversary_action))
+    if kind == "nr":
+        fixed = jax.lax.stop_gradient(actor_action)
+        return jnp.mean(q(obs, mixed_action(alpha, fixed, adversary_action)))
+    raise ValueError(f"the adversary has no objective under {kind!r}")

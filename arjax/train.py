@@ -1,0 +1,265 @@
+"""AR-DDPG (the paper's Algorithm 1) as pure functions over a TrainState.
+
+Layers, top-down:  run (host loop: log, evaluate, checkpoint)  ->  epoch (one lax.scan of env steps)
+->  env_step (act, step all envs, insert, then ``rounds_per_step`` update rounds)  ->  update round
+(N major updates, 1 minor update, then the target networks)  ->  actor / adversary / critic updates.
+
+One update round, as in Algorithm 1: N times {sample a batch; update the actor; update the critic},
+then {sample a batch; update the adversary; update the critic}, then Polyak-average the three target
+networks. ``flipped`` swaps the roles (N adversary updates per actor update: the paper's MaxMin).
+``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
+never consulted. ``alpha`` lives in the TrainState, so a population of states with different alphas
+can be vmapped (arjax.sweep).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from arjax import exploration, normalizer, replay, robust
+from arjax.config import Config
+from arjax.envs import VecEnv, make_episode_return, make_vec_env, perturb_action
+from arjax.networks import make_networks, soft_update
+
+
+class Transition(NamedTuple):
+    obs: jnp.ndarray
+    action: jnp.ndarray
+    reward: jnp.ndarray
+    next_obs: jnp.ndarray
+    discount: jnp.ndarray  # 0 where the MDP terminated, 1 otherwise (time-limit truncation bootstraps)
+
+
+class TrainState(NamedTuple):
+    actor: Any
+    adversary: Any
+    critic: Any
+    actor_target: Any
+    adversary_target: Any
+    critic_target: Any
+    actor_opt: Any
+    adversary_opt: Any
+    critic_opt: Any
+    obs_stats: normalizer.RunningStats
+    buffer: replay.ReplayBuffer
+    env: Any  # envs.EnvState
+    ou: jnp.ndarray  # (num_envs, action_size) OU processes (zeros unless exploration='ou')
+    actor_noise: exploration.ParamNoise
+    adversary_noise: exploration.ParamNoise
+    alpha: jnp.ndarray  # scalar, traced so that sweeps can vmap over it
+    key: jnp.ndarray
+    env_steps: jnp.ndarray  # env steps so far, summed over envs
+    grad_steps: jnp.ndarray  # critic updates so far
+
+
+class Trainer(NamedTuple):
+    """The compiled-to-be pieces of one configuration. All are pure functions of a TrainState."""
+    config: Config
+    env: VecEnv
+    init: Any  # (key, alpha) -> TrainState
+    prefill: Any  # TrainState -> TrainState   (uniform-random acting, no learning)
+    epoch: Any  # TrainState -> (TrainState, metrics)
+    evaluate: Any  # (TrainState, key) -> (eval_envs,) deterministic returns at nominal mass
+    train: Any  # (key, alpha) -> (TrainState, per-epoch metrics): the whole run as one function
+    actor_fn: Any  # (TrainState, obs) -> deterministic action
+
+
+def criterion(config: Config) -> str:
+    return "baseline" if config.method == "baseline" else config.method
+
+
+def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
+    c = config
+    kind = criterion(c)
+    env = env or make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range)
+    nets = make_networks(env.obs_size, env.action_size, c.hidden, c.activation, c.critic_layer_norm)
+    pi = nets.policy_apply
+    actor_tx = optax.adam(c.actor_lr)
+    adversary_tx = optax.adam(c.adversary_lr)
+    # torch's Adam(weight_decay) adds an L2 term to the gradient before the moments: decayed weights
+    # first, then adam, reproduces it.
+    critic_tx = optax.chain(optax.add_decayed_weights(c.critic_weight_decay), optax.adam(c.critic_lr))
+    n_envs, groups = c.num_envs, c.param_groups
+    acts_with_adversary = c.uses_adversary and not c.off_policy
+
+    def norm(ts, obs):
+        return normalizer.normalize(ts.obs_stats, obs, c.obs_clip, c.obs_norm)
+
+    def q_of(params):
+        return lambda obs, act: nets.critic_apply(params, obs, act)
+
+    # ------------------------------------------------------------------ init
+    def init(key, alpha=c.alpha) -> TrainState:
+        k_actor, k_adv, k_critic, k_env, k_na, k_nb, key = jax.random.split(key, 7)
+        actor, adversary, critic = nets.policy_init(k_actor), nets.policy_init(k_adv), nets.critic_init(k_critic)
+        env_state = env.reset(k_env, jnp.full((n_envs,), c.mass_scale, jnp.float32))
+        row = Transition(obs=jnp.zeros(env.obs_size), action=jnp.zeros(env.action_size), reward=jnp.zeros(()),
+                         next_obs=jnp.zeros(env.obs_size), discount=jnp.zeros(()))
+        pn_groups = groups if c.exploration == "param" else 1
+        return TrainState(
+            actor=actor, adversary=adversary, critic=critic,
+            actor_target=actor, adversary_target=adversary, critic_target=critic,
+            actor_opt=actor_tx.init(actor), adversary_opt=adversary_tx.init(adversary),
+            critic_opt=critic_tx.init(critic),
+            obs_stats=normalizer.init(env.obs_size), buffer=replay.init(row, c.replay_capacity), env=env_state,
+            ou=exploration.ou_init(n_envs, env.action_size),
+            actor_noise=exploration.param_noise_init(k_na, actor, c.param_sigma, pn_groups),
+            adversary_noise=exploration.param_noise_init(k_nb, adversary, c.param_sigma, pn_groups),
+            alpha=jnp.asarray(alpha, jnp.float32), key=key,
+            env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32))
+
+    # ------------------------------------------------------------------ updates
+    def critic_update(ts: TrainState, batch: Transition):
+        obs, next_obs = norm(ts, batch.obs), norm(ts, batch.next_obs)
+        next_a = pi(ts.actor_target, next_obs)
+        next_abar = pi(ts.adversary_target, next_obs) if c.uses_adversary else None
+        y = robust.critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
+                                 next_obs, next_a, next_abar)
+        loss, grads = jax.value_and_grad(lambda p: robust.critic_loss(q_of(p), obs, batch.action, y))(ts.critic)
+        updates, opt = critic_tx.update(grads, ts.critic_opt, ts.critic)
+        return ts._replace(critic=optax.apply_updates(ts.critic, updates), critic_opt=opt,
+                           grad_steps=ts.grad_steps + 1), loss
+
+    def actor_update(ts: TrainState, batch: Transition):
+        obs = norm(ts, batch.obs)
+        abar = pi(ts.adversary, obs) if kind == "nr" else None
+
+        def loss_fn(p):
+            return -robust.actor_objective(kind, ts.alpha, q_of(ts.critic), obs, pi(p, obs), abar)
+
+        loss, grads = jax.value_and_grad(loss_fn)(ts.actor)
+        updates, opt = actor_tx.update(grads, ts.actor_opt, ts.actor)
+        return ts._replace(actor=optax.apply_updates(ts.actor, updates), actor_opt=opt), loss
+
+    def adversary_update(ts: TrainState, batch: Transition):
+        obs = norm(ts, batch.obs)
+        a = pi(ts.actor, obs) if kind == "nr" else None
+
+        def loss_fn(p):
+            return robust.adversary_objective(kind, ts.alpha, q_of(ts.critic), obs, pi(p, obs), a)
+
+        loss, grads = jax.value_and_grad(loss_fn)(ts.adversary)
+        updates, opt = adversary_tx.update(grads, ts.adversary_opt, ts.adversary)
+        return ts._replace(adversary=optax.apply_updates(ts.adversary, updates), adversary_opt=opt), loss
+
+    def policy_step(update_fn):
+        def step(ts, key):
+            batch = replay.sample(ts.buffer, key, c.batch_size)
+            ts, policy_loss = update_fn(ts, batch)
+            ts, q_loss = critic_update(ts, batch)
+            return ts, (policy_loss, q_loss)
+        return step
+
+    actor_step, adversary_step = policy_step(actor_update), policy_step(adversary_update)
+
+    def update_round(ts: TrainState, key):
+        if kind == "baseline":
+            ts, (actor_loss, q_loss) = actor_step(ts, key)
+            metrics = {"actor_loss": actor_loss, "adversary_loss": jnp.zeros(()), "critic_loss": q_loss}
+        else:
+            major, minor = (adversary_step, actor_step) if c.flipped else (actor_step, adversary_step)
+            k_major, k_minor = jax.random.split(key)
+            ts, (major_loss, major_q) = jax.lax.scan(major, ts, jax.random.split(k_major, c.ratio))
+            ts, (minor_loss, minor_q) = minor(ts, k_minor)
+            actor_loss, adversary_loss = ((minor_loss, jnp.mean(major_loss)) if c.flipped
+                                          else (jnp.mean(major_loss), minor_loss))
+            q_loss = (jnp.sum(major_q) + minor_q) / (c.ratio + 1)
+            metrics = {"actor_loss": actor_loss, "adversary_loss": adversary_loss, "critic_loss": q_loss}
+        ts = ts._replace(actor_target=soft_update(ts.actor_target, ts.actor, c.tau),
+                         adversary_target=soft_update(ts.adversary_target, ts.adversary, c.tau),
+                         critic_target=soft_update(ts.critic_target, ts.critic, c.tau))
+        return ts, metrics
+
+    # ------------------------------------------------------------------ acting
+    def act(ts: TrainState, obs_n, key):
+        """The executed action of Algorithm 1 under the configured exploration."""
+        k_coin, k_pert = jax.random.split(key)
+        if c.exploration == "param":
+            a = exploration.grouped_apply(pi, ts.actor_noise.perturbed, obs_n, groups)
+        else:
+            a = pi(ts.actor, obs_n)
+        if c.exploration == "ou":
+            a = a + ts.ou
+        a = jnp.clip(a, -1.0, 1.0)
+        if acts_with_adversary:
+            if c.exploration == "param" and c.noisy_adversary:
+                abar = exploration.grouped_apply(pi, ts.adversary_noise.perturbed, obs_n, groups)
+            else:
+                abar = pi(ts.adversary, obs_n)
+            abar = jnp.clip(abar, -1.0, 1.0)
+            a = robust.joint_action(kind, ts.alpha, a, abar, robust.pr_coin(k_coin, ts.alpha, (n_envs,)))
+        if c.train_action_noise_prob > 0:
+            a = perturb_action(k_pert, a, c.train_action_noise_prob)
+        return a
+
+    def refresh_param_noise(ts: TrainState, key):
+        k_obs, k_a, k_b = jax.random.split(key, 3)
+        obs = norm(ts, replay.sample(ts.buffer, k_obs, min(c.batch_size, 1024)).obs)
+        args = (pi, c.param_desired_sigma, c.param_adapt, groups)
+        actor_noise = exploration.param_noise_refresh(ts.actor_noise, k_a, args[0], ts.actor, obs, *args[1:])
+        adversary_noise = exploration.param_noise_refresh(ts.adversary_noise, k_b, args[0], ts.adversary, obs,
+                                                          *args[1:])
+        return ts._replace(actor_noise=actor_noise, adversary_noise=adversary_noise)
+
+    def env_step(ts: TrainState, learn: bool):
+        key, k_act, k_env, k_ou, k_upd, k_noise = jax.random.split(ts.key, 6)
+        obs_n = norm(ts, ts.env.brax_state.obs)
+        if learn:
+            action = act(ts, obs_n, k_act)
+        else:
+            action = jax.random.uniform(k_act, (n_envs, env.action_size), minval=-1.0, maxval=1.0)
+        env_state, res = env.step(ts.env, action, k_env)
+        transition = Transition(obs=res.obs, action=action, reward=res.reward, next_obs=res.next_obs,
+                                discount=1.0 - res.terminal.astype(jnp.float32))
+        ou = ts.ou
+        if c.exploration == "ou":
+            ou = exploration.ou_reset_done(exploration.ou_step(ou, k_ou, c.ou_theta, c.ou_sigma, c.ou_dt), res.done)
+        ts = ts._replace(env=env_state, ou=ou, key=key, buffer=replay.insert(ts.buffer, transition),
+                         obs_stats=normalizer.update(ts.obs_stats, res.obs), env_steps=ts.env_steps + n_envs)
+        metrics = {"episodes": jnp.sum(res.done), "return_sum": jnp.sum(jnp.where(res.done, res.episode_return, 0.0))}
+        if learn:
+            ts, upd = jax.lax.scan(update_round, ts, jax.random.split(k_upd, c.rounds_per_step))
+            metrics.update({k: jnp.mean(v) for k, v in upd.items()})
+            if c.exploration == "param":
+                due = (ts.env_steps // n_envs) % c.param_interval == 0
+                ts = jax.lax.cond(due, refresh_param_noise, lambda t, k: t, ts, k_noise)
+        return ts, metrics
+
+    def prefill(ts: TrainState) -> TrainState:
+        ts, _ = jax.lax.scan(lambda t, _: env_step(t, False), ts, None, c.prefill_steps)
+        return ts
+
+    def epoch(ts: TrainState):
+        ts, m = jax.lax.scan(lambda t, _: env_step(t, True), ts, None, c.steps_per_epoch)
+        episodes = jnp.sum(m["episodes"])
+        metrics = {
+            "training/episodes": episodes,
+            "training/return": jnp.where(episodes > 0, jnp.sum(m["return_sum"]) / jnp.maximum(episodes, 1), jnp.nan),
+            "training/critic_loss": jnp.mean(m["critic_loss"]),
+            "training/actor_loss": jnp.mean(m["actor_loss"]),
+            "training/adversary_loss": jnp.mean(m["adversary_loss"]),
+            "training/param_sigma": ts.actor_noise.sigma,
+            "training/param_distance": ts.actor_noise.distance,
+        }
+        return ts, metrics
+
+    def actor_fn(ts: TrainState, obs):
+        return pi(ts.actor, norm(ts, obs))
+
+    episode_return = make_episode_return(env, lambda params, obs: pi(params[0], normalizer.normalize(
+        params[1], obs, c.obs_clip, c.obs_norm)))
+
+    def evaluate(ts: TrainState, key):
+        keys = jax.random.split(key, c.eval_envs)
+        return jax.vmap(lambda k: episode_return((ts.actor, ts.obs_stats), k, 1.0, 0.0))(keys)
+
+    def train(key, alpha=c.alpha):
+        ts = prefill(init(key, alpha))
+        return jax.lax.scan(lambda t, _: epoch(t), ts, None, c.epochs)
+
+    return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate, train=train,
+                   actor_fn=actor_fn)
