@@ -263,3 +263,11 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
 
     return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate, train=train,
                    actor_fn=actor_fn)
+
+
+if __name__ == "__main__":
+    import sys
+
+    from arjax.runner import main
+
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""orbax save / restore / resume of the whole TrainState; the replay buffer is optional.
+
+A checkpoint is one orbax step folder holding three items: ``state`` (the TrainState without its
+buffer), ``buffer`` (when kept) and ``meta`` (JSON: the config digest, the package version, the epoch).
+orbax writes each step into a temporary folder and renames it when complete, so a kill during a save
+leaves the previous checkpoint as the latest usable one.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Optional, Tuple
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from arjax import __version__
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def _flat(tree) -> dict:
+    """Leaves by position. orbax refuses zero-size arrays (MJX data has some), so those are left out
+    and recreated from the abstract structure on restore."""
+    return {f"{i:05d}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(tree)) if np.size(x) > 0}
+
+
+def _unflat(flat: dict, abstract):
+    leaves, treedef = jax.tree.flatten(abstract)
+    out = [flat[f"{i:05d}"] if f"{i:05d}" in flat else np.zeros(a.shape, a.dtype) for i, a in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, out)
+
+
+def _abstract_flat(abstract) -> dict:
+    return {f"{i:05d}": jax.ShapeDtypeStruct(a.shape, a.dtype)
+            for i, a in enumerate(jax.tree.leaves(abstract)) if int(np.prod(a.shape)) > 0}
+
+
+def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
+    return ocp.CheckpointManager(os.path.abspath(directory), options=options)
+
+
+def save(directory: str, epoch: int, state, digest: str, include_buffer: bool = True) -> None:
+    leaves = jax.tree.leaves(state._replace(buffer=None))
+    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating)):
+        raise CheckpointError(f"refusing to save epoch {epoch}: the train state holds non-finite values")
+    items = {"state": ocp.args.StandardSave(_flat(state._replace(buffer=None))),
+             "meta": ocp.args.JsonSave({"digest": digest, "version": __version__, "epoch": int(epoch),
+                                        "has_buffer": bool(include_buffer)})}
+    if include_buffer:
+        items["buffer"] = ocp.args.StandardSave(_flat(state.buffer))
+    with _manager(directory) as mgr:
+        mgr.save(int(epoch), args=ocp.args.Composite(**items))
+        mgr.wait_until_finished()
+
+
+def latest_epoch(directory: str) -> Optional[int]:
+    if not os.path.isdir(directory):
+        return None
+    with _manager(directory) as mgr:
+        return mgr.latest_step()
+
+
+def restore(directory: str, abstract_state, digest: str, epoch: Optional[int] = None) -> Tuple[object, int, bool]:
+    """Restore into the structure of ``abstract_state`` (e.g. ``jax.eval_shape(trainer.init, key)``).
+
+    Returns (state, epoch, had_buffer). Without a saved buffer the abstract buffer's zeros come back and
+    the caller refills it. A checkpoint from another config or version raises CheckpointError.
+    """
+    with _manager(directory) as mgr:
+        epoch = mgr.latest_step() if epoch is None else epoch
+        if epoch is None:
+            raise CheckpointError(f"no checkpoint in {directory}")
+        try:
+            meta = mgr.restore(epoch, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+        except Exception as exc:  # orbax raises several types for unreadable folders
+            raise CheckpointError(f"checkpoint {directory}/{epoch} is unreadable: {exc}") from exc
+        if meta.get("digest") != digest or meta.get("version") != __version__:
+            raise CheckpointError(
+                f"checkpoint {directory}/{epoch} was written by config {meta.get('digest')} / arjax "
+                f"{meta.get('version')}, not this run's config {digest} / arjax {__version__}")
+        items = {"state": ocp.args.StandardRestore(_abstract_flat(abstract_state._replace(buffer=None)))}
+        if meta["has_buffer"]:
+            items["buffer"] = ocp.args.StandardRestore(_abstract_flat(abstract_state.buffer))
+        try:
+            got = mgr.restore(epoch, args=ocp.args.Composite(**items))
+        except Exception as exc:
+            raise CheckpointError(f"checkpoint {directory}/{epoch} is corrupt or truncated: {exc}") from exc
+    state = _unflat(got["state"], abstract_state._replace(buffer=None))
+    if meta["has_buffer"]:
+        buffer = _unflat(got["buffer"], abstract_state.buffer)
+    else:
+        buffer = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), abstract_state.buffer)
+    return state._replace(buffer=buffer), int(epoch), bool(meta["has_buffer"])

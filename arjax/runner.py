@@ -1,0 +1,249 @@
+"""The thin host loop of one training run, and the ``python -m arjax.train`` command line.
+
+Per epoch the host calls one compiled epoch, then logs a progress line, appends to metrics.jsonl,
+evaluates, and checkpoints. Nothing per-step happens here.
+
+A run folder holds: config.json, metrics.jsonl (one line per epoch), checkpoints/ (orbax) and curve.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+import typing
+from typing import Optional, Sequence
+
+from arjax import __version__
+from arjax.config import BACKENDS, ENVS, EXPLORATIONS, METHODS, PRESETS, Config, ConfigError, validate
+
+CPU_HOPPER_WARNING = ("warning: no GPU found; MJX Hopper runs at about 2k env steps/s on 2 CPU cores, "
+                      "so this run uses the CPU-sized preset '{preset}'")
+
+HELP = {
+    "env": f"one of {', '.join(ENVS)}",
+    "backend": f"physics pipeline, one of {', '.join(BACKENDS)} (default mjx; swimmer supports only "
+               "'generalized' in brax and picks it automatically)",
+    "method": f"one of {', '.join(METHODS)}: PR-MDP, NR-MDP, or DDPG (baseline, adversary never used)",
+    "alpha": "the uncertainty alpha in [0, 1]",
+    "ratio": "N: actor updates per adversary update (Algorithm 1)",
+    "flipped": "N adversary updates per actor update instead (the paper's MaxMin)",
+    "off_policy": "act with the actor alone, learn the robust criterion",
+    "exploration": f"one of {', '.join(EXPLORATIONS)}",
+    "num_envs": "parallel environments",
+    "total_steps": "env steps summed over all envs (accepts 5e6)",
+    "mass_range": "domain randomisation: 'lo,hi' re-draws each env's relative mass at reset",
+    "hidden": "hidden widths, comma separated, e.g. 256,256",
+    "ls_iterations": "opt-in: override MJX line-search iterations (changes the physics)",
+    "rounds_per_step": "update rounds (N major + 1 minor update) per vectorised env step",
+}
+
+
+def _field_parser(field: dataclasses.Field):
+    hint = typing.get_type_hints(Config)[field.name]
+    if field.name == "hidden":
+        return lambda s: tuple(int(x) for x in s.split(",") if x)
+    if field.name == "mass_range":
+        return lambda s: tuple(float(x) for x in s.split(","))
+    if hint in (int, Optional[int]):
+        def as_int(s):
+            v = float(s)
+            if v != int(v):
+                raise argparse.ArgumentTypeError(f"{s!r} is not an integer")
+            return int(v)
+        return as_int
+    if hint is float:
+        return float
+    return str
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m arjax.train", description="Train AR-DDPG (PR/NR-MDP) or DDPG.")
+    p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS),
+                   help="starting values: paper (published settings), fast (thousands of envs on a GPU), "
+                        "cpu (a CPU-sized fast); auto = fast on a GPU, cpu otherwise")
+    p.add_argument("--out", default=None, help="run folder (default runs/<env>-<method>-a<alpha>-s<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--no-buffer-checkpoint", action="store_true",
+                   help="leave the replay buffer out of checkpoints (resume refills it)")
+    p.add_argument("--steps", dest="total_steps", type=_field_parser(
+        next(f for f in dataclasses.fields(Config) if f.name == "total_steps")), default=None,
+        help=HELP["total_steps"])
+    for f in dataclasses.fields(Config):
+        if f.name == "total_steps":
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=HELP.get(f.name))
+        else:
+            p.add_argument(flag, dest=f.name, type=_field_parser(f), default=None, help=HELP.get(f.name))
+    return p
+
+
+def config_from_args(args: argparse.Namespace, platform: str) -> tuple[Config, str]:
+    preset = args.preset
+    if preset == "auto":
+        preset = "fast" if platform != "cpu" else "cpu"
+    base = PRESETS[preset]
+    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config) if getattr(args, f.name) is not None}
+    return validate(base.replace(**overrides)), preset
+
+
+def versions() -> dict:
+    import importlib.metadata as md
+    out = {"arjax": __version__}
+    for name in ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def write_json_atomic(path: str, data) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def prepare_run_folder(out: str, config: Config, resume: bool) -> None:
+    """Refuse to mix runs: an existing folder must hold the same config, and only with --resume."""
+    cfg_path = os.path.join(out, "config.json")
+    if os.path.exists(cfg_path):
+        with open(cfg_path) as f:
+            old = json.load(f)
+        if not resume:
+            raise ConfigError(f"out={out!r} already holds a run; pass --resume to continue it or choose another --out")
+        if old.get("digest") != config.digest():
+            raise ConfigError(f"out={out!r} holds a run of another config (digest {old.get('digest')}, "
+                              f"this one {config.digest()}); --resume needs the same config")
+    os.makedirs(out, exist_ok=True)
+
+
+def run(config: Config, out: str, resume: bool = False, include_buffer: bool = True, progress=print,
+        max_epochs: Optional[int] = None) -> dict:
+    """Train ``config`` into run folder ``out``; return the last epoch's metrics."""
+    import jax
+    import numpy as np
+
+    from arjax import checkpoint
+    from arjax.plots import plot_curve
+    from arjax.train import make_trainer
+
+    validate(config)
+    prepare_run_folder(out, config, resume)
+    ckpt_dir = os.path.join(out, "checkpoints")
+    metrics_path = os.path.join(out, "metrics.jsonl")
+    write_json_atomic(os.path.join(out, "config.json"), {
+        "config": config.to_dict(), "digest": config.digest(), "versions": versions(),
+        "platform": jax.default_backend(), "devices": [str(d) for d in jax.devices()]})
+
+    t_start = time.time()
+    trainer = make_trainer(config)
+    init = jax.jit(trainer.init)
+    epoch_fn = jax.jit(trainer.epoch, donate_argnums=0)
+    evaluate = jax.jit(trainer.evaluate)
+    key = jax.random.PRNGKey(config.seed)
+    k_init, k_eval = jax.random.split(key)
+
+    start_epoch = 0
+    if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
+        abstract = jax.eval_shape(trainer.init, k_init)
+        ts, start_epoch, had_buffer = checkpoint.restore(ckpt_dir, abstract, config.digest())
+        ts = jax.device_put(ts)
+        if not had_buffer:
+            progress(f"resumed epoch {start_epoch} without a replay buffer: refilling it with "
+                     f"{config.prefill_steps * config.num_envs} random-action steps")
+            ts = jax.jit(trainer.prefill)(ts)
+        else:
+            progress(f"resumed from epoch {start_epoch}")
+        _truncate_metrics(metrics_path, start_epoch)
+    else:
+        ts = jax.jit(trainer.prefill)(init(k_init))
+        open(metrics_path, "w").close()
+    jax.block_until_ready(ts)
+    progress(f"[{config.env} {config.method} alpha={config.alpha} N={config.ratio} {config.exploration}] "
+             f"{config.num_envs} envs, {config.epochs} epochs of {config.steps_per_epoch} steps; "
+             f"setup {time.time() - t_start:.1f}s on {jax.default_backend()}")
+
+    last = {}
+    n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
+    for e in range(start_epoch, n_epochs):
+        t0 = time.time()
+        ts, m = epoch_fn(ts)
+        m = jax.device_get(m)
+        dt = time.time() - t0
+        row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
+               "wall_time": time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
+        row.update({k: float(v) for k, v in m.items()})
+        if config.eval_every and ((e + 1) % config.eval_every == 0 or e + 1 == n_epochs):
+            returns = np.asarray(evaluate(ts, jax.random.fold_in(k_eval, e)))
+            row["eval/return"] = float(returns.mean())
+            row["eval/return_std"] = float(returns.std())
+        bad = [k for k, v in row.items() if isinstance(v, float) and not np.isfinite(v)
+               and k not in ("training/return",)]
+        if bad:
+            raise FloatingPointError(f"epoch {e + 1}: non-finite {bad[0]} = {row[bad[0]]}; stopping, the last "
+                                     f"good checkpoint in {ckpt_dir} is kept")
+        with open(metrics_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+        progress(_progress_line(row))
+        if (config.checkpoint_every and (e + 1) % config.checkpoint_every == 0) or e + 1 == n_epochs:
+            checkpoint.save(ckpt_dir, e + 1, jax.device_get(ts), config.digest(), include_buffer)
+        last = row
+    plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
+               title=f"{config.env} {config.method} alpha={config.alpha}")
+    return last
+
+
+def _truncate_metrics(path: str, epoch: int) -> None:
+    """Drop metric lines written after the checkpoint we resume from (they will be recomputed)."""
+    rows = [r for r in read_metrics(path) if r["epoch"] <= epoch] if os.path.exists(path) else []
+    with open(path + ".tmp", "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in rows)
+    os.replace(path + ".tmp", path)
+
+
+def read_metrics(path: str) -> list:
+    rows = []
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if line:
+                try:
+                    rows.append(json.loads(line))
+                except json.JSONDecodeError:  # a line cut by a kill: everything before it is intact
+                    break
+    return rows
+
+
+def _progress_line(row: dict) -> str:
+    ev = f" eval {row['eval/return']:8.1f}" if "eval/return" in row else ""
+    tr = row.get("training/return", float("nan"))
+    return (f"epoch {row['epoch']:5d} | {row['env_steps']:>11,d} steps | {row['steps_per_sec']:>10,.0f} steps/s | "
+            f"train {tr:8.1f}{ev} | critic {row['training/critic_loss']:.3g} | t {row['wall_time']:.0f}s")
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        import jax
+        platform = jax.default_backend()  # no compile: only asks which backend is present
+        config, preset = config_from_args(args, platform)
+        if platform == "cpu" and args.preset == "auto":
+            print(CPU_HOPPER_WARNING.format(preset=preset), file=sys.stderr)
+        out = args.out or os.path.join("runs", f"{config.env}-{config.method}-a{config.alpha}-s{config.seed}")
+        prepare_run_folder(out, config, args.resume)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint)
+    return 0
