@@ -1,0 +1,145 @@
+"""Throughput table: the env-only MJX floor vs AR-DDPG training at the same num_envs, in one process.
+
+    python -m arjax.bench --env hopper --num-envs 1024,4096 --methods pr,nr
+
+Columns: env-only steps/s (random actions, a 100-step scan: the floor), training env-steps/s, their
+ratio, gradient (critic) updates/s, compile time of the first epoch, and peak device memory so far.
+Every number is the median of ``--repeats`` timed calls after one warm-up/compile call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+from arjax.config import PRESETS, validate
+
+
+def _peak_bytes():
+    import jax
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use")
+
+
+def _timed(fn, arg, repeats, carry=lambda out: out):
+    """Compile time of the first call, then the median of ``repeats`` calls, each fed carry(previous output)."""
+    import jax
+    t0 = time.time()
+    out = jax.block_until_ready(fn(arg))
+    compile_s = time.time() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.time()
+        out = jax.block_until_ready(fn(carry(out)))
+        times.append(time.time() - t0)
+    return compile_s, statistics.median(times), out
+
+
+def env_floor(env, num_envs, steps, repeats, key):
+    """Random actions through the same batched step the trainer uses."""
+    import jax
+    import jax.numpy as jnp
+
+    def rollout(carry):
+        state, k = carry
+
+        def body(c, _):
+            s, kk = c
+            kk, ka, ke = jax.random.split(kk, 3)
+            a = jax.random.uniform(ka, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            s, _ = env.step(s, a, ke)
+            return (s, kk), None
+
+        return jax.lax.scan(body, (state, k), None, steps)[0]
+
+    state = jax.jit(env.reset)(key, jnp.ones(num_envs))
+    compile_s, dt, _ = _timed(jax.jit(rollout), (state, key), repeats)
+    return num_envs * steps / dt, compile_s
+
+
+def training(config, env, repeats):
+    import jax
+
+    from arjax.train import make_trainer
+    trainer = make_trainer(config, env)
+    ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(jax.random.PRNGKey(config.seed)))
+    g0 = int(ts.grad_steps)
+    epoch = jax.jit(trainer.epoch, donate_argnums=0)
+    compile_s, dt, (ts, _) = _timed(epoch, ts, repeats, carry=lambda out: out[0])
+    grads_per_epoch = (int(ts.grad_steps) - g0) / (repeats + 1)
+    return config.num_envs * config.steps_per_epoch / dt, grads_per_epoch / dt, compile_s
+
+
+def tabular_timing(states=1000, actions=20, repeats=3):
+    """PR-PI on a random MDP of S states and A actions: seconds per solve after compile."""
+    import jax
+
+    from arjax import tabular
+    P, r = tabular.random_mdp(jax.random.PRNGKey(0), states, actions)
+    solve = lambda _: tabular.pr_policy_iteration(P, r, 0.95, 0.1, iters=20).value
+    compile_s, dt, _ = _timed(solve, None, repeats)
+    return dt, compile_s
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m arjax.bench", description=__doc__.split("\n")[0])
+    p.add_argument("--env", default="hopper")
+    p.add_argument("--num-envs", default="1024,4096")
+    p.add_argument("--methods", default="pr,nr")
+    p.add_argument("--preset", default="fast", choices=sorted(PRESETS))
+    p.add_argument("--steps-per-epoch", type=int, default=100)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--ls-iterations", type=int, default=None)
+    p.add_argument("--tabular", action="store_true", help="also time PR-PI for S=1000, A=20")
+    p.add_argument("--json", default=None, help="write the rows to this file too")
+    args = p.parse_args(argv)
+    sizes = [int(x) for x in args.num_envs.split(",") if x]
+    methods = [m for m in args.methods.split(",") if m]
+    base = PRESETS[args.preset]
+    configs = {(n, m): validate(base.replace(env=args.env, num_envs=n, method=m, steps_per_epoch=args.steps_per_epoch,
+                                            ls_iterations=args.ls_iterations,
+                                            replay_capacity=max(base.replay_capacity, 4 * n),
+                                            param_groups=min(base.param_groups, n)))
+               for n in sizes for m in methods}
+
+    import jax
+
+    from arjax.envs import make_vec_env
+    print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
+    env = make_vec_env(args.env, base.replace(env=args.env).resolved_backend, base.episode_length, args.ls_iterations)
+    rows = []
+    header = f"{'env':10s} {'envs':>6s} {'method':6s} {'floor/s':>11s} {'train/s':>11s} {'ratio':>6s} " \
+             f"{'grads/s':>9s} {'compile s':>9s} {'peak MiB':>9s}"
+    for n in sizes:
+        floor, floor_compile = env_floor(env, n, 100, args.repeats, jax.random.PRNGKey(0))
+        for m in methods:
+            sps, gps, compile_s = training(configs[(n, m)], env, args.repeats)
+            peak = _peak_bytes()
+            rows.append({"env": args.env, "num_envs": n, "method": m, "floor_steps_per_s": floor,
+                         "train_steps_per_s": sps, "ratio": sps / floor, "grads_per_s": gps,
+                         "compile_s": compile_s, "peak_mib": None if peak is None else peak / 2**20,
+                         "device": jax.devices()[0].device_kind, "preset": args.preset})
+            print(f"  measured {args.env} {n} {m}: floor {floor:,.0f}/s train {sps:,.0f}/s", flush=True)
+    if args.tabular:
+        dt, compile_s = tabular_timing()
+        rows.append({"tabular": "pr_policy_iteration S=1000 A=20 iters=20", "seconds": dt, "compile_s": compile_s})
+    print(header)
+    for r in rows:
+        if "tabular" in r:
+            print(f"{r['tabular']}: {r['seconds']:.3f} s after a {r['compile_s']:.1f} s compile")
+            continue
+        peak = "n/a" if r["peak_mib"] is None else f"{r['peak_mib']:.0f}"
+        print(f"{r['env']:10s} {r['num_envs']:6d} {r['method']:6s} {r['floor_steps_per_s']:11,.0f} "
+              f"{r['train_steps_per_s']:11,.0f} {r['ratio']:6.2f} {r['grads_per_s']:9,.0f} "
+              f"{r['compile_s']:9.1f} {peak:>9s}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
