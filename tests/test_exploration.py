@@ -1,0 +1,71 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from arjax import exploration
+from arjax.networks import make_networks
+
+
+def test_ou_matches_the_discretised_closed_form():
+    """x' = (1 - theta dt) x + sigma sqrt(dt) e: stationary var sigma^2 dt / (1 - (1 - theta dt)^2),
+    lag-1 autocorrelation 1 - theta dt."""
+    theta, sigma, dt = 0.15, 0.2, 1e-2
+    n_envs, steps = 4096, 3000
+    rho = 1 - theta * dt
+    var = sigma**2 * dt / (1 - rho**2)
+    # Start from the stationary law so that 3000 steps suffice.
+    x0 = jax.random.normal(jax.random.PRNGKey(0), (n_envs, 1)) * np.sqrt(var)
+
+    def body(x, k):
+        nx = exploration.ou_step(x, k, theta, sigma, dt)
+        return nx, (nx[:, 0], x[:, 0])
+
+    _, (xs, prev) = jax.jit(lambda x: jax.lax.scan(body, x, jax.random.split(jax.random.PRNGKey(1), steps)))(x0)
+    xs, prev = np.asarray(xs), np.asarray(prev)
+    assert abs(xs.var() / var - 1) < 0.05
+    assert abs(xs.mean()) < 0.05 * np.sqrt(var)
+    lag1 = np.mean(xs * prev) / np.mean(prev * prev)
+    assert abs(lag1 - rho) < 2e-4
+
+
+def test_ou_reset_on_done():
+    x = jnp.ones((3, 2))
+    out = exploration.ou_reset_done(x, jnp.array([True, False, True]))
+    np.testing.assert_array_equal(out, [[0, 0], [1, 1], [0, 0]])
+
+
+def _policy():
+    nets = make_networks(5, 2, (16, 16), "tanh", False)
+    params = nets.policy_init(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (256, 5))
+    return nets.policy_apply, params, obs
+
+
+def test_param_noise_sigma_adapts_in_the_right_direction():
+    apply, params, obs = _policy()
+    # A huge perturbation moves the actions far more than the desired 0.2: sigma must shrink.
+    big = exploration.param_noise_init(jax.random.PRNGKey(2), params, 5.0, groups=4)
+    after = exploration.param_noise_refresh(big, jax.random.PRNGKey(3), apply, params, obs, 0.2, 1.01, 4)
+    assert float(after.distance) > 0.2 and np.isclose(float(after.sigma), 5.0 / 1.01)
+    # A tiny one barely moves them: sigma must grow.
+    small = exploration.param_noise_init(jax.random.PRNGKey(2), params, 1e-4, groups=4)
+    after = exploration.param_noise_refresh(small, jax.random.PRNGKey(3), apply, params, obs, 0.2, 1.01, 4)
+    assert float(after.distance) < 0.2 and np.isclose(float(after.sigma), 1e-4 * 1.01)
+
+
+def test_param_noise_groups_are_independent_and_scaled():
+    _, params, _ = _policy()
+    pert = exploration.perturb(jax.random.PRNGKey(0), params, 0.3, groups=3)
+    leaf = jax.tree.leaves(params)[1]  # a kernel
+    noisy = jax.tree.leaves(pert)[1]
+    diffs = np.asarray(noisy - leaf[None])
+    assert diffs.shape[0] == 3 and not np.allclose(diffs[0], diffs[1])
+    assert abs(diffs.std() / 0.3 - 1) < 0.1
+
+
+def test_grouped_apply_uses_each_group_on_its_slice():
+    apply, params, obs = _policy()
+    pert = exploration.perturb(jax.random.PRNGKey(0), params, 0.5, groups=4)
+    acts = exploration.grouped_apply(apply, pert, obs, 4)
+    group2 = jax.tree.map(lambda x: x[2], pert)
+    np.testing.assert_allclose(acts[128:192], apply(group2, obs[128:192]), rtol=1e-6)
