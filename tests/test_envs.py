@@ -1,0 +1,121 @@
+"""The env layer: auto-reset keeps the final observation, truncation vs termination, mass scaling,
+the random-action perturbation, and the swimmer workaround."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from arjax.envs import make_episode_return, make_vec_env, perturb_action, scale_mass
+
+
+@functools.lru_cache(maxsize=None)
+def pendulum(episode_length=5):
+    return make_vec_env("inverted_pendulum", "mjx", episode_length)
+
+
+def test_truncation_keeps_final_observation_and_is_not_terminal():
+    env = pendulum(5)
+    state = env.reset(jax.random.PRNGKey(0), jnp.ones(3))
+    zeros = jnp.zeros((3, env.action_size))
+    step = jax.jit(env.step)
+    # Reference: step the unbatched env by hand (no reset logic).
+    ref = jax.tree.map(lambda x: x[0], state.brax_state)
+    for t in range(5):
+        state, res = step(state, zeros, jax.random.PRNGKey(t))
+        ref = env.step_single(ref, zeros[0], 1.0)
+    assert bool(jnp.all(res.truncated)) and not bool(jnp.any(res.terminal)) and bool(jnp.all(res.done))
+    np.testing.assert_allclose(res.next_obs[0], ref.obs, rtol=1e-5, atol=1e-6)  # the true final s'
+    # The state now holds the reset observation, which differs from the final one.
+    np.testing.assert_allclose(state.brax_state.obs, state.first_state.obs)
+    assert not np.allclose(res.next_obs, state.brax_state.obs)
+    assert np.all(np.asarray(state.steps) == 0)
+    np.testing.assert_allclose(res.episode_return, 5.0)  # the pendulum pays 1 per step
+
+
+def test_termination_is_terminal_and_resets():
+    env = pendulum(1000)
+    state = env.reset(jax.random.PRNGKey(0), jnp.ones(2))
+    push = jnp.ones((2, env.action_size))  # full force one way: the pole falls
+    step = jax.jit(env.step)
+    terminal_seen = False
+    for t in range(200):
+        prev_steps = np.asarray(state.steps)
+        state, res = step(state, push, jax.random.PRNGKey(t))
+        if bool(res.terminal[0]):
+            terminal_seen = True
+            assert not bool(res.truncated[0])
+            assert abs(float(res.next_obs[0, 1])) > 0.2  # the final obs shows the fallen pole
+            assert float(res.episode_return[0]) == pytest.approx(prev_steps[0] + 1)
+            assert int(state.steps[0]) == 0
+            break
+    assert terminal_seen
+
+
+def test_perturb_action_extremes():
+    a = jnp.full((1000, 2), 0.5)
+    np.testing.assert_array_equal(perturb_action(jax.random.PRNGKey(0), a, 0.0), a)
+    replaced = perturb_action(jax.random.PRNGKey(0), a, 1.0)
+    assert not np.any(np.isclose(replaced, 0.5)) and np.all(np.abs(replaced) <= 1)
+    frac = np.mean(np.any(perturb_action(jax.random.PRNGKey(1), a, 0.3) != 0.5, axis=1))
+    assert abs(frac - 0.3) < 0.05
+
+
+def test_scale_mass_fields():
+    env = pendulum(5)
+    from arjax.envs import make_brax_env
+    sys = make_brax_env("inverted_pendulum", "mjx").sys
+    scaled = scale_mass(sys, 2.0)
+    np.testing.assert_allclose(scaled.body_mass, 2 * sys.body_mass)
+    np.testing.assert_allclose(scaled.body_inertia, 2 * sys.body_inertia)
+    np.testing.assert_allclose(scaled.link.inertia.mass, 2 * sys.link.inertia.mass)
+    np.testing.assert_allclose(scaled.dof_invweight0, sys.dof_invweight0 / 2)
+    assert env.obs_size == 4
+
+
+def test_hopper_mass_changes_torso_height_monotonically():
+    """Under one fixed action sequence, the torso height trajectory moves monotonically with mass."""
+    env = make_vec_env("hopper", "mjx", 1000)
+    masses = jnp.array([0.5, 0.75, 1.0, 1.5, 2.0])
+
+    def heights(m):
+        s = env.reset_single(jax.random.PRNGKey(0), m)
+
+        def body(s, t):
+            a = jnp.array([1.0, -1.0, 1.0]) * jnp.where(t < 10, 1.0, -1.0)
+            s = env.step_single(s, a, m)
+            return s, s.pipeline_state.q[1]
+
+        return jax.lax.scan(body, s, jnp.arange(20))[1]
+
+    h = np.asarray(jax.jit(jax.vmap(heights))(masses))
+    mid = h[:, 8:20].mean(axis=1)
+    gaps = np.diff(mid)
+    assert np.all(gaps > 1e-4) or np.all(gaps < -1e-4), mid
+
+
+def test_episode_return_masks_after_done():
+    env = pendulum(1000)
+    push = lambda params, obs: jnp.ones(env.action_size) * params
+    ret = make_episode_return(env, push)
+    r_push = float(jax.jit(ret)(1.0, jax.random.PRNGKey(0), 1.0, 0.0))
+    assert 1 <= r_push < 100  # fell early; later steps masked even though the scan runs 1000 steps
+    # Reference: count steps to the first done by hand.
+    s, n = env.reset_single(jax.random.split(jax.random.PRNGKey(0))[0], jnp.float32(1.0)), 0
+    step = jax.jit(env.step_single)
+    while True:
+        s = step(s, jnp.ones(env.action_size), 1.0)
+        n += 1
+        if float(s.done) > 0.5:
+            break
+    assert r_push == n
+
+
+def test_swimmer_steps_with_the_fluid_workaround():
+    env = make_vec_env("swimmer", "", 1000)
+    assert env.backend == "generalized"
+    state = env.reset(jax.random.PRNGKey(0), jnp.array([1.0, 2.0]))
+    state, res = jax.jit(env.step)(state, jnp.ones((2, env.action_size)) * 0.5, jax.random.PRNGKey(1))
+    assert np.all(np.isfinite(res.next_obs)) and np.all(np.isfinite(res.reward))
