@@ -187,12 +187,12 @@ PAPER = Config(num_envs=1, batch_size=64, hidden=(64, 64), activation="tanh", st
 # so the paper's batch of 64 would see each sample a fraction of a time: a 1024 batch and wider ReLU
 # nets with 3e-4 learning rates keep the update-to-data ratio useful without starving the env floor.
 FAST = Config(num_envs=1024, batch_size=1024, hidden=(256, 256), activation="relu", actor_lr=3e-4,
-              adversary_lr=3e-4, critic_lr=3e-4, critic_weight_decay=0.0, tau=0.005, rounds_per_step=1,
+              adversary_lr=3e-4, critic_lr=3e-4, critic_weight_decay=0.0, tau=0.005, rounds_per_step=4,
               steps_per_epoch=100, learning_starts=20_000, total_steps=20_000_000, eval_envs=64,
               param_groups=16)
 
 # A CPU-sized variant of FAST: MJX Hopper runs ~2k steps/s on 2 cores.
-CPU = FAST.replace(num_envs=32, batch_size=256, hidden=(64, 64), steps_per_epoch=50, learning_starts=2000,
+CPU = FAST.replace(num_envs=32, rounds_per_step=1, batch_size=256, hidden=(64, 64), steps_per_epoch=50, learning_starts=2000,
                    total_steps=200_000, eval_envs=8, param_groups=4)
 
 PRESETS = {"paper": PAPER, "fast": FAST, "cpu": CPU}

@@ -1,0 +1,113 @@
+"""The trainer: Algorithm 1's update schedule, DDPG as the baseline, checkpoints, and real learning."""
+
+import functools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from arjax.config import CPU, validate
+from arjax.envs import make_vec_env
+from arjax.train import make_trainer
+
+TINY = CPU.replace(env="inverted_pendulum", num_envs=8, batch_size=32, hidden=(16, 16), steps_per_epoch=4,
+                   learning_starts=64, param_groups=2, eval_envs=2, replay_capacity=4096, ratio=3,
+                   rounds_per_step=2, episode_length=200)
+
+
+@functools.lru_cache(maxsize=None)
+def pendulum(episode_length=200):
+    return make_vec_env("inverted_pendulum", "mjx", episode_length)
+
+
+def run_epoch(config, mutate=None):
+    trainer = make_trainer(validate(config), pendulum(config.episode_length))
+    ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(jax.random.PRNGKey(config.seed)))
+    if mutate is not None:
+        ts = mutate(ts)
+    before = ts
+    ts, metrics = jax.jit(trainer.epoch)(ts)
+    return before, ts, metrics
+
+
+def adam_count(opt_state):
+    is_adam = lambda x: isinstance(x, optax.ScaleByAdamState)
+    return int(next(s.count for s in jax.tree.leaves(opt_state, is_leaf=is_adam) if is_adam(s)))
+
+
+@pytest.mark.parametrize("method,flipped,actor_per_step,adversary_per_step", [
+    ("pr", False, 2 * 3, 2 * 1), ("nr", True, 2 * 1, 2 * 3), ("baseline", False, 2 * 1, 0)])
+def test_update_schedule_counts(method, flipped, actor_per_step, adversary_per_step):
+    c = TINY.replace(method=method, flipped=flipped)
+    before, after, _ = run_epoch(c)
+    steps = c.steps_per_epoch
+    assert adam_count(after.actor_opt) - adam_count(before.actor_opt) == actor_per_step * steps
+    assert adam_count(after.adversary_opt) - adam_count(before.adversary_opt) == adversary_per_step * steps
+    critic_per_step = actor_per_step + adversary_per_step
+    assert int(after.grad_steps - before.grad_steps) == critic_per_step * steps
+
+
+def test_baseline_never_consults_the_adversary():
+    """Poison the adversary with NaN: DDPG's results must be bit-identical to a clean run."""
+    c = TINY.replace(method="baseline", exploration="ou")
+    poison = lambda ts: ts._replace(adversary=jax.tree.map(lambda x: x * jnp.nan, ts.adversary),
+                                    adversary_target=jax.tree.map(lambda x: x * jnp.nan, ts.adversary_target))
+    _, clean, m_clean = run_epoch(c)
+    _, poisoned, m_poisoned = run_epoch(c, poison)
+    for a, b in zip(jax.tree.leaves((clean.actor, clean.critic, clean.buffer)),
+                    jax.tree.leaves((poisoned.actor, poisoned.critic, poisoned.buffer))):
+        np.testing.assert_array_equal(a, b)
+    # The same poisoning breaks PR: the test can fail.
+    _, pr_poisoned, _ = run_epoch(TINY.replace(method="pr", exploration="ou", alpha=0.5), poison)
+    assert not np.all(np.isfinite(np.asarray(jax.tree.leaves(pr_poisoned.critic)[0])))
+
+
+def test_off_policy_acts_with_the_actor_alone():
+    """With off_policy, the stored actions do not depend on the adversary (alpha = 1 would otherwise
+    hand every step to it)."""
+    c = TINY.replace(method="pr", alpha=1.0, off_policy=True, exploration="none")
+    swap = lambda ts: ts._replace(adversary=jax.tree.map(lambda x: x + 1.0, ts.adversary))
+    _, a, _ = run_epoch(c)
+    _, b, _ = run_epoch(c, swap)
+    np.testing.assert_array_equal(a.buffer.data.action, b.buffer.data.action)
+    _, on_a, _ = run_epoch(c.replace(off_policy=False))
+    _, on_b, _ = run_epoch(c.replace(off_policy=False), swap)
+    assert not np.array_equal(on_a.buffer.data.action, on_b.buffer.data.action)
+
+
+def test_checkpoint_roundtrip_and_foreign_config(tmp_path):
+    from arjax import checkpoint
+    c = TINY
+    _, ts, _ = run_epoch(c)
+    checkpoint.save(str(tmp_path), 1, jax.device_get(ts), c.digest())
+    trainer = make_trainer(c, pendulum(c.episode_length))
+    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    restored, epoch, had_buffer = checkpoint.restore(str(tmp_path), abstract, c.digest())
+    assert epoch == 1 and had_buffer
+    for a, b in zip(jax.tree.leaves(ts), jax.tree.leaves(restored)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(checkpoint.CheckpointError, match="config"):
+        checkpoint.restore(str(tmp_path), abstract, "another-digest")
+
+
+def test_inverted_pendulum_pr_learns(tmp_path):
+    """PR alpha 0.1 on CPU, about a minute. The initial near-zero policy keeps the pole up for under
+    ~20 steps (seen: 2-5). Within 6000 env steps (18k updates) the deterministic actor should at least
+    balance for 100 steps and five times longer than at the start; an unlearned or random policy never
+    does (the pendulum falls within ~30 steps without control)."""
+    from arjax.runner import read_metrics, run
+    c = validate(CPU.replace(env="inverted_pendulum", method="pr", alpha=0.1, ratio=2, rounds_per_step=4,
+                             num_envs=4, batch_size=128, hidden=(64, 64), steps_per_epoch=50, learning_starts=400,
+                             total_steps=6000, eval_envs=4, param_groups=4, exploration="param",
+                             checkpoint_every=0))
+    run(c, str(tmp_path / "run"), progress=lambda s: None)
+    rows = read_metrics(str(tmp_path / "run" / "metrics.jsonl"))
+    evals = [r["eval/return"] for r in rows]
+    assert evals[0] < 20, evals
+    assert max(evals) >= 100 and max(evals) >= 5 * evals[0], evals
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["versions"]["jax"] and cfg["config"]["seed"] == 0
+    assert (tmp_path / "run" / "curve.png").stat().st_size > 1000
