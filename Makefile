@@ -1,0 +1,47 @@
+# Two commands on a fresh machine: `make hopper-pr` (the main job) and `make test`.
+# Each creates or updates .venv first: CUDA jax where an NVIDIA GPU answers, CPU jax elsewhere.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.arjax-installed
+ARGS ?=
+
+# A persistent XLA cache makes the second run of anything skip its compiles.
+export JAX_COMPILATION_CACHE_DIR ?= $(or $(TMPDIR),/tmp)/arjax-jax-cache
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0
+export PYTHONUNBUFFERED := 1
+
+.PHONY: venv hopper-pr demo test bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/null 2>&1; then \
+		$(PY) -m pip install -q -e '.[dev,cuda]'; \
+	else \
+		$(PY) -m pip install -q -e '.[dev]'; \
+	fi
+	touch $@
+
+venv: $(STAMP)
+
+# PR-MDP, alpha 0.1, N 10, parameter noise (the paper's best PR setting). `auto` picks the `fast`
+# preset on a GPU and the CPU-sized one elsewhere (with a warning). Re-running resumes the same run.
+hopper-pr: venv
+	$(PY) -m arjax.train --env hopper --method pr --alpha 0.1 --ratio 10 --exploration param \
+		--preset auto --out runs/hopper-pr --resume $(ARGS)
+
+# InvertedPendulum under PR on 2 CPU cores, a few minutes.
+demo: venv
+	$(PY) -m arjax.train --preset cpu --env inverted_pendulum --method pr --alpha 0.1 --ratio 2 \
+		--rounds-per-step 4 --num-envs 4 --param-groups 4 --batch-size 128 --learning-starts 400 \
+		--steps 30000 --steps-per-epoch 100 --eval-every 2 --eval-envs 4 --out runs/demo --resume $(ARGS)
+
+test: venv
+	JAX_PLATFORMS=cpu $(PY) -m pytest $(ARGS)
+
+bench: venv
+	$(PY) -m arjax.bench --tabular $(ARGS)
+
+clean:
+	rm -rf $(VENV) runs
