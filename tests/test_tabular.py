@@ -146,10 +146,12 @@ def test_proposition_3_nr_optimum_is_stochastic(alpha):
                                           actions=GRID)
     assert (1 - gamma) * worst[0] == pytest.approx((1 - alpha) ** 2, abs=1e-8)
     assert (1 - gamma) * res.value[0] == pytest.approx((1 - alpha) ** 2, abs=1e-8)
-    # Its policy puts its mass on -1 and +1, about half on each: on a finite adversary grid a slight
-    # imbalance (seen: 0.503) ties exactly with 0.5, so the split is checked to 1e-2.
+    # Its policy puts its mass on -1 and +1, about half on each. On an adversary grid of step h the
+    # optimal splits are exactly those with alpha^2 h^2 + 2 alpha (1 - alpha) h |E a| >= 0 - i.e.
+    # |p(-1) - 1/2| <= alpha h / (4 (1 - alpha)) - since the adversary's nearest move off 0 is +-h.
+    h = GRID[1] - GRID[0]
     assert res.agent[0, 0] + res.agent[0, -1] == pytest.approx(1.0, abs=1e-6)
-    assert res.agent[0, 0] == pytest.approx(0.5, abs=1e-2)
+    assert abs(res.agent[0, 0] - 0.5) <= alpha * h / (4 * (1 - alpha)) + 1e-9
     # A deterministic agent cannot do as well (for alpha > 0).
     assert maxmin_det < (1 - alpha) ** 2 - 1e-6
 
