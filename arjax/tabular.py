@@ -100,8 +100,7 @@ def _pr_pi(P, r, gamma, alpha, eta, fixed0, iters, swap_roles):
     solve_sign, soft_sign = (-1.0, 1.0) if swap_roles else (1.0, -1.0)
     solved_weight, soft_weight = (alpha, 1 - alpha) if swap_roles else (1 - alpha, alpha)
 
-    def step(carry, _):
-        soft, solved_prev = carry
+    def iterate(soft, solved_prev):
         # Stage (i): the solved player's MDP with the soft player's share folded into the dynamics.
         r_soft = jnp.sum(soft * r, axis=1, keepdims=True)
         P_soft = jnp.einsum("sa,sat->st", soft, P)[:, None, :]
@@ -110,11 +109,19 @@ def _pr_pi(P, r, gamma, alpha, eta, fixed0, iters, swap_roles):
         solved, v = _solve_mdp(P_eff, r_eff, gamma, solved_prev, solve_sign)
         # Stage (ii): the soft player's 1-step greedy policy w.r.t. the mixture's value, Frank-Wolfe step.
         greedy = _greedy(_q(P, r, gamma, v), soft_sign)
-        soft = (1 - eta) * soft + eta * greedy
-        return (soft, solved), (v, solved)
+        return (1 - eta) * soft + eta * greedy, solved, v
+
+    def step(carry, _):
+        soft, solved, v, converged = carry
+        # Once a step leaves both policies unchanged, every later iterate is identical: skip the work.
+        new_soft, new_solved, new_v = jax.lax.cond(
+            converged, lambda: (soft, solved, v), lambda: iterate(soft, solved))
+        converged = jnp.all(new_soft == soft) & jnp.all(new_solved == solved)
+        return (new_soft, new_solved, new_v, converged), (new_v, new_solved)
 
     solved0 = jnp.zeros((S, A), r.dtype).at[:, 0].set(1.0)
-    (soft, _), (values, solved_seq) = jax.lax.scan(step, (fixed0, solved0), None, iters)
+    init = (fixed0, solved0, jnp.zeros(S, r.dtype), jnp.asarray(False))
+    (soft, _, _, _), (values, solved_seq) = jax.lax.scan(step, init, None, iters)
     return soft, solved_seq[-1], values
 
 
