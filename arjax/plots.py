@@ -32,3 +32,39 @@ def plot_curve(rows: list, path: str, title: str = "") -> None:
     fig.savefig(path + ".tmp.png", dpi=110)
     plt.close(fig)
     os.replace(path + ".tmp.png", path)
+
+
+def plot_grid(results: dict, path: str) -> None:
+    """The paper's robustness figures: return vs relative mass (one curve per method, 95% CI band),
+    return vs noise probability, or the mass x noise heatmap (x relative mass, y noise probability)."""
+    import numpy as np
+    masses, probs = results["masses"], results["noise_probs"]
+    methods = results["methods"]
+    if len(masses) > 1 and len(probs) > 1:
+        fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.6), squeeze=False)
+        for ax, (label, m) in zip(axes[0], methods.items()):
+            im = ax.imshow(np.asarray(m["mean"]).T, origin="lower", aspect="auto", cmap="viridis",
+                           extent=(-0.5, len(masses) - 0.5, -0.5, len(probs) - 0.5))
+            ax.set_xticks(range(len(masses)), [f"{x:g}" for x in masses], fontsize=6, rotation=90)
+            ax.set_yticks(range(len(probs)), [f"{x:g}" for x in probs], fontsize=6)
+            ax.set_xlabel("relative mass")
+            ax.set_ylabel("noise probability")
+            ax.set_title(label, fontsize=9)
+            fig.colorbar(im, ax=ax)
+    else:
+        along_mass = len(masses) > 1
+        xs = masses if along_mass else probs
+        fig, ax = plt.subplots(figsize=(5, 3.6))
+        for label, m in methods.items():
+            mean, lo, hi = (np.asarray(m[k]).reshape(-1) for k in ("mean", "ci_low", "ci_high"))
+            ax.plot(xs, mean, lw=2, label=f"{label} ({len(m['seeds'])} seeds)")
+            ax.fill_between(xs, lo, hi, alpha=0.25)
+        ax.set_xlabel("relative mass" if along_mass else "noise probability")
+        ax.set_ylabel("return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{results.get('env', '')}: {results['grid']} ({results['episodes']} episodes per point)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path + ".tmp.png", dpi=110)
+    plt.close(fig)
+    os.replace(path + ".tmp.png", path)

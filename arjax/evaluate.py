@@ -1,0 +1,244 @@
+"""The robustness grids of the paper in one compiled call, and ``python -m arjax.evaluate``.
+
+    python -m arjax.evaluate runs/A runs/B --grid mass --out results/X [--episodes 100]
+
+One jitted function evaluates the deterministic actor (no adversary) over relative mass x noise
+probability x episodes x every stacked policy: ``vmap`` over policies, grid points and episodes,
+``lax.scan`` over time. Episodes run from a fresh reset to the time limit; the return counts only the
+steps up to the first done. Run folders whose configs differ only in the seed form one method, and
+their policies stack on a leading axis.
+
+Outputs per grid: ``eval_<grid>.npz`` (every episode's return, shape methods x seeds x masses x probs x
+episodes, plus the axes), ``eval_<grid>.json`` (schema below) and ``eval_<grid>.png``.
+
+JSON schema (``SCHEMA_VERSION`` 1)::
+
+    {"schema": 1, "grid": str, "env": str, "masses": [M], "noise_probs": [N], "episodes": int,
+     "methods": {label: {"runs": [folder], "seeds": [int],
+                         "per_seed_mean": [[[float] * N] * M] per seed,        # seeds x M x N
+                         "mean": [[float] * N] * M, "ci_low": ..., "ci_high": ...}},   # across seeds
+     "env_steps_per_s": float, "seconds": float}
+
+Aggregation is per seed first (mean over that seed's episodes), then across seeds: the mean of the
+per-seed means with a 95% bootstrap interval over seeds. Episodes are never pooled across seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Sequence
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+MASS_GRID = tuple(np.round(np.r_[np.arange(0.5, 1.0, 0.05), np.arange(1.0, 2.0001, 0.1)], 4).tolist())
+NOISE_GRID = tuple(np.round(np.arange(0.0, 0.5001, 0.05), 4).tolist())
+MASS_NOISE_MASSES = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0)
+GRIDS = {
+    "mass": (MASS_GRID, (0.0,), 100),
+    "noise": ((1.0,), NOISE_GRID, 100),
+    "mass_noise": (MASS_NOISE_MASSES, NOISE_GRID, 10),
+}
+
+
+class EvaluationError(ValueError):
+    pass
+
+
+def make_grid_evaluator(env, policy):
+    """``evaluate(params, key, masses, probs, episodes) -> returns (P, M, N, E)``: one program.
+
+    Every policy is evaluated with the same keys (common random numbers), so differences between
+    policies are not noise draws. ``params`` is any pytree with a leading policy axis P; ``policy(params_one, obs) -> action``.
+    """
+    import jax
+
+    from arjax.envs import make_episode_return
+    episode_return = make_episode_return(env, policy)
+
+    def evaluate(params, key, masses, probs, episodes: int):
+        # Common random numbers: every policy meets the same resets and noise at each grid point.
+        keys = jax.random.split(key, len(masses) * len(probs) * episodes).reshape(
+            len(masses), len(probs), episodes, -1)
+        per_episode = lambda p, k, m, q: episode_return(p, k, m, q)
+        over_episodes = jax.vmap(per_episode, in_axes=(None, 0, None, None))
+        over_probs = jax.vmap(over_episodes, in_axes=(None, 0, None, 0))
+        over_masses = jax.vmap(over_probs, in_axes=(None, 0, 0, None))
+        over_policies = jax.vmap(over_masses, in_axes=(0, None, None, None))
+        return over_policies(params, keys, masses, probs)
+
+    return evaluate
+
+
+def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, level: float = 0.95):
+    """Mean over the leading (seed) axis and its percentile bootstrap interval."""
+    rng = np.random.default_rng(key)
+    n = per_seed.shape[0]
+    idx = rng.integers(0, n, size=(resamples, n))
+    means = per_seed[idx].mean(axis=1)
+    lo, hi = np.percentile(means, [100 * (1 - level) / 2, 100 * (1 + level) / 2], axis=0)
+    return per_seed.mean(axis=0), lo, hi
+
+
+def load_runs(folders: Sequence[str]):
+    """Group run folders into methods (same config but the seed). Returns {label: [(folder, config)]}."""
+    from arjax.config import Config
+    groups = {}
+    for folder in folders:
+        path = os.path.join(folder, "config.json")
+        if not os.path.isfile(path):
+            raise EvaluationError(f"run folder {folder!r} has no config.json")
+        with open(path) as f:
+            config = Config.from_dict(json.load(f)["config"])
+        key = json.dumps({k: v for k, v in config.to_dict().items() if k not in ("seed", "total_steps")},
+                         sort_keys=True, default=str)
+        groups.setdefault(key, []).append((folder, config))
+    labelled = {}
+    for runs in groups.values():
+        c = runs[0][1]
+        label = "DDPG" if c.method == "baseline" else f"{c.method.upper()} a={c.alpha} N={c.ratio}"
+        while label in labelled:
+            label += "'"
+        labelled[label] = runs
+    envs = {c.env for runs in labelled.values() for _, c in runs}
+    if len(envs) != 1:
+        raise EvaluationError(f"runs mix environments {sorted(envs)}: evaluate one env at a time")
+    return labelled
+
+
+def load_policies(runs):
+    """Stack the actors and normalisers of one method's runs (latest checkpoint of each)."""
+    import jax
+
+    from arjax import checkpoint
+    from arjax.train import make_trainer
+    params = []
+    trainer = None
+    for folder, config in runs:
+        trainer = trainer or make_trainer(config)
+        ckpt = os.path.join(folder, "checkpoints")
+        if checkpoint.latest_epoch(ckpt) is None:
+            raise EvaluationError(f"run folder {folder!r} has no checkpoint")
+        abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(config.seed))
+        state, _, _ = checkpoint.restore(ckpt, abstract, config.digest())
+        params.append((state.actor, state.obs_stats))
+    return jax.tree.map(lambda *xs: np.stack(xs), *params), trainer
+
+
+def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print):
+    import jax
+    import jax.numpy as jnp
+
+    from arjax.plots import plot_grid
+    from arjax.runner import write_json_atomic
+
+    g_masses, g_probs, g_episodes = GRIDS[grid] if grid in GRIDS else ((1.0,), (0.0,), 10)
+    masses = tuple(masses or g_masses)
+    probs = tuple(probs or g_probs)
+    episodes = int(episodes or g_episodes)
+    if any(m <= 0 for m in masses):
+        raise EvaluationError(f"masses must be > 0, got {masses}")
+    if any(not 0 <= p <= 1 for p in probs):
+        raise EvaluationError(f"noise probabilities must be in [0, 1], got {probs}")
+    methods = load_runs(folders)
+    os.makedirs(out, exist_ok=True)
+    results = {"schema": SCHEMA_VERSION, "grid": grid, "masses": list(masses), "noise_probs": list(probs),
+               "episodes": episodes, "methods": {}}
+    all_returns = {}
+    t_all, steps_all = time.time(), 0
+    for label, runs in methods.items():
+        stacked, trainer = load_policies(runs)
+        c = trainer.config
+        results["env"] = c.env
+        policy = make_policy(trainer.env, c)
+        evaluate = jax.jit(make_grid_evaluator(trainer.env, policy), static_argnums=4)
+        t0 = time.time()
+        returns = np.asarray(evaluate(stacked, jax.random.PRNGKey(seed), jnp.asarray(masses, jnp.float32),
+                                      jnp.asarray(probs, jnp.float32), episodes))
+        dt = time.time() - t0
+        n_steps = returns.size * c.episode_length
+        steps_all += n_steps
+        progress(f"{label}: {len(runs)} seed(s) x {len(masses)} masses x {len(probs)} probs x {episodes} episodes "
+                 f"in {dt:.1f}s (compile included), {n_steps / dt:,.0f} env steps/s")
+        per_seed = returns.mean(axis=-1)  # seeds x M x N
+        mean, lo, hi = bootstrap_ci(per_seed)
+        results["methods"][label] = {"runs": [f for f, _ in runs], "seeds": [cfg.seed for _, cfg in runs],
+                                     "per_seed_mean": per_seed.tolist(), "mean": mean.tolist(),
+                                     "ci_low": lo.tolist(), "ci_high": hi.tolist()}
+        all_returns[label] = returns
+    results["seconds"] = time.time() - t_all
+    results["env_steps_per_s"] = steps_all / results["seconds"]
+    np.savez(os.path.join(out, f"eval_{grid}.tmp.npz"), masses=np.asarray(masses), noise_probs=np.asarray(probs),
+             labels=np.asarray(list(all_returns)), **{f"returns_{i}": r for i, r in enumerate(all_returns.values())})
+    os.replace(os.path.join(out, f"eval_{grid}.tmp.npz"), os.path.join(out, f"eval_{grid}.npz"))
+    write_json_atomic(os.path.join(out, f"eval_{grid}.json"), results)
+    plot_grid(results, os.path.join(out, f"eval_{grid}.png"))
+    return results
+
+
+def make_policy(env, config):
+    """policy((actor, obs_stats), obs) -> the deterministic action of a trained run."""
+    from arjax import normalizer
+    from arjax.networks import make_networks
+    nets = make_networks(env.obs_size, env.action_size, config.hidden, config.activation, config.critic_layer_norm)
+
+    def policy(params, obs):
+        actor, stats = params
+        return nets.policy_apply(actor, normalizer.normalize(stats, obs, config.obs_clip, config.obs_norm))
+
+    return policy
+
+
+def validate_results(results: dict) -> None:
+    """Check a results dict against the documented schema (raises EvaluationError)."""
+    need = {"schema": int, "grid": str, "env": str, "masses": list, "noise_probs": list, "episodes": int,
+            "methods": dict, "seconds": float, "env_steps_per_s": float}
+    for k, t in need.items():
+        if not isinstance(results.get(k), t):
+            raise EvaluationError(f"results[{k!r}] must be {t.__name__}")
+    M, N = len(results["masses"]), len(results["noise_probs"])
+    for label, m in results["methods"].items():
+        for k in ("mean", "ci_low", "ci_high"):
+            if np.shape(m[k]) != (M, N):
+                raise EvaluationError(f"{label}.{k} has shape {np.shape(m[k])}, want {(M, N)}")
+        if np.shape(m["per_seed_mean"]) != (len(m["seeds"]), M, N):
+            raise EvaluationError(f"{label}.per_seed_mean has the wrong shape")
+        if not np.all(np.asarray(m["ci_low"]) <= np.asarray(m["ci_high"]) + 1e-9):
+            raise EvaluationError(f"{label}: ci_low above ci_high")
+
+
+def _floats(text):
+    return tuple(float(x) for x in text.split(",") if x)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m arjax.evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("runs", nargs="+", help="run folders (several seeds of one config form one method)")
+    p.add_argument("--grid", default="mass", choices=sorted(GRIDS) + ["custom"])
+    p.add_argument("--out", required=True)
+    p.add_argument("--episodes", type=int, default=None)
+    p.add_argument("--masses", type=_floats, default=None, help="custom relative masses, e.g. 0.5,1,2")
+    p.add_argument("--noise-probs", type=_floats, default=None, help="custom noise probabilities")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    try:
+        for folder in args.runs:
+            if not os.path.isdir(folder):
+                raise EvaluationError(f"run folder {folder!r} does not exist")
+        if args.masses and any(m <= 0 for m in args.masses):
+            raise EvaluationError(f"masses must be > 0, got {args.masses}")
+        if args.noise_probs and any(not 0 <= q <= 1 for q in args.noise_probs):
+            raise EvaluationError(f"noise probabilities must be in [0, 1], got {args.noise_probs}")
+        evaluate_runs(args.runs, args.grid, args.out, args.episodes, args.masses, args.noise_probs, args.seed)
+    except EvaluationError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

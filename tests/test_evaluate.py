@@ -1,0 +1,104 @@
+"""The robustness grid: one compiled call that equals a plain loop, noise-probability extremes, mass
+sensitivity, and the documented result files."""
+
+import functools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from arjax.envs import make_episode_return, make_vec_env
+from arjax.evaluate import (MASS_GRID, NOISE_GRID, EvaluationError, bootstrap_ci, evaluate_runs,
+                            make_grid_evaluator, validate_results)
+
+
+@functools.lru_cache(maxsize=None)
+def pendulum(episode_length=60):
+    return make_vec_env("inverted_pendulum", "mjx", episode_length)
+
+
+def linear_policy(params, obs):
+    """A stabilising-ish linear feedback, so that returns depend on mass and noise."""
+    return jnp.tanh(obs @ params)
+
+
+POLICIES = jnp.array([[0.0, 3.0, 0.5, 0.5], [0.5, 1.0, 0.2, 0.1]])  # two policies stacked (P=2)
+
+
+def test_single_call_equals_python_loop():
+    env = pendulum()
+    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=4)
+    masses, probs, episodes, key = jnp.array([0.5, 2.0]), jnp.array([0.0, 0.3]), 2, jax.random.PRNGKey(3)
+    grid = np.asarray(evaluate(POLICIES, key, masses, probs, episodes))
+    assert grid.shape == (2, 2, 2, 2)
+    one = jax.jit(make_episode_return(env, linear_policy))
+    keys = jax.random.split(key, 2 * 2 * episodes).reshape(2, 2, episodes, -1)
+    for p in range(2):
+        for i, m in enumerate(masses):
+            for j, q in enumerate(probs):
+                for e in range(episodes):
+                    ref = float(one(POLICIES[p], keys[i, j, e], m, q))
+                    assert grid[p, i, j, e] == pytest.approx(ref, rel=1e-6), (p, i, j, e)
+    assert not np.allclose(grid[:, 0], grid[:, 1])  # mass matters on this 2-D grid
+
+
+def test_noise_probability_extremes():
+    env = pendulum()
+    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=4)
+    key = jax.random.PRNGKey(0)
+    out = np.asarray(evaluate(POLICIES, key, jnp.array([1.0]), jnp.array([0.0, 1.0]), 3))
+    # p = 1: every action is U(-1, 1) from the same keys, so the two policies score the same.
+    np.testing.assert_array_equal(out[0, :, 1], out[1, :, 1])
+    # p = 0 is clean evaluation: a rollout that never draws noise gives the same returns.
+    clean = jax.jit(make_episode_return(env, lambda p, o: linear_policy(p, o)))
+    keys = jax.random.split(key, 1 * 2 * 3).reshape(1, 2, 3, -1)
+    for e in range(3):
+        assert out[0, 0, 0, e] == pytest.approx(float(clean(POLICIES[0], keys[0, 0, e], 1.0, 0.0)))
+    assert not np.allclose(out[0, :, 0], out[1, :, 0])  # at p = 0 the policies do differ
+
+
+def test_paper_grids():
+    assert len(MASS_GRID) == 21 and MASS_GRID[0] == 0.5 and MASS_GRID[-1] == 2.0 and 1.0 in MASS_GRID
+    assert np.allclose(np.diff(MASS_GRID[:11]), 0.05) and np.allclose(np.diff(MASS_GRID[10:]), 0.1)
+    assert len(NOISE_GRID) == 11 and NOISE_GRID[-1] == 0.5
+
+
+def test_bootstrap_ci_brackets_the_mean():
+    per_seed = np.array([[1.0, 10.0], [2.0, 10.0], [3.0, 10.0], [4.0, 10.0], [5.0, 10.0]])
+    mean, lo, hi = bootstrap_ci(per_seed)
+    np.testing.assert_allclose(mean, [3.0, 10.0])
+    assert lo[0] < 3.0 < hi[0] and lo[1] == hi[1] == 10.0
+
+
+def test_evaluate_runs_writes_the_documented_files(tmp_path):
+    from arjax.config import CPU, validate
+    from arjax.runner import run
+    c = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
+                             learning_starts=32, total_steps=60, episode_length=50, eval_envs=2, param_groups=2,
+                             replay_capacity=1000, ratio=1, checkpoint_every=0))
+    folders = []
+    for seed in (0, 1):
+        folders.append(str(tmp_path / f"s{seed}"))
+        run(c.replace(seed=seed), folders[-1], progress=lambda s: None)
+    results = evaluate_runs(folders, "custom", str(tmp_path / "out"), episodes=2, masses=(0.5, 1.5),
+                            probs=(0.0, 0.5), progress=lambda s: None)
+    validate_results(results)
+    on_disk = json.loads((tmp_path / "out" / "eval_custom.json").read_text())
+    validate_results(on_disk)
+    (label,) = on_disk["methods"]
+    assert on_disk["methods"][label]["seeds"] == [0, 1]
+    npz = np.load(tmp_path / "out" / "eval_custom.npz")
+    assert npz["returns_0"].shape == (2, 2, 2, 2)
+    per_seed = npz["returns_0"].mean(-1)
+    np.testing.assert_allclose(on_disk["methods"][label]["per_seed_mean"], per_seed, rtol=1e-6)
+    assert (tmp_path / "out" / "eval_custom.png").stat().st_size > 1000
+    broken = dict(on_disk, masses=[1.0])
+    with pytest.raises(EvaluationError):
+        validate_results(broken)
+
+
+def test_missing_run_folder_is_a_clear_error(tmp_path):
+    from arjax.evaluate import main
+    assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
