@@ -68,3 +68,19 @@ def plot_grid(results: dict, path: str) -> None:
     fig.savefig(path + ".tmp.png", dpi=110)
     plt.close(fig)
     os.replace(path + ".tmp.png", path)
+
+
+def plot_alpha_ablation(ablation: dict, path: str) -> None:
+    """Return at nominal mass vs alpha: mean and 95% CI over seeds, one line per ratio/exploration."""
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for label, a in ablation.items():
+        ax.plot(a["alphas"], a["mean"], marker="o", lw=2, label=label)
+        ax.fill_between(a["alphas"], a["ci_low"], a["ci_high"], alpha=0.25)
+    ax.set_xlabel("alpha")
+    ax.set_ylabel("return (nominal mass, deterministic)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path + ".tmp.png", dpi=110)
+    plt.close(fig)
+    os.replace(path + ".tmp.png", path)

@@ -1,0 +1,256 @@
+"""Sweeps over alpha and seeds as one vmapped program: ``python -m arjax.sweep``.
+
+    python -m arjax.sweep --env hopper --method pr --alphas 0.01,0.1,0.2 --seeds 5 [--ratios 2,5,10,20]
+        [--exploration param] [--steps 2e7] [--preset fast] --out runs/sweep-NAME
+
+Which axes are vmapped, and why:
+- alpha and the seed are traced data (alpha lives in the TrainState, the seed in its key), so every
+  (alpha, seed) member trains inside one ``vmap`` of the epoch function: one compile for the population.
+- the ratio N is the length of the update scan, the method and the exploration pick different code, so
+  each ratio (and each method or exploration) is its own program, run one after another on the host.
+
+Memory is planned: the population is split into as few equal chunks as fit in the device's memory
+(the last chunk is padded with copies of its last member, whose results are dropped), and the plan is
+printed. Each member gets its own folder laid out like a single run (config.json, metrics.jsonl,
+checkpoints/), and the sweep writes the alpha-ablation figure and, unless ``--no-eval``, the
+mass-robustness grid over all members.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import List, Optional, Sequence
+
+import numpy as np
+
+from arjax.config import PRESETS, ConfigError, validate
+
+
+def parse_floats(text: str, name: str) -> List[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"{name}={text!r} is malformed: {name} must be a comma-separated list of numbers")
+    if not values:
+        raise ConfigError(f"{name}={text!r} is empty: {name} must list at least one value")
+    return values
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m arjax.sweep", description="Train a population over alpha x seed.")
+    p.add_argument("--env", default="hopper")
+    p.add_argument("--method", default="pr")
+    p.add_argument("--alphas", default="0.01,0.1,0.2")
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0 .. n-1")
+    p.add_argument("--ratios", default=None, help="N values, one program each (default: the preset's)")
+    p.add_argument("--exploration", default=None)
+    p.add_argument("--steps", type=float, default=None, help="env steps per member")
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
+    p.add_argument("--out", required=True)
+    p.add_argument("--eval-episodes", type=int, default=None, help="episodes per mass-grid point (default 100)")
+    p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
+    p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")
+    return p.parse_args(argv)
+
+
+def build_configs(args, platform: str):
+    """Validate every input before anything is compiled. Returns (member configs per ratio, alphas, seeds)."""
+    alphas = parse_floats(args.alphas, "alphas")
+    for a in alphas:
+        if not 0.0 <= a <= 1.0:
+            raise ConfigError(f"alphas contains {a!r}: every alpha must be in [0, 1]")
+    if args.seeds < 1:
+        raise ConfigError(f"seeds={args.seeds!r}: seeds must be >= 1")
+    preset = args.preset if args.preset != "auto" else ("fast" if platform != "cpu" else "cpu")
+    base = PRESETS[preset].replace(env=args.env, method=args.method)
+    if args.exploration is not None:
+        base = base.replace(exploration=args.exploration)
+    if args.steps is not None:
+        base = base.replace(total_steps=int(args.steps))
+    if args.num_envs is not None:
+        base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs))
+    ratios = [int(r) for r in parse_floats(args.ratios, "ratios")] if args.ratios else [base.ratio]
+    if any(r < 1 for r in ratios):
+        raise ConfigError(f"ratios={args.ratios!r}: every ratio must be an integer >= 1")
+    validate(base)
+    return {r: validate(base.replace(ratio=r)) for r in ratios}, alphas, list(range(args.seeds))
+
+
+def tree_bytes(tree) -> int:
+    import jax
+    return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree))
+
+
+def device_memory_budget(fraction: float) -> Optional[int]:
+    import jax
+    stats = jax.devices()[0].memory_stats() or {}
+    limit = stats.get("bytes_limit")
+    if limit is None:
+        try:
+            import psutil
+            limit = psutil.virtual_memory().available
+        except ImportError:
+            return None
+    return int(limit * fraction)
+
+
+def plan_chunks(n_members: int, member_bytes: int, budget: Optional[int]) -> int:
+    """Members per chunk: all of them if they fit, else as many as fit (at least one)."""
+    if budget is None or member_bytes * n_members <= budget:
+        return n_members
+    per_chunk = max(1, budget // max(member_bytes, 1))
+    n_chunks = -(-n_members // per_chunk)
+    return -(-n_members // n_chunks)  # equal chunks
+
+
+def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool) -> str:
+    return f"a{alpha:g}-s{seed}" + (f"-N{ratio}" if several_ratios else "")
+
+
+def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, several_ratios=False,
+                     trace_counter=None):
+    """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders."""
+    import jax
+    import jax.numpy as jnp
+
+    from arjax import checkpoint
+    from arjax.plots import plot_curve
+    from arjax.runner import read_metrics, versions, write_json_atomic
+    from arjax.train import make_trainer
+
+    trainer = make_trainer(config)
+    members = [(a, s) for a in alphas for s in seeds]
+    member_bytes = tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
+    per_chunk = plan_chunks(len(members), member_bytes, device_memory_budget(memory_fraction))
+    n_chunks = -(-len(members) // per_chunk)
+    progress(f"[sweep N={config.ratio}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds), "
+             f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}")
+
+    def counted(fn):
+        def wrapped(*args):
+            if trace_counter is not None:
+                trace_counter[fn.__name__] = trace_counter.get(fn.__name__, 0) + 1
+            return fn(*args)
+        wrapped.__name__ = fn.__name__
+        return wrapped
+
+    def keys_of(seed):
+        # The same derivation as a single run (runner.run), so members match runs alone.
+        return jax.random.split(jax.random.PRNGKey(seed))
+
+    @counted
+    def start(k_init, alpha):
+        return trainer.prefill(trainer.init(k_init, alpha))
+
+    @counted
+    def epoch(ts):
+        return trainer.epoch(ts)
+
+    start_v = jax.jit(jax.vmap(start))
+    epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0)
+    evaluate_v = jax.jit(jax.vmap(trainer.evaluate))
+    folders = {}
+    for chunk in range(n_chunks):
+        part = members[chunk * per_chunk:(chunk + 1) * per_chunk]
+        real = len(part)
+        part = part + [part[-1]] * (per_chunk - real)  # equal chunk shapes: one compile for all chunks
+        k_inits = jnp.stack([keys_of(s)[0] for _, s in part])
+        k_evals = jnp.stack([keys_of(s)[1] for _, s in part])
+        alphas_arr = jnp.asarray([a for a, _ in part], jnp.float32)
+        for a, s in part[:real]:
+            folder = os.path.join(out, member_name(a, s, config.ratio, several_ratios))
+            os.makedirs(folder, exist_ok=True)
+            member_cfg = config.replace(alpha=float(a), seed=int(s))
+            write_json_atomic(os.path.join(folder, "config.json"), {
+                "config": member_cfg.to_dict(), "digest": member_cfg.digest(), "versions": versions(),
+                "platform": jax.default_backend(), "sweep": {"alphas": alphas, "seeds": seeds}})
+            open(os.path.join(folder, "metrics.jsonl"), "w").close()
+            folders[(a, s)] = (folder, member_cfg)
+        t_start = time.time()
+        ts = start_v(k_inits, alphas_arr)
+        for e in range(config.epochs):
+            t0 = time.time()
+            ts, m = epoch_v(ts)
+            m = jax.device_get(m)
+            dt = time.time() - t0
+            evaluated = config.eval_every and ((e + 1) % config.eval_every == 0 or e + 1 == config.epochs)
+            returns = np.asarray(evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e))) if evaluated else None
+            sps = per_chunk * config.num_envs * config.steps_per_epoch / dt
+            env_steps = np.asarray(ts.env_steps)
+            for i, (a, s) in enumerate(part[:real]):
+                row = {"epoch": e + 1, "env_steps": int(env_steps[i]), "wall_time": time.time() - t_start,
+                       "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
+                row.update({k: float(v[i]) for k, v in m.items()})
+                if returns is not None:
+                    row["eval/return"] = float(returns[i].mean())
+                    row["eval/return_std"] = float(returns[i].std())
+                with open(os.path.join(folders[(a, s)][0], "metrics.jsonl"), "a") as f:
+                    f.write(json.dumps(row) + "\n")
+            line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
+            if returns is not None:
+                means = returns[:real].mean(axis=1)
+                line += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
+            progress(line)
+        host = jax.device_get(ts)
+        for i, (a, s) in enumerate(part[:real]):
+            member = jax.tree.map(lambda x: x[i], host)
+            folder, member_cfg = folders[(a, s)]
+            checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest())
+            plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
+                       title=f"{config.env} {config.method} alpha={a} seed={s}")
+    return folders
+
+
+def summarise(all_folders, out) -> dict:
+    """summary.json and the alpha-ablation figure: final nominal return vs alpha, mean and 95% CI."""
+    from arjax.evaluate import bootstrap_ci
+    from arjax.plots import plot_alpha_ablation
+    from arjax.runner import read_metrics, write_json_atomic
+    summary = {"members": {}, "ablation": {}}
+    by_ratio = {}
+    for ratio, folders in all_folders.items():
+        for (a, s), (folder, _) in folders.items():
+            rows = [r for r in read_metrics(os.path.join(folder, "metrics.jsonl")) if "eval/return" in r]
+            final = rows[-1]["eval/return"] if rows else float("nan")
+            summary["members"][os.path.basename(folder)] = {"alpha": a, "seed": s, "ratio": ratio, "final_eval": final}
+            by_ratio.setdefault(ratio, {}).setdefault(a, []).append(final)
+    for ratio, per_alpha in by_ratio.items():
+        alphas = sorted(per_alpha)
+        stats = [bootstrap_ci(np.asarray(per_alpha[a])[:, None]) for a in alphas]
+        summary["ablation"][f"N={ratio}"] = {"alphas": alphas, "mean": [float(m[0]) for m, _, _ in stats],
+                                             "ci_low": [float(lo[0]) for _, lo, _ in stats],
+                                             "ci_high": [float(hi[0]) for _, _, hi in stats]}
+    write_json_atomic(os.path.join(out, "summary.json"), summary)
+    plot_alpha_ablation(summary["ablation"], os.path.join(out, "alpha_ablation.png"))
+    return summary
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = parse_args(argv)
+    try:
+        import jax
+        configs, alphas, seeds = build_configs(args, jax.default_backend())
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    os.makedirs(args.out, exist_ok=True)
+    all_folders = {}
+    for ratio, config in configs.items():
+        all_folders[ratio] = train_population(config, alphas, seeds, args.out, memory_fraction=args.memory_fraction,
+                                              several_ratios=len(configs) > 1)
+    summary = summarise(all_folders, args.out)
+    print(json.dumps(summary["ablation"], indent=1))
+    if not args.no_eval:
+        from arjax.evaluate import evaluate_runs
+        folders = [f for folders in all_folders.values() for f, _ in folders.values()]
+        evaluate_runs(folders, "mass", os.path.join(args.out, "eval"), episodes=args.eval_episodes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
