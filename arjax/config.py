@@ -40,6 +40,7 @@ class Config:
     ratio: int = 10  # N: actor updates per adversary update (Algorithm 1)
     flipped: bool = False  # N adversary updates per actor update (the paper's MaxMin experiment)
     off_policy: bool = False  # act with the actor alone, learn the robust criterion (Section 6.3)
+    freeze_actor: bool = False  # best-response evaluation: only the adversary and the critic learn
     # --- exploration
     exploration: str = "param"
     ou_theta: float = 0.15

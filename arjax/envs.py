@@ -184,7 +184,7 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
 def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
     """``episode_return(params, key, mass, noise_prob) -> return`` of one episode from a fresh reset.
 
-    ``policy(params, obs) -> action`` is deterministic. W.p. ``noise_prob`` per step the action is
+    ``policy(params, obs, key) -> action``; the key lets a joint policy (e.g. a PR coin) draw randomness. W.p. ``noise_prob`` per step the action is
     replaced by U(-1, 1). The return counts the rewards up to and including the first done step; the
     episode is stepped on to the time limit (fixed-length scan) but later rewards are masked out.
     """
@@ -195,7 +195,8 @@ def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
 
         def body(carry, k):
             state, alive, total = carry
-            action = perturb_action(k, policy(params, state.obs), noise_prob)
+            k_policy, k_noise = jax.random.split(k)
+            action = perturb_action(k_noise, policy(params, state.obs, k_policy), noise_prob)
             state = env.step_single(state, action, mass)
             total = total + jnp.where(alive, state.reward, 0.0)  # where, not *, so a NaN after done is dropped
             alive = jnp.logical_and(alive, state.done < 0.5)

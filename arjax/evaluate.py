@@ -181,16 +181,119 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
 
 
 def make_policy(env, config):
-    """policy((actor, obs_stats), obs) -> the deterministic action of a trained run."""
+    """policy((actor, obs_stats), obs, key) -> the deterministic action of a trained run."""
     from arjax import normalizer
     from arjax.networks import make_networks
     nets = make_networks(env.obs_size, env.action_size, config.hidden, config.activation, config.critic_layer_norm)
 
-    def policy(params, obs):
+    def policy(params, obs, key):
         actor, stats = params
         return nets.policy_apply(actor, normalizer.normalize(stats, obs, config.obs_clip, config.obs_norm))
 
     return policy
+
+
+def make_adversarial_policy(env, config):
+    """policy((actor, adversary, obs_stats, alpha), obs, key): the run's joint policy under its own
+    criterion (PR: the adversary acts w.p. alpha; NR: the mixed action), both un-noised."""
+    import jax.numpy as jnp
+
+    from arjax import normalizer, robust
+    from arjax.networks import make_networks
+    nets = make_networks(env.obs_size, env.action_size, config.hidden, config.activation, config.critic_layer_norm)
+    kind = config.method
+
+    def policy(params, obs, key):
+        actor, adversary, stats, alpha = params
+        x = normalizer.normalize(stats, obs, config.obs_clip, config.obs_norm)
+        a = jnp.clip(nets.policy_apply(actor, x), -1.0, 1.0)
+        abar = jnp.clip(nets.policy_apply(adversary, x), -1.0, 1.0)
+        return robust.joint_action(kind, alpha, a, abar, robust.pr_coin(key, alpha, ()))
+
+    return policy
+
+
+def best_response(folder, steps, seed=0, progress=print):
+    """Freeze a run's actor, give it a fresh adversary, and train adversary and critic for ``steps`` env
+    steps under the run's criterion and alpha. Returns the resulting train state (its adversary is the
+    best response found)."""
+    import jax
+
+    from arjax import checkpoint
+    from arjax.config import Config
+    from arjax.train import make_trainer
+    with open(os.path.join(folder, "config.json")) as f:
+        config = Config.from_dict(json.load(f)["config"])
+    if config.method == "baseline":
+        raise EvaluationError(f"{folder}: a best response needs a criterion (pr or nr), not the DDPG baseline")
+    trainer = make_trainer(config)
+    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(config.seed))
+    ts, _, _ = checkpoint.restore(os.path.join(folder, "checkpoints"), abstract, config.digest())
+    br_config = config.replace(freeze_actor=True, exploration="none", off_policy=False,
+                               total_steps=int(steps) + config.prefill_steps * config.num_envs)
+    br = make_trainer(br_config, trainer.env)
+    fresh = jax.jit(br.init)(jax.random.PRNGKey(10_000 + seed), config.alpha)
+    ts = jax.device_put(ts)._replace(adversary=fresh.adversary, adversary_target=fresh.adversary,
+                                     adversary_opt=fresh.adversary_opt, key=fresh.key,
+                                     adversary_noise=fresh.adversary_noise)
+    epoch = jax.jit(br.epoch)  # no donation: adversary and its target start as the same arrays
+    for e in range(br_config.epochs):
+        ts, m = epoch(ts)
+    progress(f"{folder}: best-response adversary trained for {br_config.epochs * br_config.steps_per_epoch * br_config.num_envs} "
+             f"env steps (adversary loss {float(m['training/adversary_loss']):.3g})")
+    return ts, config
+
+
+def evaluate_against_adversary(folders, out, episodes=100, seed=0, progress=print, best_response_steps=0) -> dict:
+    """Nominal return vs the return against each run's own learned adversary (nominal mass, no noise).
+    Writes eval_adversary.json: per method, per-seed means and the across-seed mean with a 95% CI."""
+    import jax
+    import jax.numpy as jnp
+
+    from arjax import checkpoint
+    from arjax.envs import make_episode_return
+    from arjax.runner import write_json_atomic
+    from arjax.train import make_trainer
+    methods = load_runs(folders)
+    results = {"schema": SCHEMA_VERSION, "grid": "adversary", "episodes": int(episodes), "methods": {}}
+    for label, runs in methods.items():
+        config = runs[0][1]
+        if config.method == "baseline":
+            progress(f"{label}: DDPG has no adversary; skipped")
+            continue
+        trainer = make_trainer(config)
+        nominal, attacked, best = [], [], []
+        clean = make_episode_return(trainer.env, make_policy(trainer.env, config))
+        joint = make_episode_return(trainer.env, make_adversarial_policy(trainer.env, config))
+        run_clean = jax.jit(jax.vmap(lambda p, k: clean(p, k, 1.0, 0.0), in_axes=(None, 0)))
+        run_joint = jax.jit(jax.vmap(lambda p, k: joint(p, k, 1.0, 0.0), in_axes=(None, 0)))
+        keys = jax.random.split(jax.random.PRNGKey(seed), int(episodes))
+        alpha = jnp.float32(config.alpha)
+        for folder, cfg in runs:
+            abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(cfg.seed))
+            ts, _, _ = checkpoint.restore(os.path.join(folder, "checkpoints"), abstract, cfg.digest())
+            nominal.append(float(np.mean(run_clean((ts.actor, ts.obs_stats), keys))))
+            attacked.append(float(np.mean(run_joint((ts.actor, ts.adversary, ts.obs_stats, alpha), keys))))
+            if best_response_steps:
+                br, _ = best_response(folder, best_response_steps, seed, progress)
+                best.append(float(np.mean(run_joint((ts.actor, br.adversary, ts.obs_stats, alpha), keys))))
+        entry = {"runs": [f for f, _ in runs], "seeds": [c.seed for _, c in runs], "alpha": config.alpha,
+                 "criterion": config.method, "per_seed_nominal": nominal, "per_seed_vs_adversary": attacked}
+        if best:
+            entry["per_seed_vs_best_response"] = best
+            entry["best_response_steps"] = int(best_response_steps)
+        for name, values in (("nominal", nominal), ("vs_adversary", attacked), ("vs_best_response", best)):
+            if not values:
+                continue
+            mean, lo, hi = bootstrap_ci(np.asarray(values)[:, None])
+            entry[name] = {"mean": float(mean[0]), "ci_low": float(lo[0]), "ci_high": float(hi[0])}
+        results["methods"][label] = entry
+        br_text = f", against a best response {entry['vs_best_response']['mean']:.1f}" if best else ""
+        progress(f"{label}: nominal {entry['nominal']['mean']:.1f}, against its adversary "
+                 f"{entry['vs_adversary']['mean']:.1f}{br_text} ({len(runs)} seed(s))")
+    os.makedirs(out, exist_ok=True)
+    write_json_atomic(os.path.join(out, "eval_adversary.json"), results)
+    return results
 
 
 def validate_results(results: dict) -> None:
@@ -224,6 +327,11 @@ def main(argv=None):
     p.add_argument("--masses", type=_floats, default=None, help="custom relative masses, e.g. 0.5,1,2")
     p.add_argument("--noise-probs", type=_floats, default=None, help="custom noise probabilities")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--against-adversary", action="store_true",
+                   help="also compare the nominal return with the return against each run's learned adversary")
+    p.add_argument("--best-response-steps", type=int, default=0,
+                   help="with --against-adversary: also train a fresh adversary against the frozen actor for "
+                        "this many env steps and evaluate against it")
     args = p.parse_args(argv)
     try:
         for folder in args.runs:
@@ -234,6 +342,9 @@ def main(argv=None):
         if args.noise_probs and any(not 0 <= q <= 1 for q in args.noise_probs):
             raise EvaluationError(f"noise probabilities must be in [0, 1], got {args.noise_probs}")
         evaluate_runs(args.runs, args.grid, args.out, args.episodes, args.masses, args.noise_probs, args.seed)
+        if args.against_adversary:
+            evaluate_against_adversary(args.runs, args.out, args.episodes or 100, args.seed,
+                                       best_response_steps=args.best_response_steps)
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

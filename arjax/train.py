@@ -154,7 +154,10 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             return ts, (policy_loss, q_loss)
         return step
 
-    actor_step, adversary_step = policy_step(actor_update), policy_step(adversary_update)
+    # A frozen actor (best-response evaluation) keeps its critic updates but never moves the actor.
+    frozen_actor = lambda ts, batch: (ts, jnp.zeros(()))
+    actor_step = policy_step(frozen_actor if c.freeze_actor else actor_update)
+    adversary_step = policy_step(adversary_update)
 
     def update_round(ts: TrainState, key):
         if kind == "baseline":
@@ -250,7 +253,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
     def actor_fn(ts: TrainState, obs):
         return pi(ts.actor, norm(ts, obs))
 
-    episode_return = make_episode_return(env, lambda params, obs: pi(params[0], normalizer.normalize(
+    episode_return = make_episode_return(env, lambda params, obs, key: pi(params[0], normalizer.normalize(
         params[1], obs, c.obs_clip, c.obs_norm)))
 
     def evaluate(ts: TrainState, key):

@@ -98,7 +98,7 @@ def test_hopper_mass_changes_torso_height_monotonically():
 
 def test_episode_return_masks_after_done():
     env = pendulum(1000)
-    push = lambda params, obs: jnp.ones(env.action_size) * params
+    push = lambda params, obs, key: jnp.ones(env.action_size) * params
     ret = make_episode_return(env, push)
     r_push = float(jax.jit(ret)(1.0, jax.random.PRNGKey(0), 1.0, 0.0))
     assert 1 <= r_push < 100  # fell early; later steps masked even though the scan runs 1000 steps

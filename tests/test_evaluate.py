@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from arjax.envs import make_episode_return, make_vec_env
-from arjax.evaluate import (MASS_GRID, NOISE_GRID, EvaluationError, bootstrap_ci, evaluate_runs,
-                            make_grid_evaluator, validate_results)
+from arjax.evaluate import (MASS_GRID, NOISE_GRID, EvaluationError, bootstrap_ci, evaluate_against_adversary,
+                            evaluate_runs, make_adversarial_policy, make_grid_evaluator, validate_results)
 
 
 @functools.lru_cache(maxsize=None)
@@ -19,7 +19,7 @@ def pendulum(episode_length=60):
     return make_vec_env("inverted_pendulum", "mjx", episode_length)
 
 
-def linear_policy(params, obs):
+def linear_policy(params, obs, key=None):
     """A stabilising-ish linear feedback, so that returns depend on mass and noise."""
     return jnp.tanh(obs @ params)
 
@@ -52,7 +52,7 @@ def test_noise_probability_extremes():
     # p = 1: every action is U(-1, 1) from the same keys, so the two policies score the same.
     np.testing.assert_array_equal(out[0, :, 1], out[1, :, 1])
     # p = 0 is clean evaluation: a rollout that never draws noise gives the same returns.
-    clean = jax.jit(make_episode_return(env, lambda p, o: linear_policy(p, o)))
+    clean = jax.jit(make_episode_return(env, lambda p, o, k: linear_policy(p, o)))
     keys = jax.random.split(key, 1 * 2 * 3).reshape(1, 2, 3, -1)
     for e in range(3):
         assert out[0, 0, 0, e] == pytest.approx(float(clean(POLICIES[0], keys[0, 0, e], 1.0, 0.0)))
@@ -94,6 +94,11 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     per_seed = npz["returns_0"].mean(-1)
     np.testing.assert_allclose(on_disk["methods"][label]["per_seed_mean"], per_seed, rtol=1e-6)
     assert (tmp_path / "out" / "eval_custom.png").stat().st_size > 1000
+    adv = evaluate_against_adversary(folders, str(tmp_path / "out"), episodes=2, progress=lambda s: None)
+    entry = adv["methods"][label]
+    assert len(entry["per_seed_vs_adversary"]) == 2 and np.all(np.isfinite(entry["per_seed_vs_adversary"]))
+    assert entry["nominal"]["ci_low"] <= entry["nominal"]["mean"] <= entry["nominal"]["ci_high"]
+    assert (tmp_path / "out" / "eval_adversary.json").exists()
     broken = dict(on_disk, masses=[1.0])
     with pytest.raises(EvaluationError):
         validate_results(broken)
@@ -102,3 +107,21 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
 def test_missing_run_folder_is_a_clear_error(tmp_path):
     from arjax.evaluate import main
     assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+
+
+@pytest.mark.parametrize("method,alpha", [("pr", 0.0), ("pr", 1.0), ("nr", 0.5)])
+def test_adversarial_policy_is_the_joint_policy(method, alpha):
+    from arjax import normalizer
+    from arjax.config import CPU
+    from arjax.networks import make_networks
+    env = pendulum()
+    c = CPU.replace(env="inverted_pendulum", method=method, hidden=(8,))
+    nets = make_networks(env.obs_size, env.action_size, c.hidden, c.activation, c.critic_layer_norm)
+    actor, adversary = nets.policy_init(jax.random.PRNGKey(0)), nets.policy_init(jax.random.PRNGKey(1))
+    stats = normalizer.init(env.obs_size)
+    obs = jax.random.normal(jax.random.PRNGKey(2), (env.obs_size,))
+    joint = make_adversarial_policy(env, c)((actor, adversary, stats, jnp.float32(alpha)), obs, jax.random.PRNGKey(3))
+    a, abar = nets.policy_apply(actor, obs), nets.policy_apply(adversary, obs)
+    want = {("pr", 0.0): a, ("pr", 1.0): abar, ("nr", 0.5): 0.5 * a + 0.5 * abar}[(method, alpha)]
+    np.testing.assert_allclose(joint, want, rtol=1e-6)
+    assert not np.allclose(a, abar)

@@ -2,6 +2,7 @@
 
 import functools
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -93,21 +94,26 @@ def test_checkpoint_roundtrip_and_foreign_config(tmp_path):
         checkpoint.restore(str(tmp_path), abstract, "another-digest")
 
 
-def test_inverted_pendulum_pr_learns(tmp_path):
-    """PR alpha 0.1 on CPU, about a minute. The initial near-zero policy keeps the pole up for under
-    ~20 steps (seen: 2-5). Within 6000 env steps (18k updates) the deterministic actor should at least
-    balance for 100 steps and five times longer than at the start; an unlearned or random policy never
-    does (the pendulum falls within ~30 steps without control)."""
-    from arjax.runner import read_metrics, run
-    c = validate(CPU.replace(env="inverted_pendulum", method="pr", alpha=0.1, ratio=2, rounds_per_step=4,
-                             num_envs=4, batch_size=128, hidden=(64, 64), steps_per_epoch=50, learning_starts=400,
-                             total_steps=6000, eval_envs=4, param_groups=4, exploration="param",
-                             checkpoint_every=0))
-    run(c, str(tmp_path / "run"), progress=lambda s: None)
-    rows = read_metrics(str(tmp_path / "run" / "metrics.jsonl"))
-    evals = [r["eval/return"] for r in rows]
+def test_inverted_pendulum_pr_learns(trained_pendulum):
+    """PR alpha 0.1 on CPU, about a minute (the shared ``trained_pendulum`` run). The initial near-zero
+    policy keeps the pole up for under ~20 steps (seen: 2-5). Within 6000 env steps (18k updates) the
+    deterministic actor should at least balance for 100 steps and five times longer than at the start;
+    an unlearned or random policy never does (the pendulum falls within ~30 steps without control)."""
+    from arjax.runner import read_metrics
+    folder, _ = trained_pendulum
+    evals = [r["eval/return"] for r in read_metrics(f"{folder}/metrics.jsonl")]
     assert evals[0] < 20, evals
     assert max(evals) >= 100 and max(evals) >= 5 * evals[0], evals
-    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    cfg = json.loads(open(f"{folder}/config.json").read())
     assert cfg["versions"]["jax"] and cfg["config"]["seed"] == 0
-    assert (tmp_path / "run" / "curve.png").stat().st_size > 1000
+    assert os.path.getsize(f"{folder}/curve.png") > 1000
+
+
+def test_best_response_adversary_lowers_the_return(trained_pendulum, tmp_path):
+    """A fresh adversary trained against the frozen actor must hurt it more than no adversary does."""
+    from arjax.evaluate import evaluate_against_adversary
+    folder, _ = trained_pendulum
+    res = evaluate_against_adversary([folder], str(tmp_path), episodes=4, best_response_steps=2000,
+                                     progress=lambda s: None)
+    (entry,) = res["methods"].values()
+    assert entry["vs_best_response"]["mean"] < entry["nominal"]["mean"], entry
