@@ -24,13 +24,21 @@ def pendulum(episode_length=200):
     return make_vec_env("inverted_pendulum", "mjx", episode_length)
 
 
-def run_epoch(config, mutate=None):
+@functools.lru_cache(maxsize=None)
+def compiled(config):
+    """Jitted start and epoch per config, reused across tests so that each config compiles once."""
     trainer = make_trainer(validate(config), pendulum(config.episode_length))
-    ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(jax.random.PRNGKey(config.seed)))
+    start = jax.jit(lambda key: trainer.prefill(trainer.init(key)))
+    return trainer, start, jax.jit(trainer.epoch)
+
+
+def run_epoch(config, mutate=None):
+    trainer, start, epoch = compiled(config)
+    ts = start(jax.random.PRNGKey(config.seed))
     if mutate is not None:
         ts = mutate(ts)
     before = ts
-    ts, metrics = jax.jit(trainer.epoch)(ts)
+    ts, metrics = epoch(ts)
     return before, ts, metrics
 
 
