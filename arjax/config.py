@@ -184,13 +184,14 @@ def validate(c: Config) -> Config:
 PAPER = Config(num_envs=1, batch_size=64, hidden=(64, 64), activation="tanh", steps_per_epoch=1000,
                learning_starts=1000, rounds_per_step=1, eval_envs=10)
 
-# Tuned for thousands of envs on one GPU. With 1024 envs each vectorised step yields 1024 transitions,
+# Tuned for thousands of envs on one GPU. An evaluation is a sequential 1000-step scan (~10 s on an H100),
+# about four epochs' worth, hence every 10th epoch. With 1024 envs each vectorised step yields 1024 transitions,
 # so the paper's batch of 64 would see each sample a fraction of a time: a 1024 batch and wider ReLU
 # nets with 3e-4 learning rates keep the update-to-data ratio useful without starving the env floor.
 FAST = Config(num_envs=1024, batch_size=1024, hidden=(256, 256), activation="relu", actor_lr=3e-4,
               adversary_lr=3e-4, critic_lr=3e-4, critic_weight_decay=0.0, tau=0.005, rounds_per_step=4,
               steps_per_epoch=100, learning_starts=20_000, total_steps=20_000_000, eval_envs=64,
-              param_groups=16)
+              param_groups=16, eval_every=10)
 
 # A CPU-sized variant of FAST: MJX Hopper runs ~2k steps/s on 2 cores.
 CPU = FAST.replace(num_envs=32, rounds_per_step=1, batch_size=256, hidden=(64, 64), steps_per_epoch=50, learning_starts=2000,

@@ -23,7 +23,7 @@ def trained_pendulum(tmp_path_factory):
     config = validate(CPU.replace(env="inverted_pendulum", method="pr", alpha=0.1, ratio=2, rounds_per_step=4,
                                   num_envs=4, batch_size=128, hidden=(64, 64), steps_per_epoch=50,
                                   learning_starts=400, total_steps=6000, eval_envs=4, param_groups=4,
-                                  exploration="param", checkpoint_every=0))
+                                  exploration="param", checkpoint_every=0, eval_every=1))
     folder = str(tmp_path_factory.mktemp("pendulum") / "run")
     run(config, folder, progress=lambda s: None)
     return folder, config

@@ -11,7 +11,7 @@ from arjax.train import make_trainer
 TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
                             learning_starts=32, total_steps=112, episode_length=50, eval_envs=2, param_groups=2,
                             replay_capacity=1000, ratio=2, checkpoint_every=1, exploration="param",
-                            param_interval=3))
+                            param_interval=3, eval_every=1))
 
 
 def final_state(folder, config):
