@@ -38,7 +38,7 @@ demo: venv
 		--steps 30000 --steps-per-epoch 100 --eval-every 2 --eval-envs 4 --out runs/demo --resume $(ARGS)
 
 test: venv
-	JAX_PLATFORMS=cpu $(PY) -m pytest $(ARGS)
+	JAX_PLATFORMS=cpu $(PY) -m pytest -n 2 --dist loadfile $(ARGS)
 
 bench: venv
 	$(PY) -m arjax.bench --tabular $(ARGS)
