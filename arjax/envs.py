@@ -19,7 +19,7 @@ state (as brax's wrapper does), so episode starts do not cost an extra forward p
 from __future__ import annotations
 
 import types
-from typing import Any, Callable, NamedTuple, Optional, Tuple
+from typing import Any, Callable, NamedTuple, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -88,15 +88,41 @@ def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = N
     return env
 
 
-def scale_mass(sys, m):
-    """The system with every body's mass and inertia multiplied by m (see the module docstring)."""
+def body_mask(sys, names: Optional[Sequence[str]]):
+    """(nbody,) 1.0 for the named bodies, 0.0 elsewhere; None means every body."""
+    import mujoco
+    model = sys.mj_model
+    all_names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(model.nbody)]
+    if names is None:
+        return None
+    unknown = sorted(set(names) - set(all_names[1:]))
+    if unknown:
+        raise ValueError(f"bodies {unknown} not in this model; it has {all_names[1:]}")
+    return jnp.asarray([1.0 if n in names else 0.0 for n in all_names], jnp.float32)
+
+
+def scale_mass(sys, m, mask=None):
+    """The system with every body's mass and inertia multiplied by m (see the module docstring).
+
+    With ``mask`` (from ``body_mask``) only the masked bodies are scaled; their ``body_invweight0`` is
+    divided by m, and ``dof_invweight0``, which mixes bodies, is left as it is (an approximation)."""
+    if mask is None:
+        return sys.tree_replace({
+            "body_mass": sys.body_mass * m,
+            "body_inertia": sys.body_inertia * m,
+            "body_invweight0": sys.body_invweight0 / m,
+            "dof_invweight0": sys.dof_invweight0 / m,
+            "link.inertia.mass": sys.link.inertia.mass * m,
+            "link.inertia.i": sys.link.inertia.i * m,
+        })
+    factor = 1.0 + mask * (m - 1.0)  # per body, world included
+    link_factor = factor[1:]  # brax links are the bodies without the world
     return sys.tree_replace({
-        "body_mass": sys.body_mass * m,
-        "body_inertia": sys.body_inertia * m,
-        "body_invweight0": sys.body_invweight0 / m,
-        "dof_invweight0": sys.dof_invweight0 / m,
-        "link.inertia.mass": sys.link.inertia.mass * m,
-        "link.inertia.i": sys.link.inertia.i * m,
+        "body_mass": sys.body_mass * factor,
+        "body_inertia": sys.body_inertia * factor[:, None],
+        "body_invweight0": sys.body_invweight0 / factor[:, None],
+        "link.inertia.mass": sys.link.inertia.mass * link_factor,
+        "link.inertia.i": sys.link.inertia.i * link_factor[:, None, None],
     })
 
 
@@ -117,11 +143,14 @@ def _as_float32(state):
 
 def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
                  ls_iterations: Optional[int] = None,
-                 mass_range: Optional[Tuple[float, float]] = None) -> VecEnv:
+                 mass_range: Optional[Tuple[float, float]] = None,
+                 scaled_bodies: Optional[Sequence[str]] = None) -> VecEnv:
     """Batched pure functions over one brax env. ``mass_range`` re-draws an env's mass from U(lo, hi)
-    each time its episode ends (domain randomisation)."""
+    each time its episode ends (domain randomisation). ``scaled_bodies`` restricts the relative mass to
+    the named bodies (e.g. ``("torso",)``); by default every body is scaled."""
     env = make_brax_env(name, backend, ls_iterations)
     base_sys = env.sys
+    mask = body_mask(base_sys, scaled_bodies)
 
     def with_sys(sys, fn, *args):
         # brax envs read self.sys; swap in this env's scaled system while tracing (brax's own
@@ -135,10 +164,10 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
             unwrapped.sys = saved
 
     def reset_single(key, mass):
-        return _as_float32(with_sys(scale_mass(base_sys, mass), env.reset, key))
+        return _as_float32(with_sys(scale_mass(base_sys, mass, mask), env.reset, key))
 
     def step_single(state, action, mass):
-        return _as_float32(with_sys(scale_mass(base_sys, mass), env.step, state, action))
+        return _as_float32(with_sys(scale_mass(base_sys, mass, mask), env.step, state, action))
 
     shape = jax.eval_shape(reset_single, jax.random.PRNGKey(0), jnp.float32(1.0))
     obs_size = int(shape.obs.shape[-1])

@@ -14,6 +14,7 @@ episodes, plus the axes), ``eval_<grid>.json`` (schema below) and ``eval_<grid>.
 JSON schema (``SCHEMA_VERSION`` 1)::
 
     {"schema": 1, "grid": str, "env": str, "masses": [M], "noise_probs": [N], "episodes": int,
+     "bodies": "all" | [body names whose mass is scaled],
      "methods": {label: {"runs": [folder], "seeds": [int],
                          "per_seed_mean": [[[float] * N] * M] per seed,        # seeds x M x N
                          "mean": [[float] * N] * M, "ci_low": ..., "ci_high": ...}},   # across seeds
@@ -129,7 +130,9 @@ def load_policies(runs):
     return jax.tree.map(lambda *xs: np.stack(xs), *params), trainer
 
 
-def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print):
+def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print, bodies=None):
+    """Evaluate run folders on a grid and write eval_<grid>.{npz,json,png} into ``out``. ``bodies``
+    restricts the relative mass to the named bodies (e.g. ("torso",)); by default all bodies scale."""
     import jax
     import jax.numpy as jnp
 
@@ -147,15 +150,23 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
     methods = load_runs(folders)
     os.makedirs(out, exist_ok=True)
     results = {"schema": SCHEMA_VERSION, "grid": grid, "masses": list(masses), "noise_probs": list(probs),
-               "episodes": episodes, "methods": {}}
+               "episodes": episodes, "bodies": list(bodies) if bodies else "all", "methods": {}}
     all_returns = {}
     t_all, steps_all = time.time(), 0
     for label, runs in methods.items():
         stacked, trainer = load_policies(runs)
         c = trainer.config
         results["env"] = c.env
-        policy = make_policy(trainer.env, c)
-        evaluate = jax.jit(make_grid_evaluator(trainer.env, policy), static_argnums=4)
+        env = trainer.env
+        if bodies:
+            from arjax.envs import make_vec_env
+            try:
+                env = make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations,
+                                   scaled_bodies=tuple(bodies))
+            except ValueError as exc:
+                raise EvaluationError(str(exc)) from exc
+        policy = make_policy(env, c)
+        evaluate = jax.jit(make_grid_evaluator(env, policy), static_argnums=4)
         t0 = time.time()
         returns = np.asarray(evaluate(stacked, jax.random.PRNGKey(seed), jnp.asarray(masses, jnp.float32),
                                       jnp.asarray(probs, jnp.float32), episodes))
@@ -327,6 +338,7 @@ def main(argv=None):
     p.add_argument("--masses", type=_floats, default=None, help="custom relative masses, e.g. 0.5,1,2")
     p.add_argument("--noise-probs", type=_floats, default=None, help="custom noise probabilities")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--bodies", default=None, help="scale only these bodies' mass, e.g. torso or torso,thigh")
     p.add_argument("--against-adversary", action="store_true",
                    help="also compare the nominal return with the return against each run's learned adversary")
     p.add_argument("--best-response-steps", type=int, default=0,
@@ -341,7 +353,9 @@ def main(argv=None):
             raise EvaluationError(f"masses must be > 0, got {args.masses}")
         if args.noise_probs and any(not 0 <= q <= 1 for q in args.noise_probs):
             raise EvaluationError(f"noise probabilities must be in [0, 1], got {args.noise_probs}")
-        evaluate_runs(args.runs, args.grid, args.out, args.episodes, args.masses, args.noise_probs, args.seed)
+        bodies = tuple(b for b in args.bodies.split(",") if b) if args.bodies else None
+        evaluate_runs(args.runs, args.grid, args.out, args.episodes, args.masses, args.noise_probs, args.seed,
+                      bodies=bodies)
         if args.against_adversary:
             evaluate_against_adversary(args.runs, args.out, args.episodes or 100, args.seed,
                                        best_response_steps=args.best_response_steps)

@@ -119,3 +119,20 @@ def test_swimmer_steps_with_the_fluid_workaround():
     state = env.reset(jax.random.PRNGKey(0), jnp.array([1.0, 2.0]))
     state, res = jax.jit(env.step)(state, jnp.ones((2, env.action_size)) * 0.5, jax.random.PRNGKey(1))
     assert np.all(np.isfinite(res.next_obs)) and np.all(np.isfinite(res.reward))
+
+
+def test_per_body_scaling():
+    """Scaling only the torso changes the hopper's dynamics, differently from scaling every body; a
+    mask over every body is exactly the uniform scaling of masses and inertias."""
+    from arjax.envs import body_mask, make_brax_env
+    sys = make_brax_env("hopper", "mjx").sys
+    torso = scale_mass(sys, 2.0, body_mask(sys, ("torso",)))
+    np.testing.assert_allclose(torso.body_mass, sys.body_mass * np.array([1, 2, 1, 1, 1]))
+    np.testing.assert_allclose(torso.link.inertia.mass, sys.link.inertia.mass * np.array([2, 1, 1, 1]))
+    np.testing.assert_allclose(torso.body_inertia[2:], sys.body_inertia[2:])
+    every = scale_mass(sys, 2.0, body_mask(sys, ("torso", "thigh", "leg", "foot")))
+    uniform = scale_mass(sys, 2.0)
+    np.testing.assert_allclose(every.body_mass, uniform.body_mass)
+    np.testing.assert_allclose(every.link.inertia.i, uniform.link.inertia.i)
+    with pytest.raises(ValueError, match="head"):
+        body_mask(sys, ("head",))

@@ -94,6 +94,13 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     per_seed = npz["returns_0"].mean(-1)
     np.testing.assert_allclose(on_disk["methods"][label]["per_seed_mean"], per_seed, rtol=1e-6)
     assert (tmp_path / "out" / "eval_custom.png").stat().st_size > 1000
+    pole = evaluate_runs(folders, "custom", str(tmp_path / "pole"), episodes=2, masses=(0.5, 2.0), probs=(0.0,),
+                         progress=lambda s: None, bodies=("pole",))
+    validate_results(pole)
+    assert pole["bodies"] == ["pole"]
+    with pytest.raises(EvaluationError, match="head"):
+        evaluate_runs(folders, "custom", str(tmp_path / "x"), episodes=1, masses=(1.0,), probs=(0.0,),
+                      progress=lambda s: None, bodies=("head",))
     adv = evaluate_against_adversary(folders, str(tmp_path / "out"), episodes=2, progress=lambda s: None)
     entry = adv["methods"][label]
     assert len(entry["per_seed_vs_adversary"]) == 2 and np.all(np.isfinite(entry["per_seed_vs_adversary"]))
