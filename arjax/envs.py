@@ -26,10 +26,6 @@ import jax.numpy as jnp
 
 from arjax.config import DEFAULT_BACKEND, ENVS
 
-# brax registry names of our envs.
-_BRAX_NAMES = {"hopper": "hopper", "walker2d": "walker2d", "halfcheetah": "halfcheetah", "ant": "ant",
-               "humanoid": "humanoid", "inverted_pendulum": "inverted_pendulum", "swimmer": "swimmer"}
-
 
 class EnvState(NamedTuple):
     brax_state: Any  # batched brax State of the running episodes
@@ -82,7 +78,7 @@ def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = N
     backend = backend or DEFAULT_BACKEND[name]
     if name == "swimmer":
         _patch_swimmer_fluid()
-    env = brax_envs.get_environment(_BRAX_NAMES[name], backend=backend)
+    env = brax_envs.get_environment(name, backend=backend)  # our names are brax's registry names
     if ls_iterations is not None:
         env.unwrapped.sys = env.sys.replace(opt=env.sys.opt.replace(ls_iterations=ls_iterations))
     return env

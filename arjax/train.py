@@ -65,16 +65,11 @@ class Trainer(NamedTuple):
     epoch: Any  # TrainState -> (TrainState, metrics)
     evaluate: Any  # (TrainState, key) -> (eval_envs,) deterministic returns at nominal mass
     train: Any  # (key, alpha) -> (TrainState, per-epoch metrics): the whole run as one function
-    actor_fn: Any  # (TrainState, obs) -> deterministic action
-
-
-def criterion(config: Config) -> str:
-    return "baseline" if config.method == "baseline" else config.method
 
 
 def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
     c = config
-    kind = criterion(c)
+    kind = c.method  # the criterion of robust.py: pr | nr | baseline
     env = env or make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range)
     nets = make_networks(env.obs_size, env.action_size, c.hidden, c.activation, c.critic_layer_norm)
     pi = nets.policy_apply
@@ -250,9 +245,6 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         }
         return ts, metrics
 
-    def actor_fn(ts: TrainState, obs):
-        return pi(ts.actor, norm(ts, obs))
-
     episode_return = make_episode_return(env, lambda params, obs, key: pi(params[0], normalizer.normalize(
         params[1], obs, c.obs_clip, c.obs_norm)))
 
@@ -264,8 +256,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         ts = prefill(init(key, alpha))
         return jax.lax.scan(lambda t, _: epoch(t), ts, None, c.epochs)
 
-    return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate, train=train,
-                   actor_fn=actor_fn)
+    return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate, train=train)
 
 
 if __name__ == "__main__":
