@@ -86,11 +86,11 @@ def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = N
 
 def body_mask(sys, names: Optional[Sequence[str]]):
     """(nbody,) 1.0 for the named bodies, 0.0 elsewhere; None means every body."""
+    if names is None:
+        return None
     import mujoco
     model = sys.mj_model
     all_names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(model.nbody)]
-    if names is None:
-        return None
     unknown = sorted(set(names) - set(all_names[1:]))
     if unknown:
         raise ValueError(f"bodies {unknown} not in this model; it has {all_names[1:]}")
@@ -209,8 +209,8 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
 def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
     """``episode_return(params, key, mass, noise_prob) -> return`` of one episode from a fresh reset.
 
-    ``policy(params, obs, key) -> action``; the key lets a joint policy (e.g. a PR coin) draw randomness. W.p. ``noise_prob`` per step the action is
-    replaced by U(-1, 1). The return counts the rewards up to and including the first done step; the
+    ``policy(params, obs, key) -> action``; the key lets a joint policy (e.g. a PR coin) draw randomness.
+    W.p. ``noise_prob`` per step the action is replaced by U(-1, 1). The return counts the rewards up to and including the first done step; the
     episode is stepped on to the time limit (fixed-length scan) but later rewards are masked out.
     """
 

@@ -112,6 +112,14 @@ def write_json_atomic(path: str, data) -> None:
     os.replace(tmp, path)
 
 
+def write_run_config(folder: str, config: Config, **extra) -> None:
+    """config.json of a run folder: the config, its digest, the package versions and the device."""
+    import jax
+    write_json_atomic(os.path.join(folder, "config.json"), {
+        "config": config.to_dict(), "digest": config.digest(), "versions": versions(),
+        "platform": jax.default_backend(), "devices": [str(d) for d in jax.devices()], **extra})
+
+
 def prepare_run_folder(out: str, config: Config, resume: bool) -> None:
     """Refuse to mix runs: an existing folder must hold the same config, and only with --resume."""
     cfg_path = os.path.join(out, "config.json")
@@ -140,9 +148,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     prepare_run_folder(out, config, resume)
     ckpt_dir = os.path.join(out, "checkpoints")
     metrics_path = os.path.join(out, "metrics.jsonl")
-    write_json_atomic(os.path.join(out, "config.json"), {
-        "config": config.to_dict(), "digest": config.digest(), "versions": versions(),
-        "platform": jax.default_backend(), "devices": [str(d) for d in jax.devices()]})
+    write_run_config(out, config)
 
     t_start = time.time()
     trainer = make_trainer(config)

@@ -120,7 +120,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
 
     from arjax import checkpoint
     from arjax.plots import plot_curve
-    from arjax.runner import read_metrics, versions, write_json_atomic
+    from arjax.runner import read_metrics, write_run_config
     from arjax.train import make_trainer
 
     trainer = make_trainer(config)
@@ -166,9 +166,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             folder = os.path.join(out, member_name(a, s, config.ratio, several_ratios))
             os.makedirs(folder, exist_ok=True)
             member_cfg = config.replace(alpha=float(a), seed=int(s))
-            write_json_atomic(os.path.join(folder, "config.json"), {
-                "config": member_cfg.to_dict(), "digest": member_cfg.digest(), "versions": versions(),
-                "platform": jax.default_backend(), "sweep": {"alphas": alphas, "seeds": seeds}})
+            write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds})
             open(os.path.join(folder, "metrics.jsonl"), "w").close()
             folders[(a, s)] = (folder, member_cfg)
         t_start = time.time()
