@@ -51,6 +51,7 @@ def parse_args(argv):
     p.add_argument("--steps", type=float, default=None, help="env steps per member")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
+    p.add_argument("--eval-every", type=int, default=None, help="evaluate every k-th epoch (default: the preset's)")
     p.add_argument("--out", required=True)
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per mass-grid point (default 100)")
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
@@ -72,6 +73,8 @@ def build_configs(args, platform: str):
         base = base.replace(exploration=args.exploration)
     if args.steps is not None:
         base = base.replace(total_steps=int(args.steps))
+    if args.eval_every is not None:
+        base = base.replace(eval_every=args.eval_every)
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs))
     ratios = [int(r) for r in parse_floats(args.ratios, "ratios")] if args.ratios else [base.ratio]
