@@ -1,16 +1,23 @@
 """Throughput table: the env-only MJX floor vs AR-DDPG training at the same num_envs, in one process.
 
-    python -m arjax.bench --env hopper --num-envs 1024,4096 --methods pr,nr
+    python -m arjax.bench --env hopper --num-envs 1024,4096 --methods pr,nr [--population 25]
+        [--eval-seeds 5] [--matmul-precision bfloat16]
 
 Columns: env-only steps/s (random actions, a 100-step scan: the floor), training env-steps/s, their
 ratio, gradient (critic) updates/s, compile time of the first epoch, and peak device memory so far.
 Every number is the median of ``--repeats`` timed calls after one warm-up/compile call.
+
+``--population K`` adds a row for K members (alpha in {0.01, 0.05, 0.1, 0.15, 0.2}, cycled, one seed
+each) trained as one vmapped epoch, as the sweep does: aggregate env-steps/s against the floor at
+K x num_envs. ``--eval-seeds K`` times the paper's full evaluation (mass and mass_noise grids) of K
+stacked policies, compile included, next to the floor at the same number of parallel episodes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -73,6 +80,49 @@ def training(config, env, repeats):
     return config.num_envs * config.steps_per_epoch / dt, grads_per_epoch / dt, compile_s
 
 
+def population_training(config, env, members, repeats):
+    """Aggregate env-steps/s of ``members`` vmapped members, the sweep's program."""
+    import jax
+    import jax.numpy as jnp
+
+    from arjax.train import make_trainer
+    trainer = make_trainer(config, env)
+    alphas = jnp.asarray([POPULATION_ALPHAS[i % len(POPULATION_ALPHAS)] for i in range(members)], jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(config.seed), members)
+    ts = jax.jit(jax.vmap(lambda k, a: trainer.prefill(trainer.init(k, a))))(keys, alphas)
+    epoch = jax.jit(jax.vmap(trainer.epoch), donate_argnums=0)
+    compile_s, dt, _ = _timed(epoch, ts, repeats, carry=lambda out: out[0])
+    return members * config.num_envs * config.steps_per_epoch / dt, compile_s
+
+
+def evaluation_timing(config, env, seeds, episodes=None):
+    """Wall time of the mass and mass_noise grids for ``seeds`` stacked policies, compile included.
+
+    The policies are freshly initialised: the episode scan always runs to the time limit (rewards
+    after a done are masked, not skipped), so the cost does not depend on how good the policies are."""
+    import jax
+    import jax.numpy as jnp
+
+    from arjax.evaluate import GRIDS, MAX_PARALLEL_EPISODES, make_grid_evaluator, make_policy
+    from arjax.train import make_trainer
+    trainer = make_trainer(config, env)
+    inits = [jax.jit(trainer.init)(jax.random.PRNGKey(s)) for s in range(seeds)]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[(ts.actor, ts.obs_stats) for ts in inits])
+    evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, config)), static_argnums=(4, 5))
+    rows = []
+    for grid in ("mass", "mass_noise"):
+        masses, probs, grid_episodes = GRIDS[grid]
+        t0 = time.time()
+        out = jax.block_until_ready(evaluate(stacked, jax.random.PRNGKey(0), jnp.asarray(masses, jnp.float32),
+                                             jnp.asarray(probs, jnp.float32), episodes or grid_episodes,
+                                             MAX_PARALLEL_EPISODES))
+        dt = time.time() - t0
+        parallel = min(out.size, MAX_PARALLEL_EPISODES)
+        rows.append({"grid": grid, "seeds": seeds, "episodes": int(out.size), "seconds": dt,
+                     "env_steps_per_s": out.size * config.episode_length / dt, "parallel_episodes": parallel})
+    return rows
+
+
 def tabular_timing(states=1000, actions=20, repeats=3):
     """PR-PI on a random MDP of S states and A actions: seconds per solve after compile."""
     import jax
@@ -84,6 +134,9 @@ def tabular_timing(states=1000, actions=20, repeats=3):
     return dt, compile_s
 
 
+POPULATION_ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m arjax.bench", description=__doc__.split("\n")[0])
     p.add_argument("--env", default="hopper")
@@ -93,6 +146,12 @@ def main(argv=None):
     p.add_argument("--steps-per-epoch", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--ls-iterations", type=int, default=None)
+    p.add_argument("--population", type=int, default=0, help="also time a vmapped population of this many members")
+    p.add_argument("--population-envs", type=int, default=4096, help="num_envs of each population member")
+    p.add_argument("--eval-seeds", type=int, default=0, help="also time the mass + mass_noise grids for this many seeds")
+    p.add_argument("--eval-episodes", type=int, default=None, help="episodes per grid point (default: the paper's)")
+    p.add_argument("--matmul-precision", default=None, choices=["bfloat16", "tensorfloat32", "float32"],
+                   help="jax_default_matmul_precision for the networks (a speed lever; default: XLA's)")
     p.add_argument("--tabular", action="store_true", help="also time PR-PI for S=1000, A=20")
     p.add_argument("--json", default=None, help="write the rows to this file too")
     args = p.parse_args(argv)
@@ -105,7 +164,11 @@ def main(argv=None):
                                             param_groups=min(base.param_groups, n)))
                for n in sizes for m in methods}
 
+    if args.population < 0 or args.eval_seeds < 0 or any(n < 1 for n in sizes):
+        p.error("--num-envs, --population and --eval-seeds must be positive")
     import jax
+    if args.matmul_precision:
+        jax.config.update("jax_default_matmul_precision", args.matmul_precision)
 
     from arjax.envs import make_vec_env
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
@@ -123,6 +186,29 @@ def main(argv=None):
                          "compile_s": compile_s, "peak_mib": None if peak is None else peak / 2**20,
                          "device": jax.devices()[0].device_kind, "preset": args.preset})
             print(f"  measured {args.env} {n} {m}: floor {floor:,.0f}/s train {sps:,.0f}/s", flush=True)
+            _dump(args.json, rows)
+    if args.population:
+        n = args.population_envs
+        cfg = validate(base.replace(env=args.env, num_envs=n, steps_per_epoch=args.steps_per_epoch,
+                                    ls_iterations=args.ls_iterations, param_groups=min(base.param_groups, n),
+                                    replay_capacity=max(base.replay_capacity, 4 * n)))
+        total = args.population * n
+        floor, _ = env_floor(env, total, 100, args.repeats, jax.random.PRNGKey(0))
+        sps, compile_s = population_training(cfg, env, args.population, args.repeats)
+        peak = _peak_bytes()
+        rows.append({"env": args.env, "num_envs": total, "method": f"{cfg.method}x{args.population}",
+                     "floor_steps_per_s": floor, "train_steps_per_s": sps, "ratio": sps / floor, "grads_per_s": None,
+                     "compile_s": compile_s, "peak_mib": None if peak is None else peak / 2**20,
+                     "device": jax.devices()[0].device_kind, "preset": args.preset})
+        print(f"  measured population {args.population} x {n}: floor {floor:,.0f}/s train {sps:,.0f}/s", flush=True)
+        _dump(args.json, rows)
+    if args.eval_seeds:
+        cfg = base.replace(env=args.env)
+        for r in evaluation_timing(cfg, env, args.eval_seeds, args.eval_episodes):
+            floor, _ = env_floor(env, r["parallel_episodes"], 100, args.repeats, jax.random.PRNGKey(0))
+            rows.append({"evaluation": r["grid"], **r, "floor_steps_per_s": floor})
+            print(f"  measured evaluation {r['grid']}: {r['seconds']:.1f} s", flush=True)
+            _dump(args.json, rows)
     if args.tabular:
         dt, compile_s = tabular_timing()
         rows.append({"tabular": "pr_policy_iteration S=1000 A=20 iters=20", "seconds": dt, "compile_s": compile_s})
@@ -131,14 +217,26 @@ def main(argv=None):
         if "tabular" in r:
             print(f"{r['tabular']}: {r['seconds']:.3f} s after a {r['compile_s']:.1f} s compile")
             continue
+        if "evaluation" in r:
+            print(f"evaluation {r['grid']}: {r['seeds']} seeds, {r['episodes']} episodes in {r['seconds']:.1f} s "
+                  f"(compile included), {r['env_steps_per_s']:,.0f} env steps/s; floor at "
+                  f"{r['parallel_episodes']} envs {r['floor_steps_per_s']:,.0f}/s")
+            continue
         peak = "n/a" if r["peak_mib"] is None else f"{r['peak_mib']:.0f}"
+        grads = "n/a" if r["grads_per_s"] is None else f"{r['grads_per_s']:,.0f}"
         print(f"{r['env']:10s} {r['num_envs']:6d} {r['method']:6s} {r['floor_steps_per_s']:11,.0f} "
-              f"{r['train_steps_per_s']:11,.0f} {r['ratio']:6.2f} {r['grads_per_s']:9,.0f} "
+              f"{r['train_steps_per_s']:11,.0f} {r['ratio']:6.2f} {grads:>9s} "
               f"{r['compile_s']:9.1f} {peak:>9s}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+    _dump(args.json, rows)
     return 0
+
+
+def _dump(path, rows):
+    """Rows so far, written atomically after each measurement, so a cut run keeps what it measured."""
+    if path:
+        with open(path + ".tmp", "w") as f:
+            json.dump(rows, f, indent=2)
+        os.replace(path + ".tmp", path)
 
 
 if __name__ == "__main__":

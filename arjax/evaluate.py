@@ -46,31 +46,52 @@ GRIDS = {
 }
 
 
+MAX_PARALLEL_EPISODES = 32768  # episodes in flight at once; ~0.6 GiB of Hopper MJX state on a GPU
+
+
 class EvaluationError(ValueError):
     pass
 
 
 def make_grid_evaluator(env, policy):
-    """``evaluate(params, key, masses, probs, episodes) -> returns (P, M, N, E)``: one program.
+    """``evaluate(params, key, masses, probs, episodes, max_parallel=None) -> returns (P, M, N, E)``: one program.
 
     Every policy is evaluated with the same keys (common random numbers), so differences between
     policies are not noise draws. ``params`` is any pytree with a leading policy axis P; ``policy(params_one, obs) -> action``.
+    With ``max_parallel`` set and P*M*N*E episodes above it, the (mass, prob, episode) items run as a
+    ``lax.map`` over chunks of vmapped episodes: still one compiled call, with a bounded memory peak.
     """
     import jax
+    import jax.numpy as jnp
 
     from arjax.envs import make_episode_return
     episode_return = make_episode_return(env, policy)
 
-    def evaluate(params, key, masses, probs, episodes: int):
+    def evaluate(params, key, masses, probs, episodes: int, max_parallel=None):
+        n_m, n_p = len(masses), len(probs)
+        n_policies = jax.tree.leaves(params)[0].shape[0]
         # Common random numbers: every policy meets the same resets and noise at each grid point.
-        keys = jax.random.split(key, len(masses) * len(probs) * episodes).reshape(
-            len(masses), len(probs), episodes, -1)
-        per_episode = lambda p, k, m, q: episode_return(p, k, m, q)
-        over_episodes = jax.vmap(per_episode, in_axes=(None, 0, None, None))
-        over_probs = jax.vmap(over_episodes, in_axes=(None, 0, None, 0))
-        over_masses = jax.vmap(over_probs, in_axes=(None, 0, 0, None))
-        over_policies = jax.vmap(over_masses, in_axes=(0, None, None, None))
-        return over_policies(params, keys, masses, probs)
+        keys = jax.random.split(key, n_m * n_p * episodes)
+        items = n_m * n_p * episodes
+        if max_parallel is None or n_policies * items <= max_parallel:
+            keys = keys.reshape(n_m, n_p, episodes, -1)
+            over_episodes = jax.vmap(episode_return, in_axes=(None, 0, None, None))
+            over_probs = jax.vmap(over_episodes, in_axes=(None, 0, None, 0))
+            over_masses = jax.vmap(over_probs, in_axes=(None, 0, 0, None))
+            over_policies = jax.vmap(over_masses, in_axes=(0, None, None, None))
+            return over_policies(params, keys, masses, probs)
+        per_chunk = max(1, max_parallel // n_policies)
+        n_chunks = -(-items // per_chunk)
+        pad = n_chunks * per_chunk - items
+        item_mass = jnp.repeat(masses, n_p * episodes)
+        item_prob = jnp.tile(jnp.repeat(probs, episodes), n_m)
+        chunked = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape(n_chunks, per_chunk, *x.shape[1:])
+                   for x in (keys, item_mass, item_prob)]
+        over_items = jax.vmap(episode_return, in_axes=(None, 0, 0, 0))
+        over_policies = jax.vmap(over_items, in_axes=(0, None, None, None))
+        out = jax.lax.map(lambda c: over_policies(params, *c), tuple(chunked))  # chunks x P x per_chunk
+        out = jnp.moveaxis(out, 1, 0).reshape(n_policies, -1)[:, :items]
+        return out.reshape(n_policies, n_m, n_p, episodes)
 
     return evaluate
 
@@ -130,9 +151,11 @@ def load_policies(runs):
     return jax.tree.map(lambda *xs: np.stack(xs), *params), trainer
 
 
-def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print, bodies=None):
+def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print, bodies=None,
+                  max_parallel=MAX_PARALLEL_EPISODES):
     """Evaluate run folders on a grid and write eval_<grid>.{npz,json,png} into ``out``. ``bodies``
-    restricts the relative mass to the named bodies (e.g. ("torso",)); by default all bodies scale."""
+    restricts the relative mass to the named bodies (e.g. ("torso",)); by default all bodies scale.
+    At most ``max_parallel`` episodes are in flight at once (more run as chunks of one program)."""
     import jax
     import jax.numpy as jnp
 
@@ -166,10 +189,14 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
             except ValueError as exc:
                 raise EvaluationError(str(exc)) from exc
         policy = make_policy(env, c)
-        evaluate = jax.jit(make_grid_evaluator(env, policy), static_argnums=4)
+        evaluate = jax.jit(make_grid_evaluator(env, policy), static_argnums=(4, 5))
+        n_episodes = len(runs) * len(masses) * len(probs) * episodes
+        if max_parallel and n_episodes > max_parallel:
+            progress(f"{label}: {n_episodes} episodes exceed max_parallel={max_parallel}: running them as "
+                     f"{-(-n_episodes // max_parallel)} chunks inside one compiled call (lax.map)")
         t0 = time.time()
         returns = np.asarray(evaluate(stacked, jax.random.PRNGKey(seed), jnp.asarray(masses, jnp.float32),
-                                      jnp.asarray(probs, jnp.float32), episodes))
+                                      jnp.asarray(probs, jnp.float32), episodes, max_parallel or None))
         dt = time.time() - t0
         n_steps = returns.size * c.episode_length
         steps_all += n_steps
@@ -339,6 +366,8 @@ def main(argv=None):
     p.add_argument("--noise-probs", type=_floats, default=None, help="custom noise probabilities")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--bodies", default=None, help="scale only these bodies' mass, e.g. torso or torso,thigh")
+    p.add_argument("--max-parallel", type=int, default=MAX_PARALLEL_EPISODES,
+                   help="episodes in flight at once; a larger grid runs as lax.map chunks of one compiled call")
     p.add_argument("--against-adversary", action="store_true",
                    help="also compare the nominal return with the return against each run's learned adversary")
     p.add_argument("--best-response-steps", type=int, default=0,
@@ -353,9 +382,11 @@ def main(argv=None):
             raise EvaluationError(f"masses must be > 0, got {args.masses}")
         if args.noise_probs and any(not 0 <= q <= 1 for q in args.noise_probs):
             raise EvaluationError(f"noise probabilities must be in [0, 1], got {args.noise_probs}")
+        if args.max_parallel < 1:
+            raise EvaluationError(f"max_parallel must be >= 1, got {args.max_parallel}")
         bodies = tuple(b for b in args.bodies.split(",") if b) if args.bodies else None
         evaluate_runs(args.runs, args.grid, args.out, args.episodes, args.masses, args.noise_probs, args.seed,
-                      bodies=bodies)
+                      bodies=bodies, max_parallel=args.max_parallel)
         if args.against_adversary:
             evaluate_against_adversary(args.runs, args.out, args.episodes or 100, args.seed,
                                        best_response_steps=args.best_response_steps)

@@ -44,6 +44,18 @@ def test_single_call_equals_python_loop():
     assert not np.allclose(grid[:, 0], grid[:, 1])  # mass matters on this 2-D grid
 
 
+def test_chunked_grid_equals_one_vmap():
+    """lax.map over chunks (here 3 of 6 episodes for 2 policies; the last chunk padded) returns what the
+    all-at-once vmap returns, point for point."""
+    env = pendulum(30)
+    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=(4, 5))
+    masses, probs, key = jnp.array([0.5, 1.0, 2.0]), jnp.array([0.0, 0.3]), jax.random.PRNGKey(5)
+    whole = np.asarray(evaluate(POLICIES, key, masses, probs, 2, None))
+    chunked = np.asarray(evaluate(POLICIES, key, masses, probs, 2, 10))  # 12 items of 2 policies: 5 per chunk
+    assert chunked.shape == whole.shape == (2, 3, 2, 2)
+    np.testing.assert_allclose(chunked, whole, rtol=1e-5, atol=1e-5)
+
+
 def test_noise_probability_extremes():
     env = pendulum()
     evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=4)
