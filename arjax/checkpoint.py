@@ -1,13 +1,15 @@
 """orbax save / restore / resume of the whole TrainState; the replay buffer is optional.
 
 A checkpoint is one orbax step folder holding three items: ``state`` (the TrainState without its
-buffer), ``buffer`` (when kept) and ``meta`` (JSON: the config digest, the package version, the epoch).
+buffer), ``buffer`` (when kept) and ``meta`` (JSON: the config digest, the package version, the epoch,
+and a sha256 of the saved arrays, checked on restore).
 orbax writes each step into a temporary folder and renames it when complete, so a kill during a save
 leaves the previous checkpoint as the latest usable one.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from typing import Optional, Tuple
 
@@ -28,6 +30,16 @@ def _flat(tree) -> dict:
     return {f"{i:05d}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(tree)) if np.size(x) > 0}
 
 
+def _checksum(*flats: dict) -> str:
+    """sha256 over every saved array's bytes: orbax detects a truncated file, this also a changed one."""
+    h = hashlib.sha256()
+    for flat in flats:
+        for k in sorted(flat):
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(flat[k]).tobytes())
+    return h.hexdigest()
+
+
 def _unflat(flat: dict, abstract):
     leaves, treedef = jax.tree.flatten(abstract)
     out = [flat[f"{i:05d}"] if f"{i:05d}" in flat else np.zeros(a.shape, a.dtype) for i, a in enumerate(leaves)]
@@ -45,14 +57,17 @@ def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
 
 
 def save(directory: str, epoch: int, state, digest: str, include_buffer: bool = True) -> None:
-    leaves = jax.tree.leaves(state._replace(buffer=None))
+    leaves = jax.tree.leaves(state if include_buffer else state._replace(buffer=None))
     if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating)):
         raise CheckpointError(f"refusing to save epoch {epoch}: the train state holds non-finite values")
-    items = {"state": ocp.args.StandardSave(_flat(state._replace(buffer=None))),
+    flat_state = _flat(state._replace(buffer=None))
+    flat_buffer = _flat(state.buffer) if include_buffer else {}
+    items = {"state": ocp.args.StandardSave(flat_state),
              "meta": ocp.args.JsonSave({"digest": digest, "version": __version__, "epoch": int(epoch),
-                                        "has_buffer": bool(include_buffer)})}
+                                        "has_buffer": bool(include_buffer),
+                                        "sha256": _checksum(flat_state, flat_buffer)})}
     if include_buffer:
-        items["buffer"] = ocp.args.StandardSave(_flat(state.buffer))
+        items["buffer"] = ocp.args.StandardSave(flat_buffer)
     with _manager(directory) as mgr:
         mgr.save(int(epoch), args=ocp.args.Composite(**items))
         mgr.wait_until_finished()
@@ -78,7 +93,8 @@ def restore(directory: str, abstract_state, digest: str, epoch: Optional[int] = 
         try:
             meta = mgr.restore(epoch, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
         except Exception as exc:  # orbax raises several types for unreadable folders
-            raise CheckpointError(f"checkpoint {directory}/{epoch} is unreadable: {exc}") from exc
+            raise CheckpointError(f"checkpoint {directory}/{epoch} is unreadable: "
+                                  f"{str(exc).splitlines()[0][:300]}") from exc
         if meta.get("digest") != digest or meta.get("version") != __version__:
             raise CheckpointError(
                 f"checkpoint {directory}/{epoch} was written by config {meta.get('digest')} / arjax "
@@ -89,7 +105,12 @@ def restore(directory: str, abstract_state, digest: str, epoch: Optional[int] = 
         try:
             got = mgr.restore(epoch, args=ocp.args.Composite(**items))
         except Exception as exc:
-            raise CheckpointError(f"checkpoint {directory}/{epoch} is corrupt or truncated: {exc}") from exc
+            raise CheckpointError(f"checkpoint {directory}/{epoch} is corrupt or truncated: "
+                                  f"{str(exc).splitlines()[0][:300]}") from exc
+    got = {k: {i: np.asarray(x) for i, x in v.items()} for k, v in got.items()}
+    if _checksum(got["state"], got.get("buffer", {})) != meta.get("sha256"):
+        raise CheckpointError(f"checkpoint {directory}/{epoch} is corrupt: its arrays do not match the checksum "
+                              "written with them")
     state = _unflat(got["state"], abstract_state._replace(buffer=None))
     if meta["has_buffer"]:
         buffer = _unflat(got["buffer"], abstract_state.buffer)

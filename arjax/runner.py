@@ -17,6 +17,8 @@ import time
 import typing
 from typing import Optional, Sequence
 
+import numpy as np
+
 from arjax import __version__
 from arjax.config import BACKENDS, ENVS, EXPLORATIONS, METHODS, PRESETS, Config, ConfigError, validate
 
@@ -138,7 +140,6 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
         max_epochs: Optional[int] = None) -> dict:
     """Train ``config`` into run folder ``out``; return the last epoch's metrics."""
     import jax
-    import numpy as np
 
     from arjax import checkpoint
     from arjax.plots import plot_curve
@@ -192,11 +193,10 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
             returns = np.asarray(evaluate(ts, jax.random.fold_in(k_eval, e)))
             row["eval/return"] = float(returns.mean())
             row["eval/return_std"] = float(returns.std())
-        bad = [k for k, v in row.items() if isinstance(v, float) and not np.isfinite(v)
-               and k not in ("training/return",)]
+        bad = nonfinite_quantity(row)
         if bad:
-            raise FloatingPointError(f"epoch {e + 1}: non-finite {bad[0]} = {row[bad[0]]}; stopping, the last "
-                                     f"good checkpoint in {ckpt_dir} is kept")
+            raise FloatingPointError(f"epoch {e + 1}: {bad}; stopping, the last good checkpoint in {ckpt_dir} "
+                                     "is kept")
         with open(metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
             f.flush()
@@ -207,6 +207,17 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
                title=f"{config.env} {config.method} alpha={config.alpha}")
     return last
+
+
+def nonfinite_quantity(row: dict) -> Optional[str]:
+    """What is non-finite in an epoch's metrics row, in words, or None. training/return is NaN by design
+    in an epoch where no episode ended."""
+    for k, v in row.items():
+        if k.startswith("health/nonfinite_") and v > 0:
+            return f"{int(v)} non-finite {k[len('health/nonfinite_'):].replace('_', ' ')}"
+        if isinstance(v, float) and not np.isfinite(v) and k != "training/return":
+            return f"non-finite {k} = {v}"
+    return None
 
 
 def _truncate_metrics(path: str, epoch: int) -> None:
@@ -251,5 +262,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint)
+    from arjax.checkpoint import CheckpointError
+    try:
+        run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint)
+    except (CheckpointError, FloatingPointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     return 0

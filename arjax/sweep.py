@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import time
 from typing import List, Optional, Sequence
@@ -53,6 +54,9 @@ def parse_args(argv):
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every k-th epoch (default: the preset's)")
     p.add_argument("--out", required=True)
+    p.add_argument("--resume", action="store_true", help="continue a killed sweep from its population checkpoints")
+    p.add_argument("--checkpoint-every", type=int, default=None,
+                   help="epochs between population checkpoints (default: the preset's)")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per mass-grid point (default 100)")
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
     p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")
@@ -75,6 +79,8 @@ def build_configs(args, platform: str):
         base = base.replace(total_steps=int(args.steps))
     if args.eval_every is not None:
         base = base.replace(eval_every=args.eval_every)
+    if args.checkpoint_every is not None:
+        base = base.replace(checkpoint_every=args.checkpoint_every)
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs))
     ratios = [int(r) for r in parse_floats(args.ratios, "ratios")] if args.ratios else [base.ratio]
@@ -82,6 +88,23 @@ def build_configs(args, platform: str):
         raise ConfigError(f"ratios={args.ratios!r}: every ratio must be an integer >= 1")
     validate(base)
     return {r: validate(base.replace(ratio=r)) for r in ratios}, alphas, list(range(args.seeds))
+
+
+def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool) -> None:
+    """sweep.json names the sweep; a folder holding another sweep, or any sweep without --resume, is refused."""
+    from arjax.runner import write_json_atomic
+    spec = {"alphas": [float(a) for a in alphas], "seeds": list(seeds),
+            "configs": {str(r): c.digest() for r, c in configs.items()}}
+    path = os.path.join(out, "sweep.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            old = json.load(f)
+        if not resume:
+            raise ConfigError(f"out={out!r} already holds a sweep; pass --resume to continue it or choose another --out")
+        if {k: old.get(k) for k in spec} != spec:
+            raise ConfigError(f"out={out!r} holds a different sweep (alphas, seeds or config); --resume needs the same one")
+    os.makedirs(out, exist_ok=True)
+    write_json_atomic(path, spec)
 
 
 def tree_bytes(tree) -> int:
@@ -115,15 +138,28 @@ def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool) -> st
     return f"a{alpha:g}-s{seed}" + (f"-N{ratio}" if several_ratios else "")
 
 
+def population_digest(config, members) -> str:
+    """Names one chunk's population: the member config (alpha and seed aside) and its (alpha, seed) list."""
+    import hashlib
+    text = json.dumps({"config": config.digest(), "members": [[float(a), int(s)] for a, s in members]})
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, several_ratios=False,
-                     trace_counter=None):
-    """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders."""
+                     trace_counter=None, resume=False, max_epochs=None):
+    """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders.
+
+    Every ``checkpoint_every`` epochs the whole chunk's stacked state is saved under
+    ``out/population/`` (removed once the members' own final checkpoints are written); with ``resume`` a
+    chunk continues from its latest such checkpoint, a chunk whose members all hold final checkpoints is
+    skipped, and the result is bit-identical to an uninterrupted sweep. ``max_epochs`` stops early (tests).
+    """
     import jax
     import jax.numpy as jnp
 
     from arjax import checkpoint
     from arjax.plots import plot_curve
-    from arjax.runner import read_metrics, write_run_config
+    from arjax.runner import _truncate_metrics, nonfinite_quantity, read_metrics, write_run_config
     from arjax.train import make_trainer
 
     trainer = make_trainer(config)
@@ -157,6 +193,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     start_v = jax.jit(jax.vmap(start))
     epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0)
     evaluate_v = jax.jit(jax.vmap(trainer.evaluate))
+    n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
     folders = {}
     for chunk in range(n_chunks):
         part = members[chunk * per_chunk:(chunk + 1) * per_chunk]
@@ -165,16 +202,37 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         k_inits = jnp.stack([keys_of(s)[0] for _, s in part])
         k_evals = jnp.stack([keys_of(s)[1] for _, s in part])
         alphas_arr = jnp.asarray([a for a, _ in part], jnp.float32)
+        pop_dir = os.path.join(out, "population", f"N{config.ratio}-chunk{chunk}")
+        pop_digest = population_digest(config, part)
+        finished = resume and all(
+            checkpoint.latest_epoch(os.path.join(out, member_name(a, s, config.ratio, several_ratios), "checkpoints"))
+            == config.epochs for a, s in part[:real])
+        done = checkpoint.latest_epoch(pop_dir) if resume else None
         for a, s in part[:real]:
             folder = os.path.join(out, member_name(a, s, config.ratio, several_ratios))
             os.makedirs(folder, exist_ok=True)
             member_cfg = config.replace(alpha=float(a), seed=int(s))
             write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds})
-            open(os.path.join(folder, "metrics.jsonl"), "w").close()
             folders[(a, s)] = (folder, member_cfg)
+            if finished:
+                continue
+            metrics = os.path.join(folder, "metrics.jsonl")
+            if done is None:
+                open(metrics, "w").close()
+            else:
+                _truncate_metrics(metrics, done)
+        if finished:
+            progress(f"[sweep N={config.ratio}] chunk {chunk} already finished: skipped")
+            continue
         t_start = time.time()
-        ts = start_v(k_inits, alphas_arr)
-        for e in range(config.epochs):
+        if done is None:
+            ts, first = start_v(k_inits, alphas_arr), 0
+        else:
+            abstract = jax.eval_shape(start_v, k_inits, alphas_arr)
+            ts, first, _ = checkpoint.restore(pop_dir, abstract, pop_digest)
+            ts = jax.device_put(ts)
+            progress(f"[sweep N={config.ratio}] chunk {chunk} resumed from epoch {first}")
+        for e in range(first, n_epochs):
             t0 = time.time()
             ts, m = epoch_v(ts)
             m = jax.device_get(m)
@@ -190,6 +248,11 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 if returns is not None:
                     row["eval/return"] = float(returns[i].mean())
                     row["eval/return_std"] = float(returns[i].std())
+                bad = nonfinite_quantity(row)
+                if bad:
+                    raise FloatingPointError(f"member {member_name(a, s, config.ratio, several_ratios)}, epoch "
+                                             f"{e + 1}: {bad}; stopping the sweep, the last good population "
+                                             f"checkpoint in {pop_dir} is kept")
                 with open(os.path.join(folders[(a, s)][0], "metrics.jsonl"), "a") as f:
                     f.write(json.dumps(row) + "\n")
             line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
@@ -197,6 +260,10 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 means = returns[:real].mean(axis=1)
                 line += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
             progress(line)
+            if config.checkpoint_every and (e + 1) % config.checkpoint_every == 0 and e + 1 < config.epochs:
+                checkpoint.save(pop_dir, e + 1, jax.device_get(ts), pop_digest)
+        if n_epochs < config.epochs:
+            continue
         host = jax.device_get(ts)
         for i, (a, s) in enumerate(part[:real]):
             member = jax.tree.map(lambda x: x[i], host)
@@ -204,6 +271,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest())
             plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
                        title=f"{config.env} {config.method} alpha={a} seed={s}")
+        shutil.rmtree(pop_dir, ignore_errors=True)  # the member checkpoints now hold the final state
     return folders
 
 
@@ -236,14 +304,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         import jax
         configs, alphas, seeds = build_configs(args, jax.default_backend())
+        prepare_sweep_folder(args.out, configs, alphas, seeds, args.resume)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    os.makedirs(args.out, exist_ok=True)
+    from arjax.checkpoint import CheckpointError
     all_folders = {}
-    for ratio, config in configs.items():
-        all_folders[ratio] = train_population(config, alphas, seeds, args.out, memory_fraction=args.memory_fraction,
-                                              several_ratios=len(configs) > 1)
+    try:
+        for ratio, config in configs.items():
+            all_folders[ratio] = train_population(config, alphas, seeds, args.out,
+                                                  memory_fraction=args.memory_fraction,
+                                                  several_ratios=len(configs) > 1, resume=args.resume)
+    except (CheckpointError, FloatingPointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     summary = summarise(all_folders, args.out)
     print(json.dumps(summary["ablation"], indent=1))
     if not args.no_eval:

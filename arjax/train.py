@@ -56,6 +56,10 @@ class TrainState(NamedTuple):
     grad_steps: jnp.ndarray  # critic updates so far
 
 
+def count_nonfinite(tree) -> jax.Array:
+    return sum(jnp.sum(~jnp.isfinite(x)) for x in jax.tree.leaves(tree))
+
+
 class Trainer(NamedTuple):
     """The compiled-to-be pieces of one configuration. All are pure functions of a TrainState."""
     config: Config
@@ -218,7 +222,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             ou = exploration.ou_reset_done(exploration.ou_step(ou, k_ou, c.ou_theta, c.ou_sigma, c.ou_dt), res.done)
         ts = ts._replace(env=env_state, ou=ou, key=key, buffer=replay.insert(ts.buffer, transition),
                          obs_stats=normalizer.update(ts.obs_stats, res.obs), env_steps=ts.env_steps + n_envs)
-        metrics = {"episodes": jnp.sum(res.done), "return_sum": jnp.sum(jnp.where(res.done, res.episode_return, 0.0))}
+        metrics = {"episodes": jnp.sum(res.done), "return_sum": jnp.sum(jnp.where(res.done, res.episode_return, 0.0)),
+                   "nonfinite_obs": jnp.sum(~jnp.isfinite(res.next_obs))}
         if learn:
             ts, upd = jax.lax.scan(update_round, ts, jax.random.split(k_upd, c.rounds_per_step))
             metrics.update({k: jnp.mean(v) for k, v in upd.items()})
@@ -242,6 +247,11 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             "training/adversary_loss": jnp.mean(m["adversary_loss"]),
             "training/param_sigma": ts.actor_noise.sigma,
             "training/param_distance": ts.actor_noise.distance,
+            # Counted here, inside the program, so the host's guard costs no extra transfer of the params.
+            "health/nonfinite_obs": jnp.sum(m["nonfinite_obs"]),
+            "health/nonfinite_actor_params": count_nonfinite(ts.actor),
+            "health/nonfinite_adversary_params": count_nonfinite(ts.adversary),
+            "health/nonfinite_critic_params": count_nonfinite(ts.critic),
         }
         return ts, metrics
 

@@ -1,13 +1,9 @@
 """A 2 alpha x 2 seed sweep is one program whose members match the same configs run alone."""
 
 import json
-import subprocess
-import sys
 
 import jax
 import numpy as np
-import pytest
-
 from arjax.config import CPU, validate
 from arjax.sweep import plan_chunks, summarise, train_population
 from arjax.train import make_trainer
@@ -56,13 +52,30 @@ def test_plan_chunks():
     assert plan_chunks(3, 10, 5) == 1
 
 
-@pytest.mark.parametrize("args,needle", [(["--alphas", "0.1,1.5"], "alpha"), (["--alphas", ""], "alphas"),
-                                         (["--alphas", "0.1,x"], "alphas"), (["--seeds", "0"], "seeds"),
-                                         (["--ratios", "0"], "ratio")])
-def test_bad_sweep_inputs_fail_fast(args, needle, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "arjax.sweep", "--out", str(tmp_path / "s"), *args],
-                          capture_output=True, text=True, timeout=120,
-                          env={"JAX_PLATFORMS": "cpu", "JAX_LOG_COMPILES": "1", "PATH": "/usr/bin:/bin"})
-    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
-    assert proc.returncode == 2 and len(errors) == 1 and needle in errors[0], proc.stderr
-    assert "Compiling" not in proc.stderr
+def test_sweep_resumes_bit_identical(tmp_path):
+    """A sweep stopped after epoch 1 (population checkpoint every epoch) and resumed ends with the same
+    member checkpoints, bit for bit, as one run through; a finished chunk is then skipped."""
+    from arjax import checkpoint
+    config = TINY.replace(checkpoint_every=1)
+    quiet = lambda s: None
+    whole = train_population(config, [0.3], [0, 1], str(tmp_path / "whole"), progress=quiet)
+    train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=quiet, max_epochs=1)
+    assert checkpoint.latest_epoch(str(tmp_path / "split" / "population" / "N2-chunk0")) == 1
+    said = []
+    split = train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
+    assert any("resumed from epoch 1" in s for s in said), said
+    assert not (tmp_path / "split" / "population" / "N2-chunk0").exists()
+    trainer = make_trainer(config)
+    for member in whole:
+        states = []
+        for folders in (whole, split):
+            folder, cfg = folders[member]
+            abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+            states.append(checkpoint.restore(f"{folder}/checkpoints", abstract, cfg.digest())[0])
+            rows = [json.loads(l) for l in open(f"{folder}/metrics.jsonl")]
+            assert [r["epoch"] for r in rows] == [1, 2]
+        for a, b in zip(*map(jax.tree.leaves, states)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    said = []
+    train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
+    assert any("already finished" in s for s in said), said

@@ -1,0 +1,314 @@
+"""Runs that survive: SIGKILL at three points then --resume ends bit-identical; the NaN/Inf guard; every
+bad input fails in one line before any compile; corrupt, truncated and foreign checkpoints are refused."""
+
+import glob
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from arjax import checkpoint
+from arjax.config import CPU, validate
+from arjax.runner import read_metrics, run
+from arjax.train import make_trainer
+
+TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
+                            learning_starts=32, total_steps=112, episode_length=50, eval_envs=2, param_groups=2,
+                            replay_capacity=1000, ratio=2, checkpoint_every=1, exploration="param",
+                            param_interval=3, eval_every=1))
+
+# A child process that trains TINY into a folder, optionally SIGKILLing itself at one point:
+#   progress:K  right after epoch K's metrics line (before that epoch's checkpoint)
+#   save:K      inside orbax's save of epoch K, after the arrays are written and before the rename
+CHILD = r"""
+import json, os, signal, sys
+from arjax.config import Config
+from arjax import checkpoint
+from arjax.runner import run
+out, config_json, kill = sys.argv[1], sys.argv[2], sys.argv[3]
+config = Config.from_dict(json.loads(config_json))
+die = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)
+progress = print
+if kill.startswith("progress:"):
+    line = "epoch %5d" % int(kill.split(":")[1])
+    progress = lambda s: die() if s.startswith(line) else print(s, flush=True)
+elif kill.startswith("save:"):
+    from orbax.checkpoint._src.path import atomicity
+    real_save, at = checkpoint.save, int(kill.split(":")[1])
+    async def finalize_then_die(self):
+        die()
+    def save(directory, epoch, *args, **kwargs):
+        if epoch == at:
+            atomicity.AtomicRenameTemporaryPath.finalize = finalize_then_die
+            atomicity.CommitFileTemporaryPath.finalize = finalize_then_die
+        return real_save(directory, epoch, *args, **kwargs)
+    checkpoint.save = save
+run(config, out, resume=True, progress=progress)
+"""
+
+
+def _child(out, kill="none"):
+    return subprocess.run([sys.executable, "-c", CHILD, str(out), json.dumps(TINY.to_dict()), kill],
+                          capture_output=True, text=True, timeout=600)
+
+
+def _final_state(folder):
+    trainer = make_trainer(TINY)
+    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(TINY.seed))
+    return checkpoint.restore(f"{folder}/checkpoints", abstract, TINY.digest())
+
+
+def test_sigkill_then_resume_is_bit_identical(tmp_path):
+    assert TINY.epochs == 4
+    whole = _child(tmp_path / "whole")
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    reference, _, _ = _final_state(tmp_path / "whole")
+    ref_rows = read_metrics(str(tmp_path / "whole" / "metrics.jsonl"))
+    for kill, resumes_from in [("progress:1", None), ("save:2", 1), ("progress:4", 3)]:
+        folder = tmp_path / kill.replace(":", "")
+        killed = _child(folder, kill)
+        assert killed.returncode == -signal.SIGKILL, (kill, killed.returncode, killed.stderr[-2000:])
+        assert checkpoint.latest_epoch(str(folder / "checkpoints")) == resumes_from, kill
+        if kill.startswith("save"):  # the interrupted save left a temporary folder, never a "latest" one
+            assert any("tmp" in name for name in os.listdir(folder / "checkpoints")), os.listdir(folder / "checkpoints")
+        resumed = _child(folder)
+        assert resumed.returncode == 0, (kill, resumed.stderr[-2000:])
+        if resumes_from is not None:
+            assert f"resumed from epoch {resumes_from}" in resumed.stdout, resumed.stdout
+        state, epoch, _ = _final_state(folder)
+        assert epoch == 4
+        for x, y in zip(jax.tree.leaves(reference), jax.tree.leaves(state)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=kill)
+        rows = read_metrics(str(folder / "metrics.jsonl"))
+        assert [r["epoch"] for r in rows] == [1, 2, 3, 4], kill
+        for key in ("eval/return", "training/critic_loss", "env_steps"):
+            assert [r[key] for r in rows] == [r[key] for r in ref_rows], (kill, key)
+
+
+def test_metrics_reader_survives_a_cut_line(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    path.write_text('{"epoch": 1}\n{"epoch": 2}\n{"epo')
+    assert [r["epoch"] for r in read_metrics(str(path))] == [1, 2]
+
+
+# --- NaN / Inf guard -------------------------------------------------------------------------------------
+
+def _poisoned_from_epoch(epoch, what):
+    """A make_trainer whose epochs from ``epoch`` on start by poisoning the train state: NaN rewards in
+    the replay buffer, or NaN critic params."""
+    real = make_trainer
+
+    def patched(config, env=None):
+        t = real(config, env)
+        threshold = config.prefill_steps * config.num_envs + (epoch - 1) * config.num_envs * config.steps_per_epoch
+
+        def poisoned_epoch(ts):
+            bad = ts.env_steps >= threshold
+            poison = lambda x: jnp.where(bad, jnp.nan, x)
+            if what == "reward":
+                ts = ts._replace(buffer=ts.buffer._replace(data=ts.buffer.data._replace(
+                    reward=poison(ts.buffer.data.reward))))
+            else:
+                ts = ts._replace(critic=jax.tree.map(poison, ts.critic))
+            return t.epoch(ts)
+        return t._replace(epoch=poisoned_epoch)
+    return patched
+
+
+@pytest.mark.parametrize("poison", ["reward", "params", "lr"])
+def test_nonfinite_stops_the_run_and_keeps_a_finite_checkpoint(poison, tmp_path, monkeypatch):
+    out = str(tmp_path / "run")
+    if poison == "lr":  # learning rates this large overflow float32 within the first epoch
+        config, last_good = TINY.replace(critic_lr=1e30, actor_lr=1e30), None
+    else:
+        monkeypatch.setattr("arjax.train.make_trainer", _poisoned_from_epoch(3, poison))
+        config, last_good = TINY, 2
+    with pytest.raises(FloatingPointError) as err:
+        run(config, out, progress=lambda s: None)
+    message = str(err.value)
+    assert "\n" not in message and "non-finite" in message, message
+    assert f"epoch {(last_good or 0) + 1}:" in message, message
+    assert checkpoint.latest_epoch(os.path.join(out, "checkpoints")) == last_good
+    if last_good is not None:
+        trainer = make_trainer(config)
+        state, epoch, _ = checkpoint.restore(os.path.join(out, "checkpoints"),
+                                             jax.eval_shape(trainer.init, jax.random.PRNGKey(0)), config.digest())
+        assert epoch == last_good
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state)
+                   if np.issubdtype(np.asarray(x).dtype, np.floating))
+
+
+def test_checkpoint_refuses_nonfinite_state(tmp_path):
+    trainer = make_trainer(TINY)
+    ts = jax.device_get(jax.jit(trainer.init)(jax.random.PRNGKey(0)))
+    bad = ts._replace(critic=jax.tree.map(lambda p: p * np.nan, ts.critic))
+    with pytest.raises(checkpoint.CheckpointError, match="non-finite"):
+        checkpoint.save(str(tmp_path / "c"), 1, bad, TINY.digest())
+    assert checkpoint.latest_epoch(str(tmp_path / "c")) is None
+
+
+# --- bad inputs: one line, the field named, non-zero exit, no compile -------------------------------------
+
+def _foreign_run(tmp_path):
+    folder = tmp_path / "other"
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps({"config": {}, "digest": "0123456789abcdef"}))
+    return str(folder)
+
+
+def _foreign_sweep(tmp_path):
+    folder = tmp_path / "othersweep"
+    folder.mkdir()
+    (folder / "sweep.json").write_text(json.dumps({"alphas": [0.5], "seeds": [0], "configs": {}}))
+    return str(folder)
+
+
+TRAIN = "arjax.runner"
+SWEEP = "arjax.sweep"
+EVAL = "arjax.evaluate"
+BAD_INPUTS = [
+    (TRAIN, ["--alpha", "1.5"], "alpha"),
+    (TRAIN, ["--alpha", "-0.1"], "alpha"),
+    (TRAIN, ["--ratio", "0"], "ratio"),
+    (TRAIN, ["--env", "pong"], "env"),
+    (TRAIN, ["--method", "minimax"], "method"),
+    (TRAIN, ["--exploration", "gaussian"], "exploration"),
+    (TRAIN, ["--backend", "warp"], "backend"),
+    (TRAIN, ["--num-envs", "0"], "num_envs"),
+    (TRAIN, ["--num-envs", "2.5"], "num-envs"),
+    (TRAIN, ["--batch-size", "5000", "--replay-capacity", "1000"], "batch_size"),
+    (TRAIN, ["--steps", "0"], "total_steps"),
+    (TRAIN, ["--steps", "lots"], "steps"),
+    (TRAIN, ["--gamma", "1.5"], "gamma"),
+    (TRAIN, ["--tau", "0"], "tau"),
+    (TRAIN, ["--mass-range", "0,2"], "mass_range"),
+    (TRAIN, ["--train-action-noise-prob", "1.5"], "train_action_noise_prob"),
+    (TRAIN, ["--preset", "huge"], "preset"),
+    (TRAIN, ["--out", _foreign_run], "out"),
+    (TRAIN, ["--out", _foreign_run, "--resume"], "out"),
+    (SWEEP, ["--alphas", "0.1,abc"], "alphas"),
+    (SWEEP, ["--alphas", ""], "alphas"),
+    (SWEEP, ["--alphas", "0.1,1.5"], "alpha"),
+    (SWEEP, ["--seeds", "0"], "seeds"),
+    (SWEEP, ["--ratios", "0"], "ratio"),
+    (SWEEP, ["--env", "pong"], "env"),
+    (SWEEP, ["--out", _foreign_sweep], "out"),
+    (EVAL, ["/no/such/run"], "run folder"),
+    (EVAL, ["{tmp}", "--masses", "0,1"], "masses"),
+    (EVAL, ["{tmp}", "--noise-probs", "0,1.5"], "noise probabilities"),
+    (EVAL, ["{tmp}", "--max-parallel", "0"], "max_parallel"),
+    (EVAL, ["{tmp}", "--grid", "huge"], "grid"),
+]
+
+
+@pytest.fixture
+def compile_events():
+    """Counts XLA compiles while the fixture is active (jax.monitoring reports each backend compile)."""
+    seen = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: seen.append(name) if "compile" in name else None)
+    return seen
+
+
+@pytest.mark.parametrize("module,argv,field", BAD_INPUTS,
+                         ids=[f"{m.split('.')[-1]}:{' '.join(a if isinstance(a, str) else 'FOLDER' for a in argv)}"
+                              for m, argv, _ in BAD_INPUTS])
+def test_bad_input_is_one_line_naming_the_field(module, argv, field, tmp_path, capsys, compile_events):
+    import importlib
+    argv = [a(tmp_path) if callable(a) else a.format(tmp=tmp_path) for a in argv]
+    if module != EVAL and "--out" not in argv:
+        argv += ["--out", str(tmp_path / "new")]
+    if module == EVAL and "--out" not in argv:
+        argv += ["--out", str(tmp_path / "ev")]
+    t0 = time.time()
+    try:
+        rc = importlib.import_module(module).main(argv)
+    except SystemExit as exc:  # argparse's own errors: exit 2 with "argument --flag: ..."
+        rc = exc.code
+    err = capsys.readouterr().err
+    assert time.time() - t0 < 10
+    assert rc not in (0, None), err
+    lines = [ln for ln in err.splitlines() if "error" in ln]
+    assert len(lines) == 1 and field in lines[0], err
+    assert compile_events == [], compile_events
+    assert not os.path.exists(tmp_path / "new" / "checkpoints")
+
+
+# --- corrupt, truncated and foreign checkpoints -------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    trainer = make_trainer(TINY)
+    ts = jax.device_get(jax.jit(trainer.init)(jax.random.PRNGKey(0)))
+    return ts, jax.eval_shape(trainer.init, jax.random.PRNGKey(0)), tmp_path_factory
+
+
+def _save_copy(saved, name):
+    ts, abstract, factory = saved
+    folder = str(factory.mktemp(name))
+    checkpoint.save(folder, 1, ts, TINY.digest())
+    return folder, abstract
+
+
+def test_intact_checkpoint_round_trips(saved):
+    folder, abstract = _save_copy(saved, "intact")
+    state, epoch, had_buffer = checkpoint.restore(folder, abstract, TINY.digest())
+    assert epoch == 1 and had_buffer
+    for x, y in zip(jax.tree.leaves(saved[0]), jax.tree.leaves(state)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip"])
+def test_damaged_checkpoint_is_refused(saved, damage):
+    folder, abstract = _save_copy(saved, damage)
+    files = sorted(glob.glob(f"{folder}/1/state/**/d/*", recursive=True), key=os.path.getsize)
+    assert files
+    for f in files:
+        size = os.path.getsize(f)
+        if damage == "truncate":
+            with open(f, "r+b") as h:
+                h.truncate(size // 2)
+        else:  # same length, different bytes: only the checksum can tell
+            with open(f, "r+b") as h:
+                data = bytearray(h.read())
+                data[size // 2] ^= 0xFF
+                h.seek(0)
+                h.write(data)
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
+        checkpoint.restore(folder, abstract, TINY.digest())
+
+
+def test_checkpoint_of_another_config_or_version_is_refused(saved, monkeypatch):
+    folder, abstract = _save_copy(saved, "foreign")
+    other = TINY.replace(gamma=0.9).digest()
+    with pytest.raises(checkpoint.CheckpointError, match=f"not this run's config {other}"):
+        checkpoint.restore(folder, abstract, other)
+    monkeypatch.setattr(checkpoint, "__version__", "0.0.0-other")
+    with pytest.raises(checkpoint.CheckpointError, match="arjax 0.0.0-other"):
+        checkpoint.restore(folder, abstract, TINY.digest())
+
+
+def test_resume_from_a_truncated_checkpoint_is_a_one_line_error(tmp_path, capsys):
+    from arjax.runner import main
+    argv = ["--preset", "cpu", "--env", "inverted_pendulum", "--num-envs", "4", "--batch-size", "32", "--hidden",
+            "16,16", "--steps-per-epoch", "5", "--learning-starts", "32", "--steps", "52", "--episode-length", "50",
+            "--eval-envs", "2", "--param-groups", "2", "--replay-capacity", "1000", "--out", str(tmp_path / "run")]
+    assert main(argv) == 0
+    files = glob.glob(f"{tmp_path}/run/checkpoints/*/state/**/d/*", recursive=True)
+    assert files
+    for f in files:
+        with open(f, "r+b") as h:
+            h.truncate(1)
+    capsys.readouterr()
+    rc = main(argv + ["--resume"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "corrupt or truncated" in lines[0], err
