@@ -112,14 +112,18 @@ def evaluation_timing(config, env, seeds, episodes=None):
     rows = []
     for grid in ("mass", "mass_noise"):
         masses, probs, grid_episodes = GRIDS[grid]
+        args = (stacked, jax.random.PRNGKey(0), jnp.asarray(masses, jnp.float32), jnp.asarray(probs, jnp.float32),
+                episodes or grid_episodes, MAX_PARALLEL_EPISODES)
         t0 = time.time()
-        out = jax.block_until_ready(evaluate(stacked, jax.random.PRNGKey(0), jnp.asarray(masses, jnp.float32),
-                                             jnp.asarray(probs, jnp.float32), episodes or grid_episodes,
-                                             MAX_PARALLEL_EPISODES))
+        compiled = evaluate.lower(*args).compile()
+        compile_s = time.time() - t0
+        print(f"  compiled evaluation {grid} in {compile_s:.1f} s", flush=True)
+        out = jax.block_until_ready(compiled(*args[:4]))
         dt = time.time() - t0
         parallel = min(out.size, MAX_PARALLEL_EPISODES)
-        rows.append({"grid": grid, "seeds": seeds, "episodes": int(out.size), "seconds": dt,
-                     "env_steps_per_s": out.size * config.episode_length / dt, "parallel_episodes": parallel})
+        rows.append({"grid": grid, "seeds": seeds, "episodes": int(out.size), "seconds": dt, "compile_s": compile_s,
+                     "env_steps_per_s": out.size * config.episode_length / (dt - compile_s),
+                     "parallel_episodes": parallel})
     return rows
 
 
@@ -207,7 +211,8 @@ def main(argv=None):
         for r in evaluation_timing(cfg, env, args.eval_seeds, args.eval_episodes):
             floor, _ = env_floor(env, r["parallel_episodes"], 100, args.repeats, jax.random.PRNGKey(0))
             rows.append({"evaluation": r["grid"], **r, "floor_steps_per_s": floor})
-            print(f"  measured evaluation {r['grid']}: {r['seconds']:.1f} s", flush=True)
+            print(f"  measured evaluation {r['grid']}: {r['seconds']:.1f} s, {r['env_steps_per_s']:,.0f} steps/s",
+                  flush=True)
             _dump(args.json, rows)
     if args.tabular:
         dt, compile_s = tabular_timing()
@@ -219,7 +224,8 @@ def main(argv=None):
             continue
         if "evaluation" in r:
             print(f"evaluation {r['grid']}: {r['seeds']} seeds, {r['episodes']} episodes in {r['seconds']:.1f} s "
-                  f"(compile included), {r['env_steps_per_s']:,.0f} env steps/s; floor at "
+                  f"({r['compile_s']:.1f} s of it compiling), {r['env_steps_per_s']:,.0f} env steps/s after compile; "
+                  f"floor at "
                   f"{r['parallel_episodes']} envs {r['floor_steps_per_s']:,.0f}/s")
             continue
         peak = "n/a" if r["peak_mib"] is None else f"{r['peak_mib']:.0f}"
