@@ -73,7 +73,7 @@ def make_grid_evaluator(env, policy):
         # Common random numbers: every policy meets the same resets and noise at each grid point.
         keys = jax.random.split(key, n_m * n_p * episodes)
         items = n_m * n_p * episodes
-        if max_parallel is None:
+        if max_parallel is None or n_policies * items <= max_parallel:
             keys = keys.reshape(n_m, n_p, episodes, -1)
             over_episodes = jax.vmap(episode_return, in_axes=(None, 0, None, None))
             over_probs = jax.vmap(over_episodes, in_axes=(None, 0, None, 0))
