@@ -69,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "cpu (a CPU-sized fast); auto = fast on a GPU, cpu otherwise")
     p.add_argument("--out", default=None, help="run folder (default runs/<env>-<method>-a<alpha>-s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--devices", type=int, default=None,
+                   help="shard envs and replay over this many devices (default: all visible)")
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="leave the replay buffer out of checkpoints (resume refills it)")
     p.add_argument("--steps", dest="total_steps", type=_field_parser(
@@ -122,6 +124,18 @@ def write_run_config(folder: str, config: Config, **extra) -> None:
         "platform": jax.default_backend(), "devices": [str(d) for d in jax.devices()], **extra})
 
 
+def check_devices(config: Config, devices: Optional[int]) -> None:
+    """Sharding splits envs and replay rows evenly: refuse sizes the device count does not divide."""
+    import jax
+    n = len(jax.devices()) if devices is None else devices
+    if devices is not None and not 1 <= devices <= len(jax.devices()):
+        raise ConfigError(f"devices={devices} must be in [1, {len(jax.devices())}] (the visible devices)")
+    for name in ("num_envs", "replay_capacity"):
+        if n > 1 and getattr(config, name) % n:
+            raise ConfigError(f"{name}={getattr(config, name)} must be a multiple of the {n} devices it is "
+                              "sharded over (or pass --devices 1)")
+
+
 def prepare_run_folder(out: str, config: Config, resume: bool) -> None:
     """Refuse to mix runs: an existing folder must hold the same config, and only with --resume."""
     cfg_path = os.path.join(out, "config.json")
@@ -137,15 +151,20 @@ def prepare_run_folder(out: str, config: Config, resume: bool) -> None:
 
 
 def run(config: Config, out: str, resume: bool = False, include_buffer: bool = True, progress=print,
-        max_epochs: Optional[int] = None) -> dict:
-    """Train ``config`` into run folder ``out``; return the last epoch's metrics."""
+        max_epochs: Optional[int] = None, devices: Optional[int] = None) -> dict:
+    """Train ``config`` into run folder ``out``; return the last epoch's metrics. With more than one
+    device (all visible ones, or the first ``devices``) the envs and the replay buffer are sharded."""
     import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    from arjax.sharding import make_mesh, train_state_shardings
 
     from arjax import checkpoint
     from arjax.plots import plot_curve
     from arjax.train import make_trainer
 
     validate(config)
+    check_devices(config, devices)
     prepare_run_folder(out, config, resume)
     ckpt_dir = os.path.join(out, "checkpoints")
     metrics_path = os.path.join(out, "metrics.jsonl")
@@ -153,31 +172,42 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
 
     t_start = time.time()
     trainer = make_trainer(config)
-    init = jax.jit(trainer.init)
-    epoch_fn = jax.jit(trainer.epoch, donate_argnums=0)
-    evaluate = jax.jit(trainer.evaluate)
     key = jax.random.PRNGKey(config.seed)
     k_init, k_eval = jax.random.split(key)
+    mesh = make_mesh(devices)
+    if mesh is None:
+        place = lambda ts: jax.device_put(ts)
+        init, prefill = jax.jit(trainer.init), jax.jit(trainer.prefill)
+        epoch_fn = jax.jit(trainer.epoch, donate_argnums=0)
+    else:  # envs and replay split over the devices, the rest replicated (arjax.sharding)
+        shardings = train_state_shardings(jax.eval_shape(trainer.init, k_init), mesh)
+        place = lambda ts: jax.device_put(ts, shardings)
+        init = jax.jit(trainer.init, out_shardings=shardings)
+        prefill = jax.jit(trainer.prefill, out_shardings=shardings)
+        epoch_fn = jax.jit(trainer.epoch, donate_argnums=0,
+                           out_shardings=(shardings, NamedSharding(mesh, PartitionSpec())))
+    evaluate = jax.jit(trainer.evaluate)
 
     start_epoch = 0
     if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
         abstract = jax.eval_shape(trainer.init, k_init)
         ts, start_epoch, had_buffer = checkpoint.restore(ckpt_dir, abstract, config.digest())
-        ts = jax.device_put(ts)
+        ts = place(ts)
         if not had_buffer:
             progress(f"resumed epoch {start_epoch} without a replay buffer: refilling it with "
                      f"{config.prefill_steps * config.num_envs} random-action steps")
-            ts = jax.jit(trainer.prefill)(ts)
+            ts = prefill(ts)
         else:
             progress(f"resumed from epoch {start_epoch}")
         _truncate_metrics(metrics_path, start_epoch)
     else:
-        ts = jax.jit(trainer.prefill)(init(k_init))
+        ts = prefill(init(k_init))
         open(metrics_path, "w").close()
     jax.block_until_ready(ts)
     progress(f"[{config.env} {config.method} alpha={config.alpha} N={config.ratio} {config.exploration}] "
              f"{config.num_envs} envs, {config.epochs} epochs of {config.steps_per_epoch} steps; "
-             f"setup {time.time() - t_start:.1f}s on {jax.default_backend()}")
+             f"setup {time.time() - t_start:.1f}s on {jax.default_backend()}"
+             + (f", sharded over {mesh.devices.size} devices" if mesh is not None else ""))
 
     last = {}
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
@@ -258,13 +288,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if platform == "cpu" and args.preset == "auto":
             print(CPU_HOPPER_WARNING.format(preset=preset), file=sys.stderr)
         out = args.out or os.path.join("runs", f"{config.env}-{config.method}-a{config.alpha}-s{config.seed}")
+        check_devices(config, args.devices)
         prepare_run_folder(out, config, args.resume)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     from arjax.checkpoint import CheckpointError
     try:
-        run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint)
+        run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint, devices=args.devices)
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

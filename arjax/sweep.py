@@ -146,7 +146,7 @@ def population_digest(config, members) -> str:
 
 
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, several_ratios=False,
-                     trace_counter=None, resume=False, max_epochs=None):
+                     trace_counter=None, resume=False, max_epochs=None, devices=None):
     """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders.
 
     Every ``checkpoint_every`` epochs the whole chunk's stacked state is saved under
@@ -160,15 +160,21 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     from arjax import checkpoint
     from arjax.plots import plot_curve
     from arjax.runner import _truncate_metrics, nonfinite_quantity, read_metrics, write_run_config
+    from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
 
     trainer = make_trainer(config)
     members = [(a, s) for a in alphas for s in seeds]
     member_bytes = tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
-    per_chunk = plan_chunks(len(members), member_bytes, device_memory_budget(memory_fraction))
+    mesh = make_mesh(devices)
+    n_dev = 1 if mesh is None else mesh.devices.size
+    budget = device_memory_budget(memory_fraction)
+    per_chunk = plan_chunks(len(members), member_bytes, None if budget is None else budget * n_dev)
+    per_chunk = -(-per_chunk // n_dev) * n_dev  # whole members per device
     n_chunks = -(-len(members) // per_chunk)
     progress(f"[sweep N={config.ratio}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds), "
-             f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}")
+             f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}"
+             + (f", split over {n_dev} devices" if n_dev > 1 else ""))
 
     def counted(fn):
         def wrapped(*args):
@@ -190,8 +196,17 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     def epoch(ts):
         return trainer.epoch(ts)
 
-    start_v = jax.jit(jax.vmap(start))
-    epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0)
+    if mesh is None:
+        start_v = jax.jit(jax.vmap(start))
+        epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0)
+        place = jax.device_put
+    else:
+        shape = jax.eval_shape(jax.vmap(start), jnp.zeros((per_chunk, 2), jnp.uint32), jnp.zeros(per_chunk))
+        shardings = population_shardings(shape, mesh)
+        start_v = jax.jit(jax.vmap(start), out_shardings=shardings)
+        epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0, out_shardings=(shardings, population_shardings(
+            jax.eval_shape(jax.vmap(epoch), shape)[1], mesh)))
+        place = lambda ts: jax.device_put(ts, shardings)
     evaluate_v = jax.jit(jax.vmap(trainer.evaluate))
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
     folders = {}
@@ -230,7 +245,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         else:
             abstract = jax.eval_shape(start_v, k_inits, alphas_arr)
             ts, first, _ = checkpoint.restore(pop_dir, abstract, pop_digest)
-            ts = jax.device_put(ts)
+            ts = place(ts)
             progress(f"[sweep N={config.ratio}] chunk {chunk} resumed from epoch {first}")
         for e in range(first, n_epochs):
             t0 = time.time()

@@ -1,0 +1,52 @@
+"""Scale-out over several devices with JAX's own sharding (a ``Mesh`` and ``NamedSharding``s).
+
+One agent (``train_state_shardings``): the envs and the replay buffer are split over the devices along
+their leading axis; params, optimiser states, the normaliser and the keys are replicated. The epoch is
+the same program as on one device: XLA's partitioner places each env's physics on the device that holds
+it and inserts the collectives (the gather of a sampled batch, the all-reduce of the gradients), so the
+result equals the one-device run up to the order of float additions.
+
+A population (``population_shardings``): every member lives whole on one device; members are split
+over the devices along the leading member axis and no collective is needed.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+AXIS = "devices"
+
+
+def make_mesh(n_devices: Optional[int] = None) -> Optional[Mesh]:
+    """A 1-D mesh over the first ``n_devices`` devices (default all); None when only one would be used."""
+    devices = jax.devices()[: n_devices or len(jax.devices())]
+    return Mesh(np.asarray(devices), (AXIS,)) if len(devices) > 1 else None
+
+
+def check_divisible(mesh: Mesh, **sizes: int) -> None:
+    """Raise ValueError naming the first size that the device count does not divide."""
+    n = mesh.devices.size
+    for name, size in sizes.items():
+        if size % n:
+            raise ValueError(f"{name}={size} must be a multiple of the {n} devices to shard over them")
+
+
+def train_state_shardings(ts, mesh: Mesh):
+    """Shardings for a TrainState: env state, OU state and replay rows split, the rest replicated."""
+    split = NamedSharding(mesh, PartitionSpec(AXIS))
+    whole = NamedSharding(mesh, PartitionSpec())
+    shardings = jax.tree.map(lambda _: whole, ts)
+    return shardings._replace(
+        env=jax.tree.map(lambda _: split, ts.env),
+        ou=split,
+        buffer=shardings.buffer._replace(data=jax.tree.map(lambda _: split, ts.buffer.data)))
+
+
+def population_shardings(population, mesh: Mesh):
+    """Every leaf of a stacked population split along its leading (member) axis."""
+    split = NamedSharding(mesh, PartitionSpec(AXIS))
+    return jax.tree.map(lambda _: split, population)
