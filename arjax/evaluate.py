@@ -220,15 +220,10 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
 
 def make_policy(env, config):
     """policy((actor, obs_stats), obs, key) -> the deterministic action of a trained run."""
-    from arjax import normalizer
     from arjax.networks import make_networks
+    from arjax.train import deterministic_policy
     nets = make_networks(env.obs_size, env.action_size, config.hidden, config.activation, config.critic_layer_norm)
-
-    def policy(params, obs, key):
-        actor, stats = params
-        return nets.policy_apply(actor, normalizer.normalize(stats, obs, config.obs_clip, config.obs_norm))
-
-    return policy
+    return deterministic_policy(nets.policy_apply, config)
 
 
 def make_adversarial_policy(env, config):

@@ -13,7 +13,8 @@ Memory is planned: the population is split into as few equal chunks as fit in th
 (the last chunk is padded with copies of its last member, whose results are dropped), and the plan is
 printed. Each member gets its own folder laid out like a single run (config.json, metrics.jsonl,
 checkpoints/), and the sweep writes the alpha-ablation figure and, unless ``--no-eval``, the
-mass-robustness grid over all members.
+mass-robustness grid over all members. ``--resume`` continues a killed sweep from the population
+checkpoints under ``<out>/population/``; with several devices each chunk's members are split over them.
 """
 
 from __future__ import annotations

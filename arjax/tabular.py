@@ -16,7 +16,7 @@ float64 (inside ``jax.enable_x64``) and returns NumPy arrays.
 from __future__ import annotations
 
 import functools
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp

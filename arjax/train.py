@@ -56,6 +56,15 @@ class TrainState(NamedTuple):
     grad_steps: jnp.ndarray  # critic updates so far
 
 
+def deterministic_policy(policy_apply, config: Config):
+    """policy((actor, obs_stats), obs, key) -> the actor's un-noised action on the normalised observation:
+    what every evaluation runs."""
+    def policy(params, obs, key):
+        actor, stats = params
+        return policy_apply(actor, normalizer.normalize(stats, obs, config.obs_clip, config.obs_norm))
+    return policy
+
+
 def count_nonfinite(tree) -> jax.Array:
     return sum(jnp.sum(~jnp.isfinite(x)) for x in jax.tree.leaves(tree))
 
@@ -255,8 +264,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         }
         return ts, metrics
 
-    episode_return = make_episode_return(env, lambda params, obs, key: pi(params[0], normalizer.normalize(
-        params[1], obs, c.obs_clip, c.obs_norm)))
+    episode_return = make_episode_return(env, deterministic_policy(pi, c))
 
     def evaluate(ts: TrainState, key):
         keys = jax.random.split(key, c.eval_envs)

@@ -122,7 +122,7 @@ def _poisoned_from_epoch(epoch, what):
     return patched
 
 
-@pytest.mark.parametrize("poison", ["reward", "params", "lr"])
+@pytest.mark.parametrize("poison", ["reward", "lr"])
 def test_nonfinite_stops_the_run_and_keeps_a_finite_checkpoint(poison, tmp_path, monkeypatch):
     out = str(tmp_path / "run")
     if poison == "lr":  # learning rates this large overflow float32 within the first epoch
@@ -143,6 +143,21 @@ def test_nonfinite_stops_the_run_and_keeps_a_finite_checkpoint(poison, tmp_path,
         assert epoch == last_good
         assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state)
                    if np.issubdtype(np.asarray(x).dtype, np.floating))
+
+
+def test_epoch_counts_nonfinite_params_and_the_guard_names_them():
+    from arjax.runner import nonfinite_quantity
+    trainer = make_trainer(TINY)
+    ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(jax.random.PRNGKey(0)))
+    epoch = jax.jit(trainer.epoch)
+    clean = {k: float(v) for k, v in jax.device_get(epoch(ts)[1]).items()}
+    assert [v for k, v in clean.items() if k.startswith("health/")] == [0, 0, 0, 0]
+    assert nonfinite_quantity(clean) is None
+    first = jax.tree.leaves(ts.critic)[0]
+    ts = ts._replace(critic=jax.tree.map(lambda p: p.at[(0,) * p.ndim].set(jnp.nan) if p is first else p, ts.critic))
+    row = {k: float(v) for k, v in jax.device_get(epoch(ts)[1]).items()}
+    assert row["health/nonfinite_critic_params"] >= 1  # and, through the actor's gradient, the rest follows
+    assert "non-finite" in nonfinite_quantity(row)
 
 
 def test_checkpoint_refuses_nonfinite_state(tmp_path):

@@ -29,21 +29,22 @@ def close(a, b, what):
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5, err_msg=what)
 
+# The reference is the one-device population: its members equal single runs (tests/test_sweep.py).
+one = train_population(config, [0.3], [0, 1], f"{out}/pop1", progress=lambda s: None, devices=1)
 said = []
-run(config, f"{out}/one", progress=lambda s: None, devices=1)
-run(config, f"{out}/two", progress=said.append, devices=2)
-assert any("sharded over 2 devices" in s for s in said), said
-a, b = final(f"{out}/one", config), final(f"{out}/two", config)
-close((a.actor, a.critic, a.adversary, a.obs_stats), (b.actor, b.critic, b.adversary, b.obs_stats), "single run")
-np.testing.assert_array_equal(np.asarray(a.env_steps), np.asarray(b.env_steps))
-
-said = []
-one = train_population(config, [0.0, 0.3], [0], f"{out}/pop1", progress=lambda s: None, devices=1)
-two = train_population(config, [0.0, 0.3], [0], f"{out}/pop2", progress=said.append, devices=2)
+two = train_population(config, [0.3], [0, 1], f"{out}/pop2", progress=said.append, devices=2)
 assert any("split over 2 devices" in s for s in said), said
 for member in one:
     x, y = final(*one[member]), final(*two[member])
     close((x.actor, x.critic, x.adversary), (y.actor, y.critic, y.adversary), f"member {member}")
+
+said = []
+run(config.replace(alpha=0.3), f"{out}/run", progress=said.append, devices=2)
+assert any("sharded over 2 devices" in s for s in said), said
+ref, got = final(*one[(0.3, 0)]), final(f"{out}/run", config.replace(alpha=0.3))
+close((ref.actor, ref.critic, ref.adversary, ref.obs_stats), (got.actor, got.critic, got.adversary, got.obs_stats),
+      "single run")
+np.testing.assert_array_equal(np.asarray(ref.env_steps), np.asarray(got.env_steps))
 print("SHARDING OK")
 """
 
