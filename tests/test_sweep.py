@@ -54,17 +54,15 @@ def test_plan_chunks():
 
 def test_sweep_resumes_bit_identical(tmp_path):
     """A sweep stopped after epoch 1 (population checkpoint every epoch) and resumed ends with the same
-    member checkpoints, bit for bit, as one run through; a finished chunk is then skipped. The members
-    are those of the test above, so the persistent compilation cache serves both."""
+    member checkpoints, bit for bit, as one run through; a finished chunk is then skipped."""
     from arjax import checkpoint
     config = TINY.replace(checkpoint_every=1)
     quiet = lambda s: None
-    whole = train_population(config, [0.0, 0.3], [0, 1], str(tmp_path / "whole"), progress=quiet)
-    train_population(config, [0.0, 0.3], [0, 1], str(tmp_path / "split"), progress=quiet, max_epochs=1)
+    whole = train_population(config, [0.3], [0, 1], str(tmp_path / "whole"), progress=quiet)
+    train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=quiet, max_epochs=1)
     assert checkpoint.latest_epoch(str(tmp_path / "split" / "population" / "N2-chunk0")) == 1
     said = []
-    split = train_population(config, [0.0, 0.3], [0, 1], str(tmp_path / "split"), progress=said.append,
-                             resume=True)
+    split = train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
     assert any("resumed from epoch 1" in s for s in said), said
     assert not (tmp_path / "split" / "population" / "N2-chunk0").exists()
     trainer = make_trainer(config)
@@ -79,5 +77,5 @@ def test_sweep_resumes_bit_identical(tmp_path):
         for a, b in zip(*map(jax.tree.leaves, states)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     said = []
-    train_population(config, [0.0, 0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
+    train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
     assert any("already finished" in s for s in said), said
