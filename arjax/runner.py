@@ -199,7 +199,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
             ts = prefill(ts)
         else:
             progress(f"resumed from epoch {start_epoch}")
-        _truncate_metrics(metrics_path, start_epoch)
+        truncate_metrics(metrics_path, start_epoch)
     else:
         ts = prefill(init(k_init))
         open(metrics_path, "w").close()
@@ -250,7 +250,7 @@ def nonfinite_quantity(row: dict) -> Optional[str]:
     return None
 
 
-def _truncate_metrics(path: str, epoch: int) -> None:
+def truncate_metrics(path: str, epoch: int) -> None:
     """Drop metric lines written after the checkpoint we resume from (they will be recomputed)."""
     rows = [r for r in read_metrics(path) if r["epoch"] <= epoch] if os.path.exists(path) else []
     with open(path + ".tmp", "w") as f:

@@ -160,7 +160,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
 
     from arjax import checkpoint
     from arjax.plots import plot_curve
-    from arjax.runner import _truncate_metrics, nonfinite_quantity, read_metrics, write_run_config
+    from arjax.runner import truncate_metrics, nonfinite_quantity, read_metrics, write_run_config
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
 
@@ -236,7 +236,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             if done is None:
                 open(metrics, "w").close()
             else:
-                _truncate_metrics(metrics, done)
+                truncate_metrics(metrics, done)
         if finished:
             progress(f"[sweep N={config.ratio}] chunk {chunk} already finished: skipped")
             continue
