@@ -9,8 +9,9 @@ Every number is the median of ``--repeats`` timed calls after one warm-up/compil
 
 ``--population K`` adds a row for K members (alpha in {0.01, 0.05, 0.1, 0.15, 0.2}, cycled, one seed
 each) trained as one vmapped epoch, as the sweep does: aggregate env-steps/s against the floor at
-K x num_envs. ``--eval-seeds K`` times the paper's full evaluation (mass and mass_noise grids) of K
-stacked policies, compile included, next to the floor at the same number of parallel episodes.
+K x num_envs. ``--eval-seeds K`` times the paper's full evaluation (the mass and mass_noise grids,
+one compiled call) of K stacked policies, compile included, next to the floor at the same number of
+parallel episodes.
 """
 
 from __future__ import annotations
@@ -95,8 +96,10 @@ def population_training(config, env, members, repeats):
     return members * config.num_envs * config.steps_per_epoch / dt, compile_s
 
 
-def evaluation_timing(config, env, seeds, episodes=None):
-    """Wall time of the mass and mass_noise grids for ``seeds`` stacked policies, compile included.
+def evaluation_timing(config, env, seeds, episodes=None, grids=("mass", "mass_noise")):
+    """Wall time of the paper's full evaluation (the ``mass`` and ``mass_noise`` grids in one compiled
+    call, as ``python -m arjax.evaluate --grid mass,mass_noise`` runs it) for ``seeds`` stacked policies,
+    compile included.
 
     The policies are freshly initialised: the episode scan always runs to the time limit (rewards
     after a done are masked, not skipped), so the cost does not depend on how good the policies are."""
@@ -108,23 +111,20 @@ def evaluation_timing(config, env, seeds, episodes=None):
     trainer = make_trainer(config, env)
     inits = [jax.jit(trainer.init)(jax.random.PRNGKey(s)) for s in range(seeds)]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[(ts.actor, ts.obs_stats) for ts in inits])
-    evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, config)), static_argnums=(4, 5))
-    rows = []
-    for grid in ("mass", "mass_noise"):
-        masses, probs, grid_episodes = GRIDS[grid]
-        args = (stacked, jax.random.PRNGKey(0), jnp.asarray(masses, jnp.float32), jnp.asarray(probs, jnp.float32),
-                episodes or grid_episodes, MAX_PARALLEL_EPISODES)
-        t0 = time.time()
-        compiled = evaluate.lower(*args).compile()
-        compile_s = time.time() - t0
-        print(f"  compiled evaluation {grid} in {compile_s:.1f} s", flush=True)
-        out = jax.block_until_ready(compiled(*args[:4]))
-        dt = time.time() - t0
-        parallel = min(out.size, MAX_PARALLEL_EPISODES)
-        rows.append({"grid": grid, "seeds": seeds, "episodes": int(out.size), "seconds": dt, "compile_s": compile_s,
-                     "env_steps_per_s": out.size * config.episode_length / (dt - compile_s),
-                     "parallel_episodes": parallel})
-    return rows
+    evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, config)), static_argnums=(3, 4))
+    axes = tuple((GRIDS[g][0], GRIDS[g][1]) for g in grids)
+    counts = tuple(episodes or GRIDS[g][2] for g in grids)
+    args = (stacked, jax.random.PRNGKey(0), axes, counts, MAX_PARALLEL_EPISODES)
+    t0 = time.time()
+    compiled = evaluate.lower(*args).compile()
+    compile_s = time.time() - t0
+    print(f"  compiled the evaluation of {'+'.join(grids)} in {compile_s:.1f} s", flush=True)
+    out = jax.block_until_ready(compiled(*args[:3]))
+    dt = time.time() - t0
+    n = sum(r.size for r in out)
+    return {"grid": "+".join(grids), "seeds": seeds, "episodes": n, "seconds": dt, "compile_s": compile_s,
+            "env_steps_per_s": n * config.episode_length / (dt - compile_s),
+            "parallel_episodes": min(n, MAX_PARALLEL_EPISODES)}
 
 
 def tabular_timing(states=1000, actions=20, repeats=3):
@@ -208,12 +208,12 @@ def main(argv=None):
         _dump(args.json, rows)
     if args.eval_seeds:
         cfg = base.replace(env=args.env)
-        for r in evaluation_timing(cfg, env, args.eval_seeds, args.eval_episodes):
-            floor, _ = env_floor(env, r["parallel_episodes"], 100, args.repeats, jax.random.PRNGKey(0))
-            rows.append({"evaluation": r["grid"], **r, "floor_steps_per_s": floor})
-            print(f"  measured evaluation {r['grid']}: {r['seconds']:.1f} s, {r['env_steps_per_s']:,.0f} steps/s",
-                  flush=True)
-            _dump(args.json, rows)
+        r = evaluation_timing(cfg, env, args.eval_seeds, args.eval_episodes)
+        floor, _ = env_floor(env, r["parallel_episodes"], 100, args.repeats, jax.random.PRNGKey(0))
+        rows.append({"evaluation": r["grid"], **r, "floor_steps_per_s": floor})
+        print(f"  measured evaluation {r['grid']}: {r['seconds']:.1f} s, {r['env_steps_per_s']:,.0f} steps/s",
+              flush=True)
+        _dump(args.json, rows)
     if args.tabular:
         dt, compile_s = tabular_timing()
         rows.append({"tabular": "pr_policy_iteration S=1000 A=20 iters=20", "seconds": dt, "compile_s": compile_s})

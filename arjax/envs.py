@@ -207,11 +207,13 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
 
 
 def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
-    """``episode_return(params, key, mass, noise_prob) -> return`` of one episode from a fresh reset.
+    """``episode_return(params, key, mass, noise_prob) -> return`` of one episode from a fresh reset: the
+    reference definition that ``make_batch_return`` runs in bulk.
 
     ``policy(params, obs, key) -> action``; the key lets a joint policy (e.g. a PR coin) draw randomness.
-    W.p. ``noise_prob`` per step the action is replaced by U(-1, 1). The return counts the rewards up to and including the first done step; the
-    episode is stepped on to the time limit (fixed-length scan) but later rewards are masked out.
+    W.p. ``noise_prob`` per step the action is replaced by U(-1, 1). The return counts the rewards up to and
+    including the first done step; the episode is stepped on to the time limit (fixed-length scan) but
+    later rewards are masked out.
     """
 
     def episode_return(params, key, mass, noise_prob):
@@ -232,3 +234,45 @@ def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
         return total
 
     return episode_return
+
+
+def make_batch_return(env: VecEnv, policy: Callable) -> Callable:
+    """``batch_return(params, keys, mass, noise_prob) -> returns (P, C)``: ``make_episode_return`` for P
+    stacked policies x C episodes each, with the same keys giving the same returns.
+
+    ``params`` has a leading policy axis P; ``keys`` (P, C, 2), ``mass`` and ``noise_prob`` (P, C). The
+    P*C envs step as one flat batch, like training's: vmapping a single episode over nested (policy,
+    grid point, episode) axes made XLA broadcast each mass's scaled model across the other axes and ran
+    at half the env floor. After its first done an episode restarts from its initial state (its later
+    rewards are masked anyway), so the batch keeps stepping upright robots, as training does, rather
+    than fallen ones in contact.
+    """
+
+    def batch_return(params, keys, mass, noise_prob):
+        n_policies, n_episodes = keys.shape[:2]
+        flat = lambda x: x.reshape((n_policies * n_episodes,) + x.shape[2:])
+        keys, mass, noise_prob = flat(keys), flat(mass).astype(jnp.float32), flat(noise_prob)
+        k_reset, k_run = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
+        first = jax.vmap(env.reset_single)(k_reset, mass)
+        step_keys = jax.vmap(lambda k: jax.random.split(k, env.episode_length))(k_run)  # (P*C, T, 2)
+        act = jax.vmap(jax.vmap(policy, in_axes=(None, 0, 0)), in_axes=(0, 0, 0))
+
+        def body(carry, k):
+            state, alive, total = carry
+            k_policy, k_noise = jnp.moveaxis(jax.vmap(jax.random.split)(k), 1, 0)
+            action = act(params, state.obs.reshape(n_policies, n_episodes, -1),
+                         k_policy.reshape(n_policies, n_episodes, -1)).reshape(n_policies * n_episodes, -1)
+            action = jax.vmap(perturb_action)(k_noise, action, noise_prob)
+            nxt = jax.vmap(env.step_single)(state, action, mass)
+            total = total + jnp.where(alive, nxt.reward, 0.0)  # where, not *, so a NaN after done is dropped
+            done = nxt.done > 0.5
+            alive = jnp.logical_and(alive, jnp.logical_not(done))
+            restart = lambda f, x: jnp.where(done.reshape(done.shape + (1,) * (x.ndim - 1)), f, x)
+            return (jax.tree.map(restart, first, nxt), alive, total), None
+
+        n = n_policies * n_episodes
+        init = (first, jnp.ones(n, bool), jnp.zeros(n, jnp.float32))
+        (_, _, total), _ = jax.lax.scan(body, init, jnp.swapaxes(step_keys, 0, 1))
+        return total.reshape(n_policies, n_episodes)
+
+    return batch_return

@@ -1,12 +1,14 @@
 """The robustness grids of the paper in one compiled call, and ``python -m arjax.evaluate``.
 
     python -m arjax.evaluate runs/A runs/B --grid mass --out results/X [--episodes 100]
+    python -m arjax.evaluate runs/A-s0 ... runs/A-s4 --grid mass,mass_noise --out results/X   # the paper's full evaluation
 
 One jitted function evaluates the deterministic actor (no adversary) over relative mass x noise
-probability x episodes x every stacked policy: ``vmap`` over policies, grid points and episodes,
-``lax.scan`` over time. Episodes run from a fresh reset to the time limit; the return counts only the
-steps up to the first done. Run folders whose configs differ only in the seed form one method, and
-their policies stack on a leading axis.
+probability x episodes x every stacked policy, for one or several grids at once: the episodes of all
+of them form one flat batch of envs (``vmap``), ``lax.scan`` runs over time. Episodes run from a fresh
+reset to the time limit; the return counts only the steps up to the first done. Run folders whose
+configs differ only in the seed form one method, and their policies stack on a leading axis; methods
+with the same network shapes share the call.
 
 Outputs per grid: ``eval_<grid>.npz`` (every episode's return, shape methods x seeds x masses x probs x
 episodes, plus the axes), ``eval_<grid>.json`` (schema below) and ``eval_<grid>.png``.
@@ -18,7 +20,7 @@ JSON schema (``SCHEMA_VERSION`` 1)::
      "methods": {label: {"runs": [folder], "seeds": [int],
                          "per_seed_mean": [[[float] * N] * M] per seed,        # seeds x M x N
                          "mean": [[float] * N] * M, "ci_low": ..., "ci_high": ...}},   # across seeds
-     "env_steps_per_s": float, "seconds": float}
+     "env_steps_per_s": float, "seconds": float}   # of the whole call: grids evaluated together share them
 
 Aggregation is per seed first (mean over that seed's episodes), then across seeds: the mean of the
 per-seed means with a 95% bootstrap interval over seeds. Episodes are never pooled across seeds.
@@ -54,44 +56,52 @@ class EvaluationError(ValueError):
 
 
 def make_grid_evaluator(env, policy):
-    """``evaluate(params, key, masses, probs, episodes, max_parallel=None) -> returns (P, M, N, E)``: one program.
+    """``evaluate(params, key, grids, episodes, max_parallel=None) -> [returns (P, M, N, E) per grid]``: one program.
 
-    Every policy is evaluated with the same keys (common random numbers), so differences between
-    policies are not noise draws. ``params`` is any pytree with a leading policy axis P; ``policy(params_one, obs) -> action``.
-    With ``max_parallel`` set and P*M*N*E episodes above it, the (mass, prob, episode) items run as a
-    ``lax.map`` over chunks of vmapped episodes: still one compiled call, with a bounded memory peak.
+    ``grids`` is a sequence of (masses (M,), probs (N,)) pairs and ``episodes`` the matching tuple of
+    episode counts (static); several grids (the paper's ``mass`` and ``mass_noise``) run as one batch of
+    one compiled call. Every policy is evaluated with the same keys (common random numbers), so
+    differences between policies are not noise draws; a grid's keys come from ``key`` alone, so it
+    returns the same whether run alone or beside others. ``params`` is any pytree with a leading policy
+    axis P; ``policy(params_one, obs, key) -> action``. With ``max_parallel`` set and P x (all grids'
+    points x episodes) above it, the items run as a ``lax.map`` over chunks: still one compiled call,
+    with a bounded memory peak.
     """
     import jax
     import jax.numpy as jnp
 
-    from arjax.envs import make_episode_return
-    episode_return = make_episode_return(env, policy)
+    from arjax.envs import make_batch_return
+    batch_return = make_batch_return(env, policy)
 
-    def evaluate(params, key, masses, probs, episodes: int, max_parallel=None):
-        n_m, n_p = len(masses), len(probs)
-        n_policies = jax.tree.leaves(params)[0].shape[0]
-        # Common random numbers: every policy meets the same resets and noise at each grid point.
+    def grid_items(key, masses, probs, episodes):
+        n_m, n_p = masses.shape[0], probs.shape[0]
         keys = jax.random.split(key, n_m * n_p * episodes)
-        items = n_m * n_p * episodes
+        return keys, jnp.repeat(masses, n_p * episodes), jnp.tile(jnp.repeat(probs, episodes), n_m)
+
+    def run_items(params, keys, mass, prob, max_parallel):
+        n_policies, items = jax.tree.leaves(params)[0].shape[0], keys.shape[0]
+        on_policies = lambda x: jnp.broadcast_to(x, (n_policies,) + x.shape)
+        run = lambda k, m, q: batch_return(params, on_policies(k), on_policies(m), on_policies(q))
         if max_parallel is None or n_policies * items <= max_parallel:
-            keys = keys.reshape(n_m, n_p, episodes, -1)
-            over_episodes = jax.vmap(episode_return, in_axes=(None, 0, None, None))
-            over_probs = jax.vmap(over_episodes, in_axes=(None, 0, None, 0))
-            over_masses = jax.vmap(over_probs, in_axes=(None, 0, 0, None))
-            over_policies = jax.vmap(over_masses, in_axes=(0, None, None, None))
-            return over_policies(params, keys, masses, probs)
+            return run(keys, mass, prob)
         per_chunk = max(1, max_parallel // n_policies)
         n_chunks = -(-items // per_chunk)
         pad = n_chunks * per_chunk - items
-        item_mass = jnp.repeat(masses, n_p * episodes)
-        item_prob = jnp.tile(jnp.repeat(probs, episodes), n_m)
         chunked = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape(n_chunks, per_chunk, *x.shape[1:])
-                   for x in (keys, item_mass, item_prob)]
-        over_items = jax.vmap(episode_return, in_axes=(None, 0, 0, 0))
-        over_policies = jax.vmap(over_items, in_axes=(0, None, None, None))
-        out = jax.lax.map(lambda c: over_policies(params, *c), tuple(chunked))  # chunks x P x per_chunk
-        out = jnp.moveaxis(out, 1, 0).reshape(n_policies, -1)[:, :items]
-        return out.reshape(n_policies, n_m, n_p, episodes)
+                   for x in (keys, mass, prob)]
+        out = jax.lax.map(lambda c: run(*c), tuple(chunked))  # chunks x P x per_chunk
+        return jnp.moveaxis(out, 1, 0).reshape(n_policies, -1)[:, :items]
+
+    def evaluate(params, key, grids, episodes, max_parallel=None):
+        grids = [(jnp.asarray(m, jnp.float32), jnp.asarray(q, jnp.float32)) for m, q in grids]
+        parts = [grid_items(key, m, q, e) for (m, q), e in zip(grids, episodes)]
+        out = run_items(params, *(jnp.concatenate(x) for x in zip(*parts)), max_parallel)
+        results, start = [], 0
+        for (m, q), e in zip(grids, episodes):
+            size = m.shape[0] * q.shape[0] * e
+            results.append(out[:, start:start + size].reshape(out.shape[0], m.shape[0], q.shape[0], e))
+            start += size
+        return results
 
     return evaluate
 
@@ -151,36 +161,46 @@ def load_policies(runs):
     return jax.tree.map(lambda *xs: np.stack(xs), *params), trainer
 
 
+def grid_names(grid) -> tuple:
+    """"mass" or "mass,mass_noise" (or a sequence of names) -> the grid names, checked."""
+    names = tuple(g for g in (grid.split(",") if isinstance(grid, str) else grid) if g)
+    unknown = [g for g in names if g not in GRIDS and g != "custom"]
+    if not names or unknown:
+        raise EvaluationError(f"grid must be one or more of {sorted(GRIDS) + ['custom']}, got {grid!r}")
+    return names
+
+
 def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print, bodies=None,
                   max_parallel=MAX_PARALLEL_EPISODES):
-    """Evaluate run folders on a grid and write eval_<grid>.{npz,json,png} into ``out``. ``bodies``
-    restricts the relative mass to the named bodies (e.g. ("torso",)); by default all bodies scale.
-    At most ``max_parallel`` episodes are in flight at once (more run as chunks of one program)."""
+    """Evaluate run folders on one or more grids (``"mass,mass_noise"``) and write eval_<grid>.{npz,json,png}
+    into ``out``; returns {grid: results}. ``masses``/``probs``/``episodes`` override every named grid's.
+    Methods whose actors have the same shape are stacked on the policy axis, so all of them and all the
+    grids run in one compiled call. ``bodies`` restricts the relative mass to the named bodies (e.g.
+    ("torso",)); by default all bodies scale. At most ``max_parallel`` episodes are in flight at once
+    (more run as chunks of the same program)."""
     import jax
-    import jax.numpy as jnp
 
     from arjax.plots import plot_grid
     from arjax.runner import write_json_atomic
 
-    g_masses, g_probs, g_episodes = GRIDS[grid] if grid in GRIDS else ((1.0,), (0.0,), 10)
-    masses = tuple(masses or g_masses)
-    probs = tuple(probs or g_probs)
-    episodes = int(episodes or g_episodes)
-    if any(m <= 0 for m in masses):
-        raise EvaluationError(f"masses must be > 0, got {masses}")
-    if any(not 0 <= p <= 1 for p in probs):
-        raise EvaluationError(f"noise probabilities must be in [0, 1], got {probs}")
+    names = grid_names(grid)
+    specs = {}
+    for name in names:
+        g_masses, g_probs, g_episodes = GRIDS.get(name, ((1.0,), (0.0,), 10))
+        specs[name] = (tuple(masses or g_masses), tuple(probs or g_probs), int(episodes or g_episodes))
+        if any(m <= 0 for m in specs[name][0]):
+            raise EvaluationError(f"masses must be > 0, got {specs[name][0]}")
+        if any(not 0 <= q <= 1 for q in specs[name][1]):
+            raise EvaluationError(f"noise probabilities must be in [0, 1], got {specs[name][1]}")
     methods = load_runs(folders)
     os.makedirs(out, exist_ok=True)
-    results = {"schema": SCHEMA_VERSION, "grid": grid, "masses": list(masses), "noise_probs": list(probs),
-               "episodes": episodes, "bodies": list(bodies) if bodies else "all", "methods": {}}
-    all_returns = {}
-    t_all, steps_all = time.time(), 0
-    for label, runs in methods.items():
-        stacked, trainer = load_policies(runs)
-        c = trainer.config
-        results["env"] = c.env
-        env = trainer.env
+    returns = {}  # label -> [returns (seeds, M, N, E) per grid]
+    t_all, steps_all, env_name = time.time(), 0, None
+    for group in _same_shape_groups(methods):
+        loaded = [(label, *load_policies(methods[label])) for label in group]
+        c = loaded[0][2].config
+        env_name = c.env
+        env = loaded[0][2].env
         if bodies:
             from arjax.envs import make_vec_env
             try:
@@ -188,34 +208,58 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
                                    scaled_bodies=tuple(bodies))
             except ValueError as exc:
                 raise EvaluationError(str(exc)) from exc
-        policy = make_policy(env, c)
-        evaluate = jax.jit(make_grid_evaluator(env, policy), static_argnums=(4, 5))
-        n_episodes = len(runs) * len(masses) * len(probs) * episodes
-        if max_parallel and n_episodes > max_parallel:
-            progress(f"{label}: {n_episodes} episodes exceed max_parallel={max_parallel}: running them as "
-                     f"{-(-n_episodes // max_parallel)} chunks inside one compiled call (lax.map)")
+        stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *[params for _, params, _ in loaded])
+        n_policies = sum(len(methods[label]) for label in group)
+        n_episodes = n_policies * sum(len(m) * len(q) * e for m, q, e in specs.values())
+        chunks = f", as {-(-n_episodes // max_parallel)} lax.map chunks of <= {max_parallel}" \
+            if max_parallel and n_episodes > max_parallel else ""
+        progress(f"evaluating {', '.join(group)} ({n_policies} policies) on {', '.join(names)}: {n_episodes} "
+                 f"episodes of {c.episode_length} steps in one compiled call{chunks}")
+        evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, c)), static_argnums=(3, 4))
         t0 = time.time()
-        returns = np.asarray(evaluate(stacked, jax.random.PRNGKey(seed), jnp.asarray(masses, jnp.float32),
-                                      jnp.asarray(probs, jnp.float32), episodes, max_parallel or None))
+        out_grids = evaluate(stacked, jax.random.PRNGKey(seed), tuple((m, q) for m, q, _ in specs.values()),
+                             tuple(e for _, _, e in specs.values()), max_parallel or None)
+        out_grids = [np.asarray(r) for r in out_grids]
         dt = time.time() - t0
-        n_steps = returns.size * c.episode_length
-        steps_all += n_steps
-        progress(f"{label}: {len(runs)} seed(s) x {len(masses)} masses x {len(probs)} probs x {episodes} episodes "
-                 f"in {dt:.1f}s (compile included), {n_steps / dt:,.0f} env steps/s")
-        per_seed = returns.mean(axis=-1)  # seeds x M x N
-        mean, lo, hi = bootstrap_ci(per_seed)
-        results["methods"][label] = {"runs": [f for f, _ in runs], "seeds": [cfg.seed for _, cfg in runs],
-                                     "per_seed_mean": per_seed.tolist(), "mean": mean.tolist(),
-                                     "ci_low": lo.tolist(), "ci_high": hi.tolist()}
-        all_returns[label] = returns
-    results["seconds"] = time.time() - t_all
-    results["env_steps_per_s"] = steps_all / results["seconds"]
-    np.savez(os.path.join(out, f"eval_{grid}.tmp.npz"), masses=np.asarray(masses), noise_probs=np.asarray(probs),
-             labels=np.asarray(list(all_returns)), **{f"returns_{i}": r for i, r in enumerate(all_returns.values())})
-    os.replace(os.path.join(out, f"eval_{grid}.tmp.npz"), os.path.join(out, f"eval_{grid}.npz"))
-    write_json_atomic(os.path.join(out, f"eval_{grid}.json"), results)
-    plot_grid(results, os.path.join(out, f"eval_{grid}.png"))
-    return results
+        steps_all += n_episodes * c.episode_length
+        progress(f"  done in {dt:.1f}s (compile included), {n_episodes * c.episode_length / dt:,.0f} env steps/s")
+        start = 0
+        for label in group:
+            k = len(methods[label])
+            returns[label] = [r[start:start + k] for r in out_grids]
+            start += k
+    seconds = time.time() - t_all
+    written = {}
+    for i, name in enumerate(names):
+        g_masses, g_probs, g_episodes = specs[name]
+        results = {"schema": SCHEMA_VERSION, "grid": name, "env": env_name, "masses": list(g_masses),
+                   "noise_probs": list(g_probs), "episodes": g_episodes, "bodies": list(bodies) if bodies else "all",
+                   "methods": {}, "seconds": seconds, "env_steps_per_s": steps_all / seconds}
+        for label, runs in methods.items():
+            per_seed = returns[label][i].mean(axis=-1)  # seeds x M x N
+            mean, lo, hi = bootstrap_ci(per_seed)
+            results["methods"][label] = {"runs": [f for f, _ in runs], "seeds": [cfg.seed for _, cfg in runs],
+                                         "per_seed_mean": per_seed.tolist(), "mean": mean.tolist(),
+                                         "ci_low": lo.tolist(), "ci_high": hi.tolist()}
+        tmp = os.path.join(out, f"eval_{name}.tmp.npz")
+        np.savez(tmp, masses=np.asarray(g_masses), noise_probs=np.asarray(g_probs), labels=np.asarray(list(methods)),
+                 **{f"returns_{j}": returns[label][i] for j, label in enumerate(methods)})
+        os.replace(tmp, os.path.join(out, f"eval_{name}.npz"))
+        write_json_atomic(os.path.join(out, f"eval_{name}.json"), results)
+        plot_grid(results, os.path.join(out, f"eval_{name}.png"))
+        written[name] = results
+    return written
+
+
+def _same_shape_groups(methods):
+    """Method labels grouped so that each group's actors and envs share one compiled evaluator."""
+    groups = {}
+    for label, runs in methods.items():
+        c = runs[0][1]
+        shape = (c.resolved_backend, c.episode_length, c.ls_iterations, tuple(c.hidden), c.activation,
+                 c.critic_layer_norm, c.obs_norm, c.obs_clip)
+        groups.setdefault(shape, []).append(label)
+    return list(groups.values())
 
 
 def make_policy(env, config):
@@ -284,7 +328,7 @@ def evaluate_against_adversary(folders, out, episodes=100, seed=0, progress=prin
     import jax.numpy as jnp
 
     from arjax import checkpoint
-    from arjax.envs import make_episode_return
+    from arjax.envs import make_batch_return
     from arjax.runner import write_json_atomic
     from arjax.train import make_trainer
     methods = load_runs(folders)
@@ -296,10 +340,8 @@ def evaluate_against_adversary(folders, out, episodes=100, seed=0, progress=prin
             continue
         trainer = make_trainer(config)
         nominal, attacked, best = [], [], []
-        clean = make_episode_return(trainer.env, make_policy(trainer.env, config))
-        joint = make_episode_return(trainer.env, make_adversarial_policy(trainer.env, config))
-        run_clean = jax.jit(jax.vmap(lambda p, k: clean(p, k, 1.0, 0.0), in_axes=(None, 0)))
-        run_joint = jax.jit(jax.vmap(lambda p, k: joint(p, k, 1.0, 0.0), in_axes=(None, 0)))
+        run_clean = jax.jit(_nominal_returns(make_batch_return(trainer.env, make_policy(trainer.env, config))))
+        run_joint = jax.jit(_nominal_returns(make_batch_return(trainer.env, make_adversarial_policy(trainer.env, config))))
         keys = jax.random.split(jax.random.PRNGKey(seed), int(episodes))
         alpha = jnp.float32(config.alpha)
         for folder, cfg in runs:
@@ -329,6 +371,17 @@ def evaluate_against_adversary(folders, out, episodes=100, seed=0, progress=prin
     return results
 
 
+def _nominal_returns(batch_return):
+    """(params, keys (E,)) -> the returns of E episodes of one policy at nominal mass, without noise."""
+    import jax
+    import jax.numpy as jnp
+
+    def returns(params, keys):
+        ones = jnp.ones((1, keys.shape[0]))
+        return batch_return(jax.tree.map(lambda x: x[None], params), keys[None], ones, 0.0 * ones)[0]
+    return returns
+
+
 def validate_results(results: dict) -> None:
     """Check a results dict against the documented schema (raises EvaluationError)."""
     need = {"schema": int, "grid": str, "env": str, "masses": list, "noise_probs": list, "episodes": int,
@@ -354,7 +407,9 @@ def _floats(text):
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m arjax.evaluate", description=__doc__.split("\n")[0])
     p.add_argument("runs", nargs="+", help="run folders (several seeds of one config form one method)")
-    p.add_argument("--grid", default="mass", choices=sorted(GRIDS) + ["custom"])
+    p.add_argument("--grid", default="mass",
+                   help=f"one or more of {', '.join(sorted(GRIDS) + ['custom'])}, comma-separated; several run as "
+                        "one compiled call (the paper's full evaluation: mass,mass_noise)")
     p.add_argument("--out", required=True)
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--masses", type=_floats, default=None, help="custom relative masses, e.g. 0.5,1,2")
@@ -380,7 +435,7 @@ def main(argv=None):
         if args.max_parallel < 1:
             raise EvaluationError(f"max_parallel must be >= 1, got {args.max_parallel}")
         bodies = tuple(b for b in args.bodies.split(",") if b) if args.bodies else None
-        evaluate_runs(args.runs, args.grid, args.out, args.episodes, args.masses, args.noise_probs, args.seed,
+        evaluate_runs(args.runs, grid_names(args.grid), args.out, args.episodes, args.masses, args.noise_probs, args.seed,
                       bodies=bodies, max_parallel=args.max_parallel)
         if args.against_adversary:
             evaluate_against_adversary(args.runs, args.out, args.episodes or 100, args.seed,

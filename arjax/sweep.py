@@ -208,7 +208,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0, out_shardings=(shardings, population_shardings(
             jax.eval_shape(jax.vmap(epoch), shape)[1], mesh)))
         place = lambda ts: jax.device_put(ts, shardings)
-    evaluate_v = jax.jit(jax.vmap(trainer.evaluate))
+    evaluate_v = jax.jit(trainer.evaluate_members)
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
     folders = {}
     for chunk in range(n_chunks):

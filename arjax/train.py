@@ -22,7 +22,7 @@ import optax
 
 from arjax import exploration, normalizer, replay, robust
 from arjax.config import Config
-from arjax.envs import VecEnv, make_episode_return, make_vec_env, perturb_action
+from arjax.envs import VecEnv, make_batch_return, make_vec_env, perturb_action
 from arjax.networks import make_networks, soft_update
 
 
@@ -77,6 +77,7 @@ class Trainer(NamedTuple):
     prefill: Any  # TrainState -> TrainState   (uniform-random acting, no learning)
     epoch: Any  # TrainState -> (TrainState, metrics)
     evaluate: Any  # (TrainState, key) -> (eval_envs,) deterministic returns at nominal mass
+    evaluate_members: Any  # (stacked TrainStates, keys (K, 2)) -> (K, eval_envs): the same for a population
     train: Any  # (key, alpha) -> (TrainState, per-epoch metrics): the whole run as one function
 
 
@@ -264,17 +265,24 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         }
         return ts, metrics
 
-    episode_return = make_episode_return(env, deterministic_policy(pi, c))
+    batch_return = make_batch_return(env, deterministic_policy(pi, c))
+
+    def evaluate_members(ts: TrainState, keys):
+        """Nominal returns (members, eval_envs) of a population's stacked states, one flat batch of envs;
+        member i's equal ``evaluate`` of it alone with keys[i]."""
+        episode_keys = jax.vmap(lambda k: jax.random.split(k, c.eval_envs))(keys)
+        ones = jnp.ones(episode_keys.shape[:2])
+        return batch_return((ts.actor, ts.obs_stats), episode_keys, ones, 0.0 * ones)
 
     def evaluate(ts: TrainState, key):
-        keys = jax.random.split(key, c.eval_envs)
-        return jax.vmap(lambda k: episode_return((ts.actor, ts.obs_stats), k, 1.0, 0.0))(keys)
+        return evaluate_members(jax.tree.map(lambda x: x[None], ts), key[None])[0]
 
     def train(key, alpha=c.alpha):
         ts = prefill(init(key, alpha))
         return jax.lax.scan(lambda t, _: epoch(t), ts, None, c.epochs)
 
-    return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate, train=train)
+    return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate,
+                   evaluate_members=evaluate_members, train=train)
 
 
 if __name__ == "__main__":

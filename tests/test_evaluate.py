@@ -29,9 +29,10 @@ POLICIES = jnp.array([[0.0, 3.0, 0.5, 0.5], [0.5, 1.0, 0.2, 0.1]])  # two polici
 
 def test_single_call_equals_python_loop():
     env = pendulum()
-    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=4)
+    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=3)
     masses, probs, episodes, key = jnp.array([0.5, 2.0]), jnp.array([0.0, 0.3]), 2, jax.random.PRNGKey(3)
-    grid = np.asarray(evaluate(POLICIES, key, masses, probs, episodes))
+    (grid,) = evaluate(POLICIES, key, ((masses, probs),), (episodes,))
+    grid = np.asarray(grid)
     assert grid.shape == (2, 2, 2, 2)
     one = jax.jit(make_episode_return(env, linear_policy))
     keys = jax.random.split(key, 2 * 2 * episodes).reshape(2, 2, episodes, -1)
@@ -40,34 +41,65 @@ def test_single_call_equals_python_loop():
             for j, q in enumerate(probs):
                 for e in range(episodes):
                     ref = float(one(POLICIES[p], keys[i, j, e], m, q))
-                    assert grid[p, i, j, e] == pytest.approx(ref, rel=1e-6), (p, i, j, e)
+                    assert grid[p, i, j, e] == pytest.approx(ref, rel=1e-5), (p, i, j, e)
     assert not np.allclose(grid[:, 0], grid[:, 1])  # mass matters on this 2-D grid
 
 
+def test_batch_return_restarts_after_done_without_changing_returns():
+    """The flat batch restarts an episode after its first done; the single-episode reference steps the
+    fallen system on. With a policy that drops the pole early, both give the same (masked) returns."""
+    from arjax.envs import make_batch_return
+    env = pendulum(40)
+    push = lambda params, obs, key: jnp.full((env.action_size,), params)  # a constant push: falls in ~15 steps
+    params = jnp.array([1.0, -1.0])
+    keys = jax.random.split(jax.random.PRNGKey(4), 6).reshape(2, 3, -1)
+    mass = jnp.array([[0.5, 1.0, 2.0], [0.5, 1.0, 2.0]])
+    batch = np.asarray(jax.jit(make_batch_return(env, push))(params, keys, mass, jnp.zeros((2, 3))))
+    one = jax.jit(make_episode_return(env, push))
+    for p in range(2):
+        for e in range(3):
+            assert batch[p, e] == pytest.approx(float(one(params[p], keys[p, e], mass[p, e], 0.0)), rel=1e-5)
+    assert np.all(batch < 40)  # every episode ended before the time limit, so the restart path ran
+
+
 def test_chunked_grid_equals_one_vmap():
-    """lax.map over chunks (here 3 of 6 episodes for 2 policies; the last chunk padded) returns what the
-    all-at-once vmap returns, point for point."""
+    """lax.map over chunks (here 5 items of 2 policies per chunk, the last chunk padded) returns what the
+    all-at-once batch returns, point for point."""
     env = pendulum(30)
-    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=(4, 5))
-    masses, probs, key = jnp.array([0.5, 1.0, 2.0]), jnp.array([0.0, 0.3]), jax.random.PRNGKey(5)
-    whole = np.asarray(evaluate(POLICIES, key, masses, probs, 2, None))
-    chunked = np.asarray(evaluate(POLICIES, key, masses, probs, 2, 10))  # 12 items of 2 policies: 5 per chunk
+    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=(3, 4))
+    grids, key = ((jnp.array([0.5, 1.0, 2.0]), jnp.array([0.0, 0.3])),), jax.random.PRNGKey(5)
+    (whole,) = evaluate(POLICIES, key, grids, (2,), None)
+    (chunked,) = evaluate(POLICIES, key, grids, (2,), 10)  # 12 items of 2 policies: 5 per chunk
     assert chunked.shape == whole.shape == (2, 3, 2, 2)
-    np.testing.assert_allclose(chunked, whole, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(chunked), np.asarray(whole), rtol=1e-5, atol=1e-5)
+
+
+def test_several_grids_in_one_call_equal_each_alone():
+    env = pendulum(30)
+    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=(3, 4))
+    key = jax.random.PRNGKey(6)
+    mass_grid = (jnp.array([0.5, 2.0]), jnp.array([0.0]))
+    mass_noise = (jnp.array([0.7, 1.0, 1.4]), jnp.array([0.0, 0.2]))
+    both = evaluate(POLICIES, key, (mass_grid, mass_noise), (3, 2), None)
+    alone = [evaluate(POLICIES, key, (g,), (e,), None)[0] for g, e in ((mass_grid, 3), (mass_noise, 2))]
+    assert [b.shape for b in both] == [(2, 2, 1, 3), (2, 3, 2, 2)]
+    for b, a in zip(both, alone):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-5)
 
 
 def test_noise_probability_extremes():
     env = pendulum()
-    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=4)
+    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=3)
     key = jax.random.PRNGKey(0)
-    out = np.asarray(evaluate(POLICIES, key, jnp.array([1.0]), jnp.array([0.0, 1.0]), 3))
+    (out,) = evaluate(POLICIES, key, ((jnp.array([1.0]), jnp.array([0.0, 1.0])),), (3,))
+    out = np.asarray(out)
     # p = 1: every action is U(-1, 1) from the same keys, so the two policies score the same.
     np.testing.assert_array_equal(out[0, :, 1], out[1, :, 1])
     # p = 0 is clean evaluation: a rollout that never draws noise gives the same returns.
     clean = jax.jit(make_episode_return(env, lambda p, o, k: linear_policy(p, o)))
     keys = jax.random.split(key, 1 * 2 * 3).reshape(1, 2, 3, -1)
     for e in range(3):
-        assert out[0, 0, 0, e] == pytest.approx(float(clean(POLICIES[0], keys[0, 0, e], 1.0, 0.0)))
+        assert out[0, 0, 0, e] == pytest.approx(float(clean(POLICIES[0], keys[0, 0, e], 1.0, 0.0)), rel=1e-5)
     assert not np.allclose(out[0, :, 0], out[1, :, 0])  # at p = 0 the policies do differ
 
 
@@ -94,20 +126,25 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     for seed in (0, 1):
         folders.append(str(tmp_path / f"s{seed}"))
         run(c.replace(seed=seed), folders[-1], progress=lambda s: None)
-    results = evaluate_runs(folders, "custom", str(tmp_path / "out"), episodes=2, masses=(0.5, 1.5),
-                            probs=(0.0, 0.5), progress=lambda s: None)
+    both = evaluate_runs(folders, "custom,noise", str(tmp_path / "out"), episodes=2, masses=(0.5, 1.5),
+                         progress=lambda s: None)  # two grids in one call
+    results = both["custom"]
     validate_results(results)
+    validate_results(both["noise"])
+    assert np.load(tmp_path / "out" / "eval_noise.npz")["returns_0"].shape == (2, 2, len(NOISE_GRID), 2)
+    np.testing.assert_allclose(both["noise"]["methods"][next(iter(both["noise"]["methods"]))]["per_seed_mean"],
+                               np.load(tmp_path / "out" / "eval_noise.npz")["returns_0"].mean(-1), rtol=1e-6)
     on_disk = json.loads((tmp_path / "out" / "eval_custom.json").read_text())
     validate_results(on_disk)
     (label,) = on_disk["methods"]
     assert on_disk["methods"][label]["seeds"] == [0, 1]
     npz = np.load(tmp_path / "out" / "eval_custom.npz")
-    assert npz["returns_0"].shape == (2, 2, 2, 2)
+    assert npz["returns_0"].shape == (2, 2, 1, 2)
     per_seed = npz["returns_0"].mean(-1)
     np.testing.assert_allclose(on_disk["methods"][label]["per_seed_mean"], per_seed, rtol=1e-6)
     assert (tmp_path / "out" / "eval_custom.png").stat().st_size > 1000
     pole = evaluate_runs(folders, "custom", str(tmp_path / "pole"), episodes=2, masses=(0.5, 2.0), probs=(0.0,),
-                         progress=lambda s: None, bodies=("pole",))
+                         progress=lambda s: None, bodies=("pole",))["custom"]
     validate_results(pole)
     assert pole["bodies"] == ["pole"]
     with pytest.raises(EvaluationError, match="head"):
