@@ -33,7 +33,7 @@ import json
 import os
 import sys
 import time
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -116,8 +116,9 @@ def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, leve
     return per_seed.mean(axis=0), lo, hi
 
 
-def load_runs(folders: Sequence[str]):
-    """Group run folders into methods (same config but the seed). Returns {label: [(folder, config)]}."""
+def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
+    """Group run folders into methods (same config but the seed). Returns {label: [(folder, config)]}.
+    ``labels`` ({folder: label}) names a method after its first folder instead of its config."""
     from arjax.config import Config
     groups = {}
     for folder in folders:
@@ -133,6 +134,7 @@ def load_runs(folders: Sequence[str]):
     for runs in groups.values():
         c = runs[0][1]
         label = "DDPG" if c.method == "baseline" else f"{c.method.upper()} a={c.alpha} N={c.ratio}"
+        label = (labels or {}).get(runs[0][0], label)
         while label in labelled:
             label += "'"
         labelled[label] = runs
@@ -171,13 +173,13 @@ def grid_names(grid) -> tuple:
 
 
 def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print, bodies=None,
-                  max_parallel=MAX_PARALLEL_EPISODES):
+                  max_parallel=MAX_PARALLEL_EPISODES, labels=None):
     """Evaluate run folders on one or more grids (``"mass,mass_noise"``) and write eval_<grid>.{npz,json,png}
     into ``out``; returns {grid: results}. ``masses``/``probs``/``episodes`` override every named grid's.
     Methods whose actors have the same shape are stacked on the policy axis, so all of them and all the
     grids run in one compiled call. ``bodies`` restricts the relative mass to the named bodies (e.g.
     ("torso",)); by default all bodies scale. At most ``max_parallel`` episodes are in flight at once
-    (more run as chunks of the same program)."""
+    (more run as chunks of the same program). ``labels`` ({folder: label}) names the methods."""
     import jax
 
     from arjax.plots import plot_grid
@@ -192,7 +194,7 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
             raise EvaluationError(f"masses must be > 0, got {specs[name][0]}")
         if any(not 0 <= q <= 1 for q in specs[name][1]):
             raise EvaluationError(f"noise probabilities must be in [0, 1], got {specs[name][1]}")
-    methods = load_runs(folders)
+    methods = load_runs(folders, labels)
     os.makedirs(out, exist_ok=True)
     returns = {}  # label -> [returns (seeds, M, N, E) per grid]
     t_all, steps_all, env_name = time.time(), 0, None

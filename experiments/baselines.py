@@ -1,0 +1,47 @@
+"""Rivals the paper lacks: domain-randomised DDPG (each env's relative mass re-drawn from U(0.5, 2)
+at every reset) and DDPG trained under the same alpha of uniform random action noise (w.p. 0.1 the
+executed action is U(-1, 1)), next to plain DDPG and PR-DDPG (alpha 0.1, N 10, parameter noise).
+
+    python -m experiments.baselines [--envs hopper] [--seeds 3] [--steps 5e6]
+
+Writes ``results/baselines/<env>/`` (see experiments/common.py).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from experiments.common import arm, base_config, common_parser, main_guard, parse_envs, run_experiment
+
+ARMS = (
+    arm("DDPG", alphas=(0.0,), method="baseline", exploration="param"),
+    arm("DDPG domain-randomised", alphas=(0.0,), method="baseline", exploration="param", mass_range=(0.5, 2.0)),
+    arm("DDPG random-action noise 0.1", alphas=(0.0,), method="baseline", exploration="param",
+        train_action_noise_prob=0.1),
+    arm("PR a=0.1 N=10", method="pr", exploration="param", ratio=10),
+)
+
+
+def main(argv=None) -> int:
+    p = common_parser("python -m experiments.baselines", __doc__.split("\n")[0], "results/baselines")
+    p.add_argument("--envs", default="hopper")
+    args = p.parse_args(argv)
+
+    def go():
+        envs = parse_envs(args.envs)
+        bases = {env: base_config(args, env) for env in envs}
+        for arm_ in ARMS:
+            for base in bases.values():
+                arm_.config(base)
+        runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
+        for env, base in bases.items():
+            run_experiment(f"baselines/{env}", base, ARMS, list(range(args.seeds)), os.path.join(runs, env),
+                           os.path.join(args.out, env), ("mass", "noise"), args.eval_episodes)
+        return 0
+
+    return main_guard(go)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

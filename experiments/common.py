@@ -1,0 +1,171 @@
+"""What every experiment does: train its arms, evaluate them on the robustness grids, summarise.
+
+An *arm* is one configuration (method, exploration, ratio, ...) over a list of alphas. Its alphas x
+seeds train as one vmapped sweep program (``arjax.sweep.train_population``); run folders go under
+``--runs`` (checkpoints included, not committed), the small outputs under ``--out``
+(``results/<figure>/``): ``eval_<grid>.{json,npz,png}`` from ``arjax.evaluate`` (all arms of one
+network shape, and all grids, in one compiled call) and ``summary.json``.
+
+Re-running a command continues it: arms whose members hold final checkpoints are not trained again,
+so a killed experiment resumes, and a finished one only re-evaluates and re-summarises.
+
+summary.json::
+
+    {"experiment": str, "command": str, "device": str, "env": str, "seeds": [int], "total_steps": int, "preset": str,
+     "grids": [str], "episodes": {grid: int},
+     "arms": {label: {"changes": {field: value}, "alpha": float, "runs": [folder],
+                      "final_train_eval": [float] per seed,           # last eval/return in metrics.jsonl
+                      "nominal" | "mass_mean" | "mass_worst" | "noise_mean" | "noise_worst":
+                          {"per_seed": [float], "mean": float, "ci_low": float, "ci_high": float}}}}
+
+"nominal" is the mass grid's point at relative mass 1.0 (the noise grid's p = 0 when there is no mass
+grid); means and worst cases are taken over the grid per seed first, then averaged across seeds with a
+95% bootstrap interval over seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import re
+import shlex
+import sys
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from arjax.config import ENVS, PRESETS, Config, ConfigError, validate
+
+
+@dataclasses.dataclass(frozen=True)
+class Arm:
+    label: str
+    changes: Tuple[Tuple[str, object], ...]  # Config fields set over the base, e.g. (("method", "pr"),)
+    alphas: Tuple[float, ...] = (0.1,)
+
+    def config(self, base: Config) -> Config:
+        return validate(base.replace(**dict(self.changes)))
+
+
+def arm(label: str, alphas=(0.1,), **changes) -> Arm:
+    return Arm(label, tuple(sorted(changes.items())), tuple(float(a) for a in alphas))
+
+
+def slug(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.=-]+", "_", label).strip("_")
+
+
+def common_parser(prog: str, description: str, default_out: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. n-1 per arm (vmapped with the alphas)")
+    p.add_argument("--steps", type=float, default=5e6, help="env steps per member")
+    p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS),
+                   help="auto: fast on a GPU, cpu elsewhere")
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--eval-episodes", type=int, default=None, help="episodes per grid point (default: the paper's)")
+    p.add_argument("--out", default=default_out, help="small outputs: summary.json, eval_*.json/npz/png")
+    p.add_argument("--runs", default=None, help="run folders with checkpoints (default: runs/<out's name>)")
+    return p
+
+
+def base_config(args, env: str) -> Config:
+    """The preset for this platform with the experiment's budget. Validated, so bad input stops here."""
+    if args.seeds < 1:
+        raise ConfigError(f"seeds={args.seeds!r}: seeds must be >= 1")
+    if env not in ENVS:
+        raise ConfigError(f"env={env!r} is out of range: env must be one of {', '.join(ENVS)}")
+    preset = args.preset
+    if preset == "auto":
+        import jax
+        preset = "fast" if jax.default_backend() != "cpu" else "cpu"
+    base = PRESETS[preset].replace(env=env, total_steps=int(args.steps))
+    if args.num_envs is not None:
+        base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs),
+                            replay_capacity=max(base.replay_capacity, args.num_envs))
+    return validate(base)
+
+
+def parse_envs(text: str) -> List[str]:
+    envs = [e for e in text.split(",") if e]
+    bad = [e for e in envs if e not in ENVS]
+    if not envs or bad:
+        raise ConfigError(f"envs={text!r}: every env must be one of {', '.join(ENVS)}")
+    return envs
+
+
+def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str, out: str,
+                   grids: Sequence[str] = ("mass", "noise"), episodes: Optional[int] = None,
+                   progress: Callable = print, command: Optional[str] = None) -> dict:
+    """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
+    from arjax.evaluate import evaluate_runs
+    from arjax.runner import read_metrics, write_json_atomic
+    from arjax.sweep import prepare_sweep_folder, train_population
+
+    configs = [(a, a.config(base)) for a in arms]  # every config validated before anything compiles
+    labels, members = {}, {}
+    for a, config in configs:
+        arm_dir = os.path.join(runs_dir, slug(a.label))
+        prepare_sweep_folder(arm_dir, {config.ratio: config}, a.alphas, seeds, resume=True)
+        progress(f"[{name}] arm {a.label}: alphas {list(a.alphas)} x {len(seeds)} seeds, {config.total_steps:,} "
+                 f"env steps each")
+        folders = train_population(config, list(a.alphas), list(seeds), arm_dir, progress=progress, resume=True)
+        for alpha in a.alphas:
+            label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
+            runs = [folders[(alpha, s)][0] for s in seeds]
+            labels.update({f: label for f in runs})
+            members[label] = (a, alpha, runs)
+    results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
+                            progress=progress, labels=labels)
+    import jax
+    summary = {"experiment": name, "command": command or " ".join(shlex.quote(x) for x in sys.argv),
+               "device": jax.devices()[0].device_kind, "env": base.env, "seeds": list(seeds), "total_steps": base.total_steps,
+               "preset_num_envs": base.num_envs, "grids": list(grids),
+               "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
+    for label, (a, alpha, runs) in members.items():
+        finals = []
+        for f in runs:
+            rows = [r for r in read_metrics(os.path.join(f, "metrics.jsonl")) if "eval/return" in r]
+            finals.append(rows[-1]["eval/return"] if rows else float("nan"))
+        entry = {"changes": dict(a.changes), "alpha": alpha, "runs": runs, "final_train_eval": finals}
+        entry.update(grid_statistics(results, label))
+        summary["arms"][label] = entry
+    write_json_atomic(os.path.join(out, "summary.json"), summary)
+    progress(f"[{name}] wrote {os.path.join(out, 'summary.json')}")
+    return summary
+
+
+def grid_statistics(results: Dict[str, dict], label: str) -> dict:
+    """Per-seed nominal / mean / worst returns over the mass and noise grids, then the across-seed CI."""
+    from arjax.evaluate import bootstrap_ci
+    per_seed = {}
+    if "mass" in results:
+        r = results["mass"]
+        grid = np.asarray(r["methods"][label]["per_seed_mean"])[:, :, 0]  # seeds x masses (p = 0)
+        per_seed["nominal"] = grid[:, int(np.argmin(np.abs(np.asarray(r["masses"]) - 1.0)))]
+        per_seed["mass_mean"], per_seed["mass_worst"] = grid.mean(axis=1), grid.min(axis=1)
+    if "noise" in results:
+        r = results["noise"]
+        grid = np.asarray(r["methods"][label]["per_seed_mean"])[:, 0, :]  # seeds x probs (m = 1)
+        per_seed.setdefault("nominal", grid[:, int(np.argmin(np.asarray(r["noise_probs"])))])
+        per_seed["noise_mean"], per_seed["noise_worst"] = grid.mean(axis=1), grid.min(axis=1)
+    out = {}
+    for k, values in per_seed.items():
+        mean, lo, hi = bootstrap_ci(np.asarray(values, np.float64)[:, None])
+        out[k] = {"per_seed": [float(v) for v in values], "mean": float(mean[0]), "ci_low": float(lo[0]),
+                  "ci_high": float(hi[0])}
+    return out
+
+
+def main_guard(fn: Callable[[], int]) -> int:
+    """One `error:` line and exit status 2 for bad input, 1 for a failed run, as the other commands do."""
+    from arjax.checkpoint import CheckpointError
+    from arjax.evaluate import EvaluationError
+    try:
+        return fn()
+    except (ConfigError, EvaluationError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (CheckpointError, FloatingPointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1

@@ -1,0 +1,46 @@
+"""The 7 domains (the paper's Fig. 2 and appendix): DDPG with parameter noise, NR-DDPG (OU noise,
+alpha 0.1, N 1) and PR-DDPG (parameter noise, alpha 0.1, N 10), each evaluated on the mass grid and,
+for the same runs, the noise-probability grid.
+
+    python -m experiments.domains [--envs hopper,walker2d,...] [--seeds 3] [--steps 5e6]
+
+Writes ``results/domains/<env>/`` per env (see experiments/common.py).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from arjax.config import ENVS
+from experiments.common import arm, base_config, common_parser, main_guard, parse_envs, run_experiment
+
+ARMS = (
+    arm("DDPG", alphas=(0.0,), method="baseline", exploration="param"),
+    arm("NR a=0.1 N=1", method="nr", exploration="ou", ratio=1),
+    arm("PR a=0.1 N=10", method="pr", exploration="param", ratio=10),
+)
+
+
+def main(argv=None) -> int:
+    p = common_parser("python -m experiments.domains", __doc__.split("\n")[0], "results/domains")
+    p.add_argument("--envs", default=",".join(ENVS), help="comma-separated, default all seven")
+    args = p.parse_args(argv)
+
+    def go():
+        envs = parse_envs(args.envs)
+        bases = {env: base_config(args, env) for env in envs}  # all validated before the first compile
+        for arm_ in ARMS:
+            for base in bases.values():
+                arm_.config(base)
+        runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
+        for env, base in bases.items():
+            run_experiment(f"domains/{env}", base, ARMS, list(range(args.seeds)), os.path.join(runs, env),
+                           os.path.join(args.out, env), ("mass", "noise"), args.eval_episodes)
+        return 0
+
+    return main_guard(go)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

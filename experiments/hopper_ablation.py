@@ -1,0 +1,63 @@
+"""The Hopper ablation (the paper's Fig. 1 and appendix): PR and NR over alpha x N x exploration.
+
+    python -m experiments.hopper_ablation [--full] [--seeds 3] [--steps 5e6]
+
+Default (reduced) grid: alpha in {0.01, 0.05, 0.1, 0.15, 0.2} x N = 10 x parameter noise, PR and NR.
+``--full``: alpha x N in {2, 5, 10, 20} x exploration in {none, ou, param}, PR and NR, 5 seeds.
+Each (method, N, exploration) arm trains its alphas x seeds as one vmapped program. Writes
+``results/hopper_ablation/``: summary.json, ``alpha_ablation.png`` (nominal return vs alpha, one line
+per method/N/exploration, 95% CI over seeds) and the evaluation grids (see experiments/common.py).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from experiments.common import arm, base_config, common_parser, main_guard, run_experiment
+
+ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
+
+
+def arms(full: bool, methods=("pr", "nr")):
+    ratios = (2, 5, 10, 20) if full else (10,)
+    explorations = ("none", "ou", "param") if full else ("param",)
+    return [arm(f"{m.upper()} N={n} {x}", alphas=ALPHAS, method=m, ratio=n, exploration=x)
+            for m in methods for n in ratios for x in explorations]
+
+
+def ablation_table(summary: dict) -> dict:
+    """{arm: {alphas, mean, ci_low, ci_high}} of the nominal return, for plots.plot_alpha_ablation."""
+    table = {}
+    for label, entry in summary["arms"].items():
+        name = label.rsplit(" a=", 1)[0]
+        row = table.setdefault(name, {"alphas": [], "mean": [], "ci_low": [], "ci_high": []})
+        row["alphas"].append(entry["alpha"])
+        for k in ("mean", "ci_low", "ci_high"):
+            row[k].append(entry["nominal"][k])
+    return table
+
+
+def main(argv=None) -> int:
+    p = common_parser("python -m experiments.hopper_ablation", __doc__.split("\n")[0], "results/hopper_ablation")
+    p.add_argument("--full", action="store_true", help="N in {2,5,10,20} x exploration in {none,ou,param}, 5 seeds")
+    p.add_argument("--env", default="hopper")
+    args = p.parse_args(argv)
+    if args.full and args.seeds == p.get_default("seeds"):
+        args.seeds = 5
+
+    def go():
+        from arjax.plots import plot_alpha_ablation
+        base = base_config(args, args.env)
+        chosen = arms(args.full)
+        runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
+        summary = run_experiment("hopper_ablation", base, chosen, list(range(args.seeds)), runs, args.out,
+                                 ("mass",), args.eval_episodes)
+        plot_alpha_ablation(ablation_table(summary), os.path.join(args.out, "alpha_ablation.png"))
+        return 0
+
+    return main_guard(go)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""The experiment commands on a tiny config: every arm trains, the grids are evaluated in one call,
+summary.json holds per-seed statistics that match the evaluation files, and RESULTS.md is built."""
+
+import json
+
+import numpy as np
+import pytest
+
+from arjax.config import CPU, ConfigError, validate
+
+
+def tiny(env="inverted_pendulum"):
+    return validate(CPU.replace(env=env, num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
+                                learning_starts=32, total_steps=60, episode_length=40, eval_envs=2, param_groups=2,
+                                replay_capacity=1000, checkpoint_every=0))
+
+
+def test_domains_arms_summary_and_report(tmp_path):
+    from experiments import domains, report
+    from experiments.common import run_experiment
+    out, runs = tmp_path / "results" / "domains" / "inverted_pendulum", tmp_path / "runs"
+    arms = [a for a in domains.ARMS if not a.label.startswith("NR")]  # two of the three keep the test short
+    summary = run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(runs), str(out),
+                             ("mass", "noise"), episodes=1, progress=lambda s: None, command="test")
+    assert set(summary["arms"]) == {"DDPG", "PR a=0.1 N=10"}
+    mass = json.loads((out / "eval_mass.json").read_text())
+    for label, entry in summary["arms"].items():
+        per_seed = np.asarray(mass["methods"][label]["per_seed_mean"])[:, :, 0]  # seeds x masses
+        np.testing.assert_allclose(entry["mass_worst"]["per_seed"], per_seed.min(axis=1), rtol=1e-6)
+        np.testing.assert_allclose(entry["nominal"]["per_seed"], per_seed[:, mass["masses"].index(1.0)], rtol=1e-6)
+        assert entry["mass_worst"]["mean"] <= entry["mass_mean"]["mean"] + 1e-9
+        assert entry["noise_mean"]["ci_low"] <= entry["noise_mean"]["mean"] <= entry["noise_mean"]["ci_high"]
+        assert len(entry["final_train_eval"]) == 2
+    for name in ("summary.json", "eval_mass.png", "eval_noise.png", "eval_noise.npz"):
+        assert (out / name).exists(), name
+    # Re-running the command resumes: every member is finished, so nothing trains again.
+    lines = []
+    run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(runs), str(out),
+                   ("mass", "noise"), episodes=1, progress=lines.append, command="test")
+    assert sum("already finished" in line for line in lines) == 2
+    text = report.build(str(tmp_path / "results"), str(tmp_path / "RESULTS.md"))
+    assert "| PR a=0.1 N=10 |" in text and "eval_mass.png" in text
+    assert "the paper, which reports PR below the baseline here" in text  # the InvertedPendulum claim is checked
+
+
+def test_experiment_commands_reject_bad_input_before_compiling(capsys):
+    from experiments import baselines, deeper, domains, hopper_ablation
+    assert domains.main(["--envs", "hopper,moon", "--out", "/nonexistent/x"]) == 2
+    assert "moon" in capsys.readouterr().err
+    assert baselines.main(["--seeds", "0", "--out", "/nonexistent/x"]) == 2
+    assert deeper.main(["--methods", "pr,baseline", "--out", "/nonexistent/x"]) == 2
+    assert hopper_ablation.main(["--steps", "0", "--out", "/nonexistent/x"]) == 2
+
+
+def test_ablation_arms_and_table():
+    from experiments.hopper_ablation import ALPHAS, ablation_table, arms
+    assert len(arms(False)) == 2 and len(arms(True)) == 2 * 4 * 3
+    assert all(a.alphas == ALPHAS for a in arms(True))
+    stat = lambda v: {"mean": v, "ci_low": v - 1, "ci_high": v + 1}
+    summary = {"arms": {f"PR N=10 param a={a:g}": {"alpha": a, "nominal": stat(10 * a)} for a in (0.1, 0.2)}}
+    table = ablation_table(summary)
+    assert table == {"PR N=10 param": {"alphas": [0.1, 0.2], "mean": [1.0, 2.0], "ci_low": [0.0, 1.0],
+                                       "ci_high": [2.0, 3.0]}}
+    with pytest.raises(ConfigError):
+        arms(False)[0].config(tiny().replace(num_envs=0))
