@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import sys
 
-from experiments.common import arm, base_config, common_parser, main_guard, parse_envs, run_experiment
+from experiments.common import arm, base_config, command_line, common_parser, main_guard, parse_envs, run_experiment
 
 ARMS = (
     arm("DDPG", alphas=(0.0,), method="baseline", exploration="param"),
@@ -37,7 +37,8 @@ def main(argv=None) -> int:
         runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
         for env, base in bases.items():
             run_experiment(f"baselines/{env}", base, ARMS, list(range(args.seeds)), os.path.join(runs, env),
-                           os.path.join(args.out, env), ("mass", "noise"), args.eval_episodes)
+                           os.path.join(args.out, env), ("mass", "noise"), args.eval_episodes,
+                           command=command_line("experiments.baselines", argv))
         return 0
 
     return main_guard(go)

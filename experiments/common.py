@@ -11,8 +11,8 @@ so a killed experiment resumes, and a finished one only re-evaluates and re-summ
 
 summary.json::
 
-    {"experiment": str, "command": str, "device": str, "env": str, "seeds": [int], "total_steps": int, "preset": str,
-     "grids": [str], "episodes": {grid: int},
+    {"experiment": str, "command": str, "device": str, "env": str, "seeds": [int], "total_steps": int,
+     "preset_num_envs": int, "grids": [str], "episodes": {grid: int},
      "arms": {label: {"changes": {field: value}, "alpha": float, "runs": [folder],
                       "final_train_eval": [float] per seed,           # last eval/return in metrics.jsonl
                       "nominal" | "mass_mean" | "mass_worst" | "noise_mean" | "noise_worst":
@@ -69,6 +69,11 @@ def common_parser(prog: str, description: str, default_out: str) -> argparse.Arg
     return p
 
 
+def command_line(module: str, argv: Optional[Sequence[str]]) -> str:
+    """The command that regenerates an experiment, as summary.json and RESULTS.md quote it."""
+    return " ".join(["python", "-m", module] + [shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv)])
+
+
 def base_config(args, env: str) -> Config:
     """The preset for this platform with the experiment's budget. Validated, so bad input stops here."""
     if args.seeds < 1:
@@ -96,7 +101,7 @@ def parse_envs(text: str) -> List[str]:
 
 def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str, out: str,
                    grids: Sequence[str] = ("mass", "noise"), episodes: Optional[int] = None,
-                   progress: Callable = print, command: Optional[str] = None) -> dict:
+                   progress: Callable = print, command: str = "") -> dict:
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
     from arjax.runner import read_metrics, write_json_atomic
@@ -118,8 +123,9 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
     results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
                             progress=progress, labels=labels)
     import jax
-    summary = {"experiment": name, "command": command or " ".join(shlex.quote(x) for x in sys.argv),
-               "device": jax.devices()[0].device_kind, "env": base.env, "seeds": list(seeds), "total_steps": base.total_steps,
+    summary = {"experiment": name, "command": command,
+               "device": jax.devices()[0].device_kind, "env": base.env, "seeds": list(seeds),
+               "total_steps": base.total_steps,
                "preset_num_envs": base.num_envs, "grids": list(grids),
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
     for label, (a, alpha, runs) in members.items():

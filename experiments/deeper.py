@@ -15,7 +15,7 @@ import os
 import sys
 
 from arjax.config import ConfigError
-from experiments.common import arm, base_config, common_parser, main_guard, run_experiment
+from experiments.common import arm, base_config, command_line, common_parser, main_guard, run_experiment
 
 SETTINGS = {"pr": {"exploration": "param", "ratio": 10}, "nr": {"exploration": "ou", "ratio": 10}}
 
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
         base = base_config(args, args.env)
         runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
         run_experiment("deeper", base, arms(methods), list(range(args.seeds)), runs, args.out, ("mass", "noise"),
-                       args.eval_episodes)
+                       args.eval_episodes, command=command_line("experiments.deeper", argv))
         return 0
 
     return main_guard(go)

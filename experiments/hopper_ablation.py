@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import sys
 
-from experiments.common import arm, base_config, common_parser, main_guard, run_experiment
+from experiments.common import arm, base_config, command_line, common_parser, main_guard, run_experiment
 
 ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
 
@@ -52,7 +52,8 @@ def main(argv=None) -> int:
         chosen = arms(args.full)
         runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
         summary = run_experiment("hopper_ablation", base, chosen, list(range(args.seeds)), runs, args.out,
-                                 ("mass",), args.eval_episodes)
+                                 ("mass",), args.eval_episodes,
+                           command=command_line("experiments.hopper_ablation", argv))
         plot_alpha_ablation(ablation_table(summary), os.path.join(args.out, "alpha_ablation.png"))
         return 0
 
