@@ -9,10 +9,9 @@ Writes ``results/baselines/<env>/`` (see experiments/common.py).
 
 from __future__ import annotations
 
-import os
 import sys
 
-from experiments.common import arm, base_config, command_line, common_parser, main_guard, parse_envs, run_experiment
+from experiments.common import arm, common_parser, main_guard, run_per_env
 
 ARMS = (
     arm("DDPG", alphas=(0.0,), method="baseline", exploration="param"),
@@ -27,21 +26,7 @@ def main(argv=None) -> int:
     p = common_parser("python -m experiments.baselines", __doc__.split("\n")[0], "results/baselines")
     p.add_argument("--envs", default="hopper")
     args = p.parse_args(argv)
-
-    def go():
-        envs = parse_envs(args.envs)
-        bases = {env: base_config(args, env) for env in envs}
-        for arm_ in ARMS:
-            for base in bases.values():
-                arm_.config(base)
-        runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
-        for env, base in bases.items():
-            run_experiment(f"baselines/{env}", base, ARMS, list(range(args.seeds)), os.path.join(runs, env),
-                           os.path.join(args.out, env), ("mass", "noise"), args.eval_episodes,
-                           command=command_line("experiments.baselines", argv))
-        return 0
-
-    return main_guard(go)
+    return main_guard(lambda: run_per_env("baselines", args, ARMS, argv))
 
 
 if __name__ == "__main__":

@@ -99,6 +99,25 @@ def parse_envs(text: str) -> List[str]:
     return envs
 
 
+def runs_folder(args) -> str:
+    """--runs, or runs/<the name of --out>."""
+    return args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
+
+
+def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str] = ("mass", "noise")) -> int:
+    """``run_experiment`` for every env of ``--envs``, into ``<out>/<env>/``; every env's arm configs are
+    validated before the first compile."""
+    bases = {env: base_config(args, env) for env in parse_envs(args.envs)}
+    for a in arms:
+        for base in bases.values():
+            a.config(base)
+    for env, base in bases.items():
+        run_experiment(f"{name}/{env}", base, arms, list(range(args.seeds)), os.path.join(runs_folder(args), env),
+                       os.path.join(args.out, env), grids, args.eval_episodes,
+                       command=command_line(f"experiments.{name}", argv))
+    return 0
+
+
 def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str, out: str,
                    grids: Sequence[str] = ("mass", "noise"), episodes: Optional[int] = None,
                    progress: Callable = print, command: str = "") -> dict:

@@ -11,11 +11,11 @@ experiments/common.py).
 
 from __future__ import annotations
 
-import os
 import sys
 
 from arjax.config import ConfigError
-from experiments.common import arm, base_config, command_line, common_parser, main_guard, run_experiment
+from experiments.common import (arm, base_config, command_line, common_parser, main_guard, run_experiment,
+                                runs_folder)
 
 SETTINGS = {"pr": {"exploration": "param", "ratio": 10}, "nr": {"exploration": "ou", "ratio": 10}}
 
@@ -42,7 +42,7 @@ def main(argv=None) -> int:
         if not methods or any(m not in SETTINGS for m in methods):
             raise ConfigError(f"methods={args.methods!r}: each method must be pr or nr")
         base = base_config(args, args.env)
-        runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
+        runs = runs_folder(args)
         run_experiment("deeper", base, arms(methods), list(range(args.seeds)), runs, args.out, ("mass", "noise"),
                        args.eval_episodes, command=command_line("experiments.deeper", argv))
         return 0

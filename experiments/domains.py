@@ -9,11 +9,10 @@ Writes ``results/domains/<env>/`` per env (see experiments/common.py).
 
 from __future__ import annotations
 
-import os
 import sys
 
 from arjax.config import ENVS
-from experiments.common import arm, base_config, command_line, common_parser, main_guard, parse_envs, run_experiment
+from experiments.common import arm, common_parser, main_guard, run_per_env
 
 ARMS = (
     arm("DDPG", alphas=(0.0,), method="baseline", exploration="param"),
@@ -26,21 +25,7 @@ def main(argv=None) -> int:
     p = common_parser("python -m experiments.domains", __doc__.split("\n")[0], "results/domains")
     p.add_argument("--envs", default=",".join(ENVS), help="comma-separated, default all seven")
     args = p.parse_args(argv)
-
-    def go():
-        envs = parse_envs(args.envs)
-        bases = {env: base_config(args, env) for env in envs}  # all validated before the first compile
-        for arm_ in ARMS:
-            for base in bases.values():
-                arm_.config(base)
-        runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
-        for env, base in bases.items():
-            run_experiment(f"domains/{env}", base, ARMS, list(range(args.seeds)), os.path.join(runs, env),
-                           os.path.join(args.out, env), ("mass", "noise"), args.eval_episodes,
-                           command=command_line("experiments.domains", argv))
-        return 0
-
-    return main_guard(go)
+    return main_guard(lambda: run_per_env("domains", args, ARMS, argv))
 
 
 if __name__ == "__main__":

@@ -14,7 +14,8 @@ from __future__ import annotations
 import os
 import sys
 
-from experiments.common import arm, base_config, command_line, common_parser, main_guard, run_experiment
+from experiments.common import (arm, base_config, command_line, common_parser, main_guard, run_experiment,
+                                runs_folder)
 
 ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
 
@@ -50,7 +51,7 @@ def main(argv=None) -> int:
         from arjax.plots import plot_alpha_ablation
         base = base_config(args, args.env)
         chosen = arms(args.full)
-        runs = args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
+        runs = runs_folder(args)
         summary = run_experiment("hopper_ablation", base, chosen, list(range(args.seeds)), runs, args.out,
                                  ("mass",), args.eval_episodes,
                            command=command_line("experiments.hopper_ablation", argv))
