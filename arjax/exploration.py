@@ -4,9 +4,15 @@ parameter-space noise (Plappert et al. 2017).
 OU: one process per env, dx = theta (0 - x) dt + sigma sqrt(dt) N(0, 1), reset to 0 when its episode ends.
 
 Parameter noise: ``groups`` perturbed copies of the actor (and of the adversary), each acting for
-num_envs / groups envs. Every ``interval`` vectorised steps the action-space distance between each
+num_envs / groups envs. A copy is the *current* params plus sigma times a standard-normal draw that is
+held fixed between refreshes. Every ``interval`` vectorised steps the action-space distance between each
 perturbed copy and its clean network is measured on replay states, sigma is divided by ``adapt`` when
-the distance exceeds the desired sigma and multiplied by it otherwise, and fresh perturbations are drawn.
+the distance exceeds the desired sigma and multiplied by it otherwise, and fresh draws are made.
+
+Why the draw is kept rather than the perturbed params: with thousands of envs the learner makes many
+updates per vectorised step (a `fast` Hopper run makes ~2,000 actor updates per 50-step refresh
+interval). A snapshot ``params + noise`` would act with a policy that many updates old, and the next
+distance measurement would count that learning drift as noise and shrink sigma for it.
 """
 
 from __future__ import annotations
@@ -34,21 +40,26 @@ def ou_reset_done(x, done):
 # ------------------------------------------------------------------ adaptive parameter noise
 class ParamNoise(NamedTuple):
     sigma: jnp.ndarray  # current std of the parameter perturbation
-    perturbed: Any  # params with a leading axis of size `groups`
+    draw: Any  # standard-normal pytree shaped like the params with a leading axis of size `groups`
     distance: jnp.ndarray  # last measured action-space distance (for logging)
 
 
-def perturb(key, params, sigma, groups: int):
-    """``groups`` copies of params + sigma * N(0, I), one independent draw per copy."""
+def standard_draw(key, params, groups: int):
+    """``groups`` independent N(0, I) pytrees shaped like params, stacked on a leading axis."""
     leaves, treedef = jax.tree.flatten(params)
     keys = jax.random.split(key, len(leaves))
-    noisy = [p[None] + sigma * jax.random.normal(k, (groups,) + p.shape, p.dtype) for p, k in zip(leaves, keys)]
-    return jax.tree.unflatten(treedef, noisy)
+    draws = [jax.random.normal(k, (groups,) + p.shape, p.dtype) for p, k in zip(leaves, keys)]
+    return jax.tree.unflatten(treedef, draws)
+
+
+def perturbed_params(noise: ParamNoise, params):
+    """The acting copies: current params + sigma * draw, one per group."""
+    return jax.tree.map(lambda p, d: p[None] + noise.sigma * d, params, noise.draw)
 
 
 def param_noise_init(key, params, sigma: float, groups: int) -> ParamNoise:
-    sigma = jnp.asarray(sigma, jnp.float32)
-    return ParamNoise(sigma=sigma, perturbed=perturb(key, params, sigma, groups), distance=jnp.zeros(()))
+    return ParamNoise(sigma=jnp.asarray(sigma, jnp.float32), draw=standard_draw(key, params, groups),
+                      distance=jnp.zeros(()))
 
 
 def adapt_sigma(sigma, distance, desired: float, factor: float):
@@ -65,10 +76,10 @@ def action_distance(apply_fn, params, perturbed, obs):
 
 def param_noise_refresh(noise: ParamNoise, key, apply_fn, params, obs, desired: float, factor: float,
                         groups: int) -> ParamNoise:
-    """Measure the current perturbation, adapt sigma, then draw new perturbations with the new sigma."""
-    distance = action_distance(apply_fn, params, noise.perturbed, obs)
+    """Measure the current perturbation of the current params, adapt sigma, then make fresh draws."""
+    distance = action_distance(apply_fn, params, perturbed_params(noise, params), obs)
     sigma = adapt_sigma(noise.sigma, distance, desired, factor)
-    return ParamNoise(sigma=sigma, perturbed=perturb(key, params, sigma, groups), distance=distance)
+    return ParamNoise(sigma=sigma, draw=standard_draw(key, params, groups), distance=distance)
 
 
 def grouped_apply(apply_fn, perturbed, obs, groups: int):

@@ -191,7 +191,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         """The executed action of Algorithm 1 under the configured exploration."""
         k_coin, k_pert = jax.random.split(key)
         if c.exploration == "param":
-            a = exploration.grouped_apply(pi, ts.actor_noise.perturbed, obs_n, groups)
+            a = exploration.grouped_apply(pi, exploration.perturbed_params(ts.actor_noise, ts.actor), obs_n, groups)
         else:
             a = pi(ts.actor, obs_n)
         if c.exploration == "ou":
@@ -199,7 +199,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         a = jnp.clip(a, -1.0, 1.0)
         if acts_with_adversary:
             if c.exploration == "param" and c.noisy_adversary:
-                abar = exploration.grouped_apply(pi, ts.adversary_noise.perturbed, obs_n, groups)
+                abar = exploration.grouped_apply(
+                    pi, exploration.perturbed_params(ts.adversary_noise, ts.adversary), obs_n, groups)
             else:
                 abar = pi(ts.adversary, obs_n)
             abar = jnp.clip(abar, -1.0, 1.0)

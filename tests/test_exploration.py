@@ -55,17 +55,37 @@ def test_param_noise_sigma_adapts_in_the_right_direction():
 
 def test_param_noise_groups_are_independent_and_scaled():
     _, params, _ = _policy()
-    pert = exploration.perturb(jax.random.PRNGKey(0), params, 0.3, groups=3)
+    noise = exploration.param_noise_init(jax.random.PRNGKey(0), params, 0.3, groups=3)
     leaf = jax.tree.leaves(params)[1]  # a kernel
-    noisy = jax.tree.leaves(pert)[1]
+    noisy = jax.tree.leaves(exploration.perturbed_params(noise, params))[1]
     diffs = np.asarray(noisy - leaf[None])
     assert diffs.shape[0] == 3 and not np.allclose(diffs[0], diffs[1])
     assert abs(diffs.std() / 0.3 - 1) < 0.1
 
 
+def test_perturbed_copies_follow_the_current_params():
+    # The learner moves the params between refreshes; the acting copies must move with them (a snapshot
+    # would act with a stale policy), and the refresh must measure only the perturbation, not the drift.
+    apply, params, obs = _policy()
+    noise = exploration.param_noise_init(jax.random.PRNGKey(0), params, 0.05, groups=2)
+    learned = jax.tree.map(lambda p: p + 0.5, params)  # far more drift than noise
+    np.testing.assert_allclose(
+        np.asarray(jax.tree.leaves(exploration.perturbed_params(noise, learned))[1]),
+        np.asarray(jax.tree.leaves(learned)[1])[None] + 0.05 * np.asarray(jax.tree.leaves(noise.draw)[1]),
+        rtol=1e-6, atol=1e-6)
+    after_drift = exploration.param_noise_refresh(noise, jax.random.PRNGKey(3), apply, learned, obs, 0.2, 1.01, 2)
+    no_drift = exploration.param_noise_refresh(noise, jax.random.PRNGKey(3), apply, params, obs, 0.2, 1.01, 2)
+    # Reference distance computed by hand on the drifted params: perturbed copy vs clean, same draw.
+    pert = exploration.perturbed_params(noise, learned)
+    ref = np.sqrt(np.mean([(np.asarray(apply(jax.tree.map(lambda x: x[g], pert), obs))
+                            - np.asarray(apply(learned, obs))) ** 2 for g in range(2)]))
+    np.testing.assert_allclose(float(after_drift.distance), ref, rtol=1e-5)
+    assert float(no_drift.distance) < 0.2  # a small sigma is "small" whether or not the params moved
+
+
 def test_grouped_apply_uses_each_group_on_its_slice():
     apply, params, obs = _policy()
-    pert = exploration.perturb(jax.random.PRNGKey(0), params, 0.5, groups=4)
+    pert = exploration.perturbed_params(exploration.param_noise_init(jax.random.PRNGKey(0), params, 0.5, 4), params)
     acts = exploration.grouped_apply(apply, pert, obs, 4)
     group2 = jax.tree.map(lambda x: x[2], pert)
     np.testing.assert_allclose(acts[128:192], apply(group2, obs[128:192]), rtol=1e-6)
