@@ -33,9 +33,9 @@ hopper-pr: venv
 
 # InvertedPendulum under PR on 2 CPU cores, a few minutes.
 demo: venv
-	$(PY) -m arjax.train --preset cpu --env inverted_pendulum --method pr --alpha 0.1 --ratio 2 \
-		--rounds-per-step 4 --num-envs 4 --param-groups 4 --batch-size 128 --learning-starts 400 \
-		--steps 30000 --steps-per-epoch 100 --eval-every 2 --eval-envs 4 --out runs/demo --resume $(ARGS)
+	$(PY) -m arjax.train --preset cpu --env inverted_pendulum --method pr --alpha 0.1 --ratio 2 --exploration ou \
+		--rounds-per-step 4 --num-envs 4 --batch-size 128 --learning-starts 400 \
+		--steps 20000 --steps-per-epoch 100 --eval-every 2 --eval-envs 4 --out runs/demo --resume $(ARGS)
 
 test: venv
 	JAX_PLATFORMS=cpu $(PY) -m pytest -n 2 --dist loadfile $(ARGS)
