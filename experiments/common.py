@@ -63,6 +63,9 @@ def common_parser(prog: str, description: str, default_out: str) -> argparse.Arg
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS),
                    help="auto: fast on a GPU, cpu elsewhere")
     p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--rounds-per-step", type=int, default=None,
+                   help="update rounds per vectorised step (default: the preset's); with few envs, more rounds "
+                        "keep the updates per env step up")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per grid point (default: the paper's)")
     p.add_argument("--out", default=default_out, help="small outputs: summary.json, eval_*.json/npz/png")
     p.add_argument("--runs", default=None, help="run folders with checkpoints (default: runs/<out's name>)")
@@ -88,6 +91,8 @@ def base_config(args, env: str) -> Config:
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs),
                             replay_capacity=max(base.replay_capacity, args.num_envs))
+    if args.rounds_per_step is not None:
+        base = base.replace(rounds_per_step=args.rounds_per_step)
     return validate(base)
 
 

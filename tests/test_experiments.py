@@ -50,6 +50,8 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
     assert baselines.main(["--seeds", "0", "--out", "/nonexistent/x"]) == 2
     assert deeper.main(["--methods", "pr,baseline", "--out", "/nonexistent/x"]) == 2
     assert hopper_ablation.main(["--steps", "0", "--out", "/nonexistent/x"]) == 2
+    assert domains.main(["--rounds-per-step", "0", "--out", "/nonexistent/x"]) == 2
+    assert "rounds_per_step" in capsys.readouterr().err
 
 
 def test_ablation_arms_and_table():
