@@ -49,7 +49,10 @@ class Config:
     param_sigma: float = 0.2  # initial parameter-noise std
     param_desired_sigma: float = 0.2  # target std of the action-space distance
     param_adapt: float = 1.01
-    param_interval: int = 50  # vectorised env steps between re-perturbing and adapting
+    param_interval: int = 50  # vectorised env steps between fresh perturbation draws
+    # Critic updates between sigma adaptations: Plappert et al. adapt every 50 training steps. Counting
+    # updates, not vectorised steps, keeps that rate with thousands of envs (a `fast` Hopper step makes 44).
+    param_adapt_every: int = 50
     param_groups: int = 1  # independent perturbations, each shared by num_envs / param_groups envs
     noisy_adversary: bool = False  # under param noise, let the perturbed adversary act too
     # --- networks and optimisation
@@ -153,6 +156,7 @@ def validate(c: Config) -> Config:
     _require(c.param_desired_sigma > 0, "param_desired_sigma", "> 0", c.param_desired_sigma)
     _require(c.param_adapt > 1.0, "param_adapt", "> 1", c.param_adapt)
     _require(c.param_interval >= 1, "param_interval", ">= 1", c.param_interval)
+    _require(c.param_adapt_every >= 1, "param_adapt_every", ">= 1", c.param_adapt_every)
     _require(c.param_groups >= 1 and c.num_envs % c.param_groups == 0, "param_groups",
              f"a divisor of num_envs={c.num_envs}", c.param_groups)
     _require(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), "hidden", "a non-empty tuple of widths >= 1",

@@ -5,14 +5,18 @@ OU: one process per env, dx = theta (0 - x) dt + sigma sqrt(dt) N(0, 1), reset t
 
 Parameter noise: ``groups`` perturbed copies of the actor (and of the adversary), each acting for
 num_envs / groups envs. A copy is the *current* params plus sigma times a standard-normal draw that is
-held fixed between refreshes. Every ``interval`` vectorised steps the action-space distance between each
-perturbed copy and its clean network is measured on replay states, sigma is divided by ``adapt`` when
-the distance exceeds the desired sigma and multiplied by it otherwise, and fresh draws are made.
+held fixed between draws, so an env's exploration stays consistent over many steps. Two schedules, as in
+Plappert et al.: fresh draws every ``interval`` vectorised steps, and sigma adapted every ``adapt_every``
+gradient updates. Adapting measures the action-space distance between each perturbed copy and its clean
+network on replay states, then divides sigma by ``adapt`` when the distance exceeds the desired sigma and
+multiplies it otherwise (``adapt ** k`` when k adaptation periods passed in one vectorised step).
 
 Why the draw is kept rather than the perturbed params: with thousands of envs the learner makes many
-updates per vectorised step (a `fast` Hopper run makes ~2,000 actor updates per 50-step refresh
-interval). A snapshot ``params + noise`` would act with a policy that many updates old, and the next
-distance measurement would count that learning drift as noise and shrink sigma for it.
+updates per vectorised step (a `fast` Hopper run makes ~2,000 actor updates per 50-step draw interval).
+A snapshot ``params + noise`` would act with a policy that many updates old, and the distance would
+count that learning drift as noise. Why adaptation counts updates: counted in vectorised steps, sigma
+moved 1% per 51,200 Hopper env steps, so it sat far above its target (action distance ~0.8 against the
+desired 0.2) for most of a run.
 """
 
 from __future__ import annotations
@@ -62,11 +66,6 @@ def param_noise_init(key, params, sigma: float, groups: int) -> ParamNoise:
                       distance=jnp.zeros(()))
 
 
-def adapt_sigma(sigma, distance, desired: float, factor: float):
-    """Plappert et al.'s rule: shrink when the policy moves too far in action space, else grow."""
-    return jnp.where(distance > desired, sigma / factor, sigma * factor)
-
-
 def action_distance(apply_fn, params, perturbed, obs):
     """sqrt(mean((mu_perturbed(s) - mu(s))^2)) over the states and all perturbed copies."""
     clean = apply_fn(params, obs)
@@ -74,12 +73,17 @@ def action_distance(apply_fn, params, perturbed, obs):
     return jnp.sqrt(jnp.mean(jnp.square(noisy - clean[None])))
 
 
-def param_noise_refresh(noise: ParamNoise, key, apply_fn, params, obs, desired: float, factor: float,
-                        groups: int) -> ParamNoise:
-    """Measure the current perturbation of the current params, adapt sigma, then make fresh draws."""
+def param_noise_adapt(noise: ParamNoise, apply_fn, params, obs, desired: float, factor: float,
+                      times=1) -> ParamNoise:
+    """Measure the current perturbation of the current params and adapt sigma ``times`` periods' worth."""
     distance = action_distance(apply_fn, params, perturbed_params(noise, params), obs)
-    sigma = adapt_sigma(noise.sigma, distance, desired, factor)
-    return ParamNoise(sigma=sigma, draw=standard_draw(key, params, groups), distance=distance)
+    step = jnp.power(jnp.asarray(factor, jnp.float32), times)
+    sigma = jnp.where(distance > desired, noise.sigma / step, noise.sigma * step)
+    return noise._replace(sigma=sigma, distance=distance)
+
+
+def param_noise_redraw(noise: ParamNoise, key, params, groups: int) -> ParamNoise:
+    return noise._replace(draw=standard_draw(key, params, groups))
 
 
 def grouped_apply(apply_fn, perturbed, obs, groups: int):

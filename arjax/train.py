@@ -209,14 +209,18 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             a = perturb_action(k_pert, a, c.train_action_noise_prob)
         return a
 
-    def refresh_param_noise(ts: TrainState, key):
-        k_obs, k_a, k_b = jax.random.split(key, 3)
-        obs = norm(ts, replay.sample(ts.buffer, k_obs, min(c.batch_size, 1024)).obs)
-        args = (pi, c.param_desired_sigma, c.param_adapt, groups)
-        actor_noise = exploration.param_noise_refresh(ts.actor_noise, k_a, args[0], ts.actor, obs, *args[1:])
-        adversary_noise = exploration.param_noise_refresh(ts.adversary_noise, k_b, args[0], ts.adversary, obs,
-                                                          *args[1:])
-        return ts._replace(actor_noise=actor_noise, adversary_noise=adversary_noise)
+    def adapt_param_noise(ts: TrainState, key, periods):
+        obs = norm(ts, replay.sample(ts.buffer, key, min(c.batch_size, 1024)).obs)
+        adapt = lambda noise, params: exploration.param_noise_adapt(
+            noise, pi, params, obs, c.param_desired_sigma, c.param_adapt, periods)
+        return ts._replace(actor_noise=adapt(ts.actor_noise, ts.actor),
+                           adversary_noise=adapt(ts.adversary_noise, ts.adversary))
+
+    def redraw_param_noise(ts: TrainState, key):
+        k_a, k_b = jax.random.split(key)
+        return ts._replace(actor_noise=exploration.param_noise_redraw(ts.actor_noise, k_a, ts.actor, groups),
+                           adversary_noise=exploration.param_noise_redraw(ts.adversary_noise, k_b, ts.adversary,
+                                                                          groups))
 
     def env_step(ts: TrainState, learn: bool):
         key, k_act, k_env, k_ou, k_upd, k_noise = jax.random.split(ts.key, 6)
@@ -236,11 +240,15 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         metrics = {"episodes": jnp.sum(res.done), "return_sum": jnp.sum(jnp.where(res.done, res.episode_return, 0.0)),
                    "nonfinite_obs": jnp.sum(~jnp.isfinite(res.next_obs))}
         if learn:
+            updates_before = ts.grad_steps
             ts, upd = jax.lax.scan(update_round, ts, jax.random.split(k_upd, c.rounds_per_step))
             metrics.update({k: jnp.mean(v) for k, v in upd.items()})
             if c.exploration == "param":
+                k_adapt, k_draw = jax.random.split(k_noise)
+                periods = ts.grad_steps // c.param_adapt_every - updates_before // c.param_adapt_every
+                ts = jax.lax.cond(periods > 0, adapt_param_noise, lambda t, k, p: t, ts, k_adapt, periods)
                 due = (ts.env_steps // n_envs) % c.param_interval == 0
-                ts = jax.lax.cond(due, refresh_param_noise, lambda t, k: t, ts, k_noise)
+                ts = jax.lax.cond(due, redraw_param_noise, lambda t, k: t, ts, k_draw)
         return ts, metrics
 
     def prefill(ts: TrainState) -> TrainState:

@@ -45,11 +45,15 @@ def test_param_noise_sigma_adapts_in_the_right_direction():
     apply, params, obs = _policy()
     # A huge perturbation moves the actions far more than the desired 0.2: sigma must shrink.
     big = exploration.param_noise_init(jax.random.PRNGKey(2), params, 5.0, groups=4)
-    after = exploration.param_noise_refresh(big, jax.random.PRNGKey(3), apply, params, obs, 0.2, 1.01, 4)
+    after = exploration.param_noise_adapt(big, apply, params, obs, 0.2, 1.01)
     assert float(after.distance) > 0.2 and np.isclose(float(after.sigma), 5.0 / 1.01)
+    # Three periods at once move sigma by the factor cubed, and leave the draw alone.
+    after = exploration.param_noise_adapt(big, apply, params, obs, 0.2, 1.01, times=3)
+    assert np.isclose(float(after.sigma), 5.0 / 1.01 ** 3)
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(after.draw), jax.tree.leaves(big.draw)))
     # A tiny one barely moves them: sigma must grow.
     small = exploration.param_noise_init(jax.random.PRNGKey(2), params, 1e-4, groups=4)
-    after = exploration.param_noise_refresh(small, jax.random.PRNGKey(3), apply, params, obs, 0.2, 1.01, 4)
+    after = exploration.param_noise_adapt(small, apply, params, obs, 0.2, 1.01)
     assert float(after.distance) < 0.2 and np.isclose(float(after.sigma), 1e-4 * 1.01)
 
 
@@ -64,8 +68,8 @@ def test_param_noise_groups_are_independent_and_scaled():
 
 
 def test_perturbed_copies_follow_the_current_params():
-    # The learner moves the params between refreshes; the acting copies must move with them (a snapshot
-    # would act with a stale policy), and the refresh must measure only the perturbation, not the drift.
+    # The learner moves the params between draws; the acting copies must move with them (a snapshot
+    # would act with a stale policy), and adapting must measure only the perturbation, not the drift.
     apply, params, obs = _policy()
     noise = exploration.param_noise_init(jax.random.PRNGKey(0), params, 0.05, groups=2)
     learned = jax.tree.map(lambda p: p + 0.5, params)  # far more drift than noise
@@ -73,14 +77,17 @@ def test_perturbed_copies_follow_the_current_params():
         np.asarray(jax.tree.leaves(exploration.perturbed_params(noise, learned))[1]),
         np.asarray(jax.tree.leaves(learned)[1])[None] + 0.05 * np.asarray(jax.tree.leaves(noise.draw)[1]),
         rtol=1e-6, atol=1e-6)
-    after_drift = exploration.param_noise_refresh(noise, jax.random.PRNGKey(3), apply, learned, obs, 0.2, 1.01, 2)
-    no_drift = exploration.param_noise_refresh(noise, jax.random.PRNGKey(3), apply, params, obs, 0.2, 1.01, 2)
+    after_drift = exploration.param_noise_adapt(noise, apply, learned, obs, 0.2, 1.01)
+    no_drift = exploration.param_noise_adapt(noise, apply, params, obs, 0.2, 1.01)
     # Reference distance computed by hand on the drifted params: perturbed copy vs clean, same draw.
     pert = exploration.perturbed_params(noise, learned)
     ref = np.sqrt(np.mean([(np.asarray(apply(jax.tree.map(lambda x: x[g], pert), obs))
                             - np.asarray(apply(learned, obs))) ** 2 for g in range(2)]))
     np.testing.assert_allclose(float(after_drift.distance), ref, rtol=1e-5)
     assert float(no_drift.distance) < 0.2  # a small sigma is "small" whether or not the params moved
+    redrawn = exploration.param_noise_redraw(noise, jax.random.PRNGKey(4), params, 2)
+    assert float(redrawn.sigma) == float(noise.sigma)
+    assert not np.allclose(jax.tree.leaves(redrawn.draw)[1], jax.tree.leaves(noise.draw)[1])
 
 
 def test_grouped_apply_uses_each_group_on_its_slice():

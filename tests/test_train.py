@@ -59,6 +59,20 @@ def test_update_schedule_counts(method, flipped, actor_per_step, adversary_per_s
     assert int(after.grad_steps - before.grad_steps) == critic_per_step * steps
 
 
+@pytest.mark.parametrize("adapt_every", [5, 3])
+def test_param_noise_adapts_once_per_period_of_updates(adapt_every):
+    # A desired distance no perturbation reaches makes every adaptation a growth by exactly the factor, so
+    # sigma counts the adaptations: one per `adapt_every` critic updates, however they fall into steps
+    # (8 updates per step here: periods of 3 are crossed two or three at a time).
+    c = TINY.replace(param_adapt_every=adapt_every, param_desired_sigma=1e9)
+    before, after, _ = run_epoch(c)
+    assert int(before.grad_steps) == 0
+    periods = int(after.grad_steps) // adapt_every
+    np.testing.assert_allclose(float(after.actor_noise.sigma), c.param_sigma * c.param_adapt ** periods, rtol=1e-5)
+    np.testing.assert_allclose(float(after.adversary_noise.sigma), c.param_sigma * c.param_adapt ** periods,
+                               rtol=1e-5)
+
+
 def test_baseline_never_consults_the_adversary():
     """Poison the adversary with NaN: DDPG's results must be bit-identical to a clean run."""
     c = TINY.replace(method="baseline", exploration="ou")
