@@ -118,9 +118,10 @@ def test_checkpoint_roundtrip_and_foreign_config(tmp_path):
 
 def test_inverted_pendulum_pr_learns(trained_pendulum):
     """PR alpha 0.1 on CPU, about a minute (the shared ``trained_pendulum`` run). The initial near-zero
-    policy keeps the pole up for under ~20 steps (seen: 2-5). Within 6000 env steps (18k updates) the
-    deterministic actor should at least balance for 100 steps and five times longer than at the start;
-    an unlearned or random policy never does (the pendulum falls within ~30 steps without control)."""
+    policy keeps the pole up for under ~20 steps (seen: 2-5). Within 8000 env steps (24k updates) the
+    deterministic actor should at least balance for 100 steps and five times longer than at the start
+    (seen: 110-125 on a plateau, then 1000 from 6,200 steps); an unlearned or random policy never does (the
+    pendulum falls within ~30 steps without control)."""
     from arjax.runner import read_metrics
     folder, _ = trained_pendulum
     evals = [r["eval/return"] for r in read_metrics(f"{folder}/metrics.jsonl")]
