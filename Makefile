@@ -31,7 +31,7 @@ hopper-pr: venv
 	$(PY) -m arjax.train --env hopper --method pr --alpha 0.1 --ratio 10 --exploration param \
 		--preset auto --out runs/hopper-pr --resume $(ARGS)
 
-# InvertedPendulum under PR on 2 CPU cores, a few minutes.
+# InvertedPendulum under PR (OU noise) on 2 CPU cores, about a minute.
 demo: venv
 	$(PY) -m arjax.train --preset cpu --env inverted_pendulum --method pr --alpha 0.1 --ratio 2 --exploration ou \
 		--rounds-per-step 4 --num-envs 4 --batch-size 128 --learning-starts 400 \
