@@ -43,7 +43,7 @@ def paper_check(summary: dict) -> str:
     here = "above" if above else "below"
     verdict = "agrees with" if above == claim else "**disagrees** with"
     return (f"PR's mass-grid mean is {here} DDPG's ({'intervals apart' if separated else 'intervals overlap'}): "
-            f"this {verdict} the paper, which reports PR {'above' if claim else 'below'} the baseline here.")
+            f"at this training budget, this {verdict} the paper, which reports PR {'above' if claim else 'below'} the baseline here.")
 
 
 def section(path: str, root: str) -> str:
