@@ -76,6 +76,12 @@ class Config:
     learning_starts: int = 10_000  # env steps of uniform-random acting before the first update
     eval_every: int = 1  # epochs between evaluations (0: never during training)
     eval_envs: int = 16
+    # Evaluate inside training: eval_envs extra envs ride in the training batch, acting with a snapshot of
+    # the deterministic actor at nominal mass, one episode per window of episode_length vectorised steps
+    # (then a new snapshot). MJX steps a batch of 1024 in about the time of 64, so the probes cost a few
+    # percent, where a separate 1000-step evaluation costs ~10 s and its own compile. eval_every is unused
+    # then; the separate evaluator still runs once, on the final policy. Opt-in until timed on a GPU.
+    eval_inline: bool = False
     checkpoint_every: int = 10  # epochs between checkpoints (0: only at the end)
     seed: int = 0
 
@@ -120,7 +126,8 @@ class Config:
     def digest(self) -> str:
         """Stable hash of the fields that shape the train state (used to refuse foreign checkpoints)."""
         shape_fields = {k: v for k, v in self.to_dict().items()
-                        if k not in ("total_steps", "eval_every", "checkpoint_every", "eval_envs")}
+                        if k not in ("total_steps", "eval_every", "checkpoint_every")
+                        and (k not in ("eval_envs", "eval_inline") or self.eval_inline)}
         return hashlib.sha256(json.dumps(shape_fields, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -19,7 +19,9 @@ def plot_curve(rows: list, path: str, title: str = "") -> None:
         xs = [r[x_key] for r in rows]
         train = [r.get("training/return", float("nan")) for r in rows]
         ax.plot(xs, train, color="0.6", lw=1, label="training return (with exploration and adversary)")
-        ev = [(r[x_key], r["eval/return"]) for r in rows if "eval/return" in r]
+        # An inline evaluation is reported after its window; its policy is the one at eval/env_steps.
+        ev = [(r.get("eval/env_steps", r[x_key]) if x_key == "env_steps" else r[x_key], r["eval/return"])
+              for r in rows if "eval/return" in r]
         if ev:
             ax.plot(*zip(*ev), color="C0", lw=2, label="deterministic return, nominal mass")
         ax.set_xlabel(x_label)

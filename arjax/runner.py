@@ -41,6 +41,8 @@ HELP = {
     "hidden": "hidden widths, comma separated, e.g. 256,256",
     "ls_iterations": "opt-in: override MJX line-search iterations (changes the physics)",
     "rounds_per_step": "update rounds (N major + 1 minor update) per vectorised env step",
+    "eval_inline": "evaluate inside training: eval_envs probe envs ride in the training batch with a snapshot "
+                   "of the deterministic actor, one episode per episode_length steps (eval_every unused)",
 }
 
 
@@ -130,7 +132,8 @@ def check_devices(config: Config, devices: Optional[int]) -> None:
     n = len(jax.devices()) if devices is None else devices
     if devices is not None and not 1 <= devices <= len(jax.devices()):
         raise ConfigError(f"devices={devices} must be in [1, {len(jax.devices())}] (the visible devices)")
-    for name in ("num_envs", "replay_capacity"):
+    # Inline-evaluation probes ride in the env batch, so they are split over the devices too.
+    for name in ("num_envs", "replay_capacity") + (("eval_envs",) if config.eval_inline else ()):
         if n > 1 and getattr(config, name) % n:
             raise ConfigError(f"{name}={getattr(config, name)} must be a multiple of the {n} devices it is "
                               "sharded over (or pass --devices 1)")
@@ -211,16 +214,23 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
 
     last = {}
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
+    windows_seen = int(ts.probe.windows) if config.eval_inline else 0
     for e in range(start_epoch, n_epochs):
         t0 = time.time()
         ts, m = epoch_fn(ts)
         m = jax.device_get(m)
         dt = time.time() - t0
+        probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
         row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
                "wall_time": time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
         row.update({k: float(v) for k, v in m.items()})
-        if config.eval_every and ((e + 1) % config.eval_every == 0 or e + 1 == n_epochs):
-            returns = np.asarray(evaluate(ts, jax.random.fold_in(k_eval, e)))
+        source, windows_seen = evaluation_due(config, e, n_epochs, probe, windows_seen)
+        if source:
+            if source == "probe":
+                returns = np.asarray(probe["probe/returns"])
+                row["eval/env_steps"] = int(probe["probe/env_steps"])
+            else:
+                returns = np.asarray(evaluate(ts, jax.random.fold_in(k_eval, e)))
             row["eval/return"] = float(returns.mean())
             row["eval/return_std"] = float(returns.std())
         bad = nonfinite_quantity(row)
@@ -237,6 +247,21 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
                title=f"{config.env} {config.method} alpha={config.alpha}")
     return last
+
+
+def evaluation_due(config: Config, e: int, n_epochs: int, probe: dict, windows_seen: int) -> tuple:
+    """(source, windows_seen) after epoch index ``e``: source is "probe" where an inline-evaluation window
+    closed during the epoch (its returns are in ``probe``), "separate" where the separate evaluator runs
+    (every ``eval_every`` epochs, or only on the final policy under ``eval_inline``), else None. ``probe``
+    holds the epoch's ``probe/*`` metrics, with a leading member axis in a sweep (members share windows)."""
+    last = e + 1 == n_epochs
+    if config.eval_inline:
+        windows = int(np.asarray(probe["probe/windows"]).reshape(-1)[0])
+        if last:
+            return "separate", windows
+        return ("probe" if windows > windows_seen else None), windows
+    due = config.eval_every and ((e + 1) % config.eval_every == 0 or last)
+    return ("separate" if due else None), windows_seen
 
 
 def nonfinite_quantity(row: dict) -> Optional[str]:

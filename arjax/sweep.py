@@ -54,6 +54,8 @@ def parse_args(argv):
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every k-th epoch (default: the preset's)")
+    p.add_argument("--eval-inline", action="store_true",
+                   help="evaluate inside training with probe envs (see `python -m arjax.train --help`)")
     p.add_argument("--out", required=True)
     p.add_argument("--resume", action="store_true", help="continue a killed sweep from its population checkpoints")
     p.add_argument("--checkpoint-every", type=int, default=None,
@@ -82,6 +84,8 @@ def build_configs(args, platform: str):
         base = base.replace(eval_every=args.eval_every)
     if args.checkpoint_every is not None:
         base = base.replace(checkpoint_every=args.checkpoint_every)
+    if args.eval_inline:
+        base = base.replace(eval_inline=True)
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs))
     ratios = [int(r) for r in parse_floats(args.ratios, "ratios")] if args.ratios else [base.ratio]
@@ -160,7 +164,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
 
     from arjax import checkpoint
     from arjax.plots import plot_curve
-    from arjax.runner import truncate_metrics, nonfinite_quantity, read_metrics, write_run_config
+    from arjax.runner import evaluation_due, nonfinite_quantity, read_metrics, truncate_metrics, write_run_config
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
 
@@ -248,19 +252,27 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             ts, first, _ = checkpoint.restore(pop_dir, abstract, pop_digest)
             ts = place(ts)
             progress(f"[sweep N={config.ratio}] chunk {chunk} resumed from epoch {first}")
+        windows_seen = int(np.asarray(ts.probe.windows)[0]) if config.eval_inline else 0
         for e in range(first, n_epochs):
             t0 = time.time()
             ts, m = epoch_v(ts)
             m = jax.device_get(m)
             dt = time.time() - t0
-            evaluated = config.eval_every and ((e + 1) % config.eval_every == 0 or e + 1 == config.epochs)
-            returns = np.asarray(evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e))) if evaluated else None
+            probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
+            source, windows_seen = evaluation_due(config, e, config.epochs, probe, windows_seen)
+            returns = None
+            if source == "probe":
+                returns = np.asarray(probe["probe/returns"])
+            elif source == "separate":
+                returns = np.asarray(evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)))
             sps = per_chunk * config.num_envs * config.steps_per_epoch / dt
             env_steps = np.asarray(ts.env_steps)
             for i, (a, s) in enumerate(part[:real]):
                 row = {"epoch": e + 1, "env_steps": int(env_steps[i]), "wall_time": time.time() - t_start,
                        "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
                 row.update({k: float(v[i]) for k, v in m.items()})
+                if source == "probe":
+                    row["eval/env_steps"] = int(probe["probe/env_steps"][i])
                 if returns is not None:
                     row["eval/return"] = float(returns[i].mean())
                     row["eval/return_std"] = float(returns[i].std())

@@ -34,6 +34,22 @@ class Transition(NamedTuple):
     discount: jnp.ndarray  # 0 where the MDP terminated, 1 otherwise (time-limit truncation bootstraps)
 
 
+class Probe(NamedTuple):
+    """Inline evaluation (``Config.eval_inline``): the eval envs riding in the training batch. They act with a
+    snapshot of the deterministic actor and normaliser, at nominal mass, one episode per window of
+    ``episode_length`` vectorised steps: the reference episode of ``envs.make_episode_return`` from each
+    probe env's initial state. When a window closes its returns are kept and a new snapshot is taken."""
+    actor: Any  # the snapshot acting in the current window
+    obs_stats: normalizer.RunningStats
+    started_at: jnp.ndarray  # training env steps when the snapshot was taken
+    steps: jnp.ndarray  # vectorised steps into the window
+    alive: jnp.ndarray  # (eval_envs,) the episode has not ended yet
+    total: jnp.ndarray  # (eval_envs,) its return so far
+    windows: jnp.ndarray  # windows closed so far
+    last_returns: jnp.ndarray  # (eval_envs,) returns of the last closed window
+    last_started_at: jnp.ndarray  # and the training env steps of its snapshot
+
+
 class TrainState(NamedTuple):
     actor: Any
     adversary: Any
@@ -54,6 +70,7 @@ class TrainState(NamedTuple):
     key: jnp.ndarray
     env_steps: jnp.ndarray  # env steps so far, summed over envs
     grad_steps: jnp.ndarray  # critic updates so far
+    probe: Any = None  # Probe with eval_inline, else None (last, so older checkpoints keep their layout)
 
 
 def deterministic_policy(policy_apply, config: Config):
@@ -93,6 +110,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
     # first, then adam, reproduces it.
     critic_tx = optax.chain(optax.add_decayed_weights(c.critic_weight_decay), optax.adam(c.critic_lr))
     n_envs, groups = c.num_envs, c.param_groups
+    n_probe = c.eval_envs if c.eval_inline else 0  # probe envs follow the n_envs training envs in one batch
     acts_with_adversary = c.uses_adversary and not c.off_policy
 
     def norm(ts, obs):
@@ -106,6 +124,14 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         k_actor, k_adv, k_critic, k_env, k_na, k_nb, key = jax.random.split(key, 7)
         actor, adversary, critic = nets.policy_init(k_actor), nets.policy_init(k_adv), nets.critic_init(k_critic)
         env_state = env.reset(k_env, jnp.full((n_envs,), c.mass_scale, jnp.float32))
+        probe = None
+        if n_probe:  # their own reset key, so the training envs start as they would without probes
+            probe_env = env.reset(jax.random.fold_in(k_env, 1), jnp.ones((n_probe,), jnp.float32))
+            env_state = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), env_state, probe_env)
+            zero = jnp.asarray(0, jnp.int32)
+            probe = Probe(actor=actor, obs_stats=normalizer.init(env.obs_size), started_at=zero, steps=zero,
+                          alive=jnp.ones((n_probe,), bool), total=jnp.zeros((n_probe,)), windows=zero,
+                          last_returns=jnp.zeros((n_probe,)), last_started_at=zero)
         row = Transition(obs=jnp.zeros(env.obs_size), action=jnp.zeros(env.action_size), reward=jnp.zeros(()),
                          next_obs=jnp.zeros(env.obs_size), discount=jnp.zeros(()))
         pn_groups = groups if c.exploration == "param" else 1
@@ -119,7 +145,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             actor_noise=exploration.param_noise_init(k_na, actor, c.param_sigma, pn_groups),
             adversary_noise=exploration.param_noise_init(k_nb, adversary, c.param_sigma, pn_groups),
             alpha=jnp.asarray(alpha, jnp.float32), key=key,
-            env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32))
+            env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32), probe=probe)
 
     # ------------------------------------------------------------------ updates
     def critic_update(ts: TrainState, batch: Transition):
@@ -222,14 +248,50 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
                            adversary_noise=exploration.param_noise_redraw(ts.adversary_noise, k_b, ts.adversary,
                                                                           groups))
 
+    def probe_action(probe: Probe, obs):
+        return pi(probe.actor, normalizer.normalize(probe.obs_stats, obs, c.obs_clip, c.obs_norm))
+
+    def probe_rewards(probe: Probe, res) -> Probe:
+        reward, done = res.reward[n_envs:], res.done[n_envs:]
+        return probe._replace(steps=probe.steps + 1, total=probe.total + jnp.where(probe.alive, reward, 0.0),
+                              alive=jnp.logical_and(probe.alive, jnp.logical_not(done)))
+
+    def probe_window(ts: TrainState) -> TrainState:
+        """At a window's end: keep its returns, snapshot the current actor, restart the probe episodes."""
+        p = ts.probe
+        closed = p.steps >= c.episode_length
+        keep = lambda new, old: jnp.where(closed, new, old)
+        probe = Probe(actor=jax.tree.map(keep, ts.actor, p.actor), obs_stats=jax.tree.map(keep, ts.obs_stats, p.obs_stats),
+                      started_at=keep(ts.env_steps, p.started_at), steps=keep(0, p.steps),
+                      alive=jnp.logical_or(closed, p.alive), total=keep(0.0, p.total),
+                      windows=p.windows + closed.astype(jnp.int32), last_returns=keep(p.total, p.last_returns),
+                      last_started_at=keep(p.started_at, p.last_started_at))
+        # An alive probe was truncated (and restarted) by the time limit at this very step; an ended one is
+        # mid-way through a later episode and restarts here, so every window starts from the same states.
+        restart = lambda first, x: x.at[n_envs:].set(keep(first[n_envs:], x[n_envs:]))
+        e = ts.env
+        env_state = e._replace(brax_state=jax.tree.map(restart, e.first_state, e.brax_state),
+                               steps=e.steps.at[n_envs:].set(keep(0, e.steps[n_envs:])),
+                               episode_return=e.episode_return.at[n_envs:].set(keep(0.0, e.episode_return[n_envs:])))
+        return ts._replace(probe=probe, env=env_state)
+
     def env_step(ts: TrainState, learn: bool):
         key, k_act, k_env, k_ou, k_upd, k_noise = jax.random.split(ts.key, 6)
-        obs_n = norm(ts, ts.env.brax_state.obs)
+        obs = ts.env.brax_state.obs[:n_envs]
+        obs_n = norm(ts, obs)
         if learn:
             action = act(ts, obs_n, k_act)
         else:
             action = jax.random.uniform(k_act, (n_envs, env.action_size), minval=-1.0, maxval=1.0)
-        env_state, res = env.step(ts.env, action, k_env)
+        env_action = action
+        if n_probe:
+            env_action = jnp.concatenate([action, probe_action(ts.probe, ts.env.brax_state.obs[n_envs:])])
+        env_state, res = env.step(ts.env, env_action, k_env)
+        if n_probe:
+            ts = ts._replace(probe=probe_rewards(ts.probe, res))
+            res = jax.tree.map(lambda x: x[:n_envs], res)
+            if c.mass_range is not None:  # probes stay at nominal mass under domain randomisation
+                env_state = env_state._replace(mass=env_state.mass.at[n_envs:].set(1.0))
         transition = Transition(obs=res.obs, action=action, reward=res.reward, next_obs=res.next_obs,
                                 discount=1.0 - res.terminal.astype(jnp.float32))
         ou = ts.ou
@@ -249,6 +311,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
                 ts = jax.lax.cond(periods > 0, adapt_param_noise, lambda t, k, p: t, ts, k_adapt, periods)
                 due = (ts.env_steps // n_envs) % c.param_interval == 0
                 ts = jax.lax.cond(due, redraw_param_noise, lambda t, k: t, ts, k_draw)
+        if n_probe:
+            ts = probe_window(ts)
         return ts, metrics
 
     def prefill(ts: TrainState) -> TrainState:
@@ -272,6 +336,9 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             "health/nonfinite_adversary_params": count_nonfinite(ts.adversary),
             "health/nonfinite_critic_params": count_nonfinite(ts.critic),
         }
+        if n_probe:
+            metrics.update({"probe/windows": ts.probe.windows, "probe/returns": ts.probe.last_returns,
+                            "probe/env_steps": ts.probe.last_started_at})
         return ts, metrics
 
     batch_return = make_batch_return(env, deterministic_policy(pi, c))
