@@ -152,6 +152,8 @@ def main(argv=None):
     p.add_argument("--ls-iterations", type=int, default=None)
     p.add_argument("--rounds-per-step", type=int, default=None,
                    help="update rounds per vectorised step (default: the preset's); fewer trade updates for env steps")
+    p.add_argument("--eval-inline", action="store_true",
+                   help="train with inline-evaluation probes in the batch (their cost; the floor stays env-only)")
     p.add_argument("--population", type=int, default=0, help="also time a vmapped population of this many members")
     p.add_argument("--population-envs", type=int, default=4096, help="num_envs of each population member")
     p.add_argument("--eval-seeds", type=int, default=0, help="also time the mass + mass_noise grids for this many seeds")
@@ -166,6 +168,8 @@ def main(argv=None):
     base = PRESETS[args.preset]
     if args.rounds_per_step is not None:
         base = base.replace(rounds_per_step=args.rounds_per_step)
+    if args.eval_inline:
+        base = base.replace(eval_inline=True)
     configs = {(n, m): validate(base.replace(env=args.env, num_envs=n, method=m, steps_per_epoch=args.steps_per_epoch,
                                             ls_iterations=args.ls_iterations,
                                             replay_capacity=max(base.replay_capacity, 4 * n),
@@ -193,7 +197,8 @@ def main(argv=None):
                          "train_steps_per_s": sps, "ratio": sps / floor, "grads_per_s": gps,
                          "compile_s": compile_s, "peak_mib": None if peak is None else peak / 2**20,
                          "device": jax.devices()[0].device_kind, "preset": args.preset,
-                         "rounds_per_step": base.rounds_per_step, "matmul_precision": args.matmul_precision,
+                         "rounds_per_step": base.rounds_per_step, "eval_inline": base.eval_inline,
+                         "matmul_precision": args.matmul_precision,
                          "xla_flags": os.environ.get("XLA_FLAGS", "")})
             print(f"  measured {args.env} {n} {m}: floor {floor:,.0f}/s train {sps:,.0f}/s", flush=True)
             _dump(args.json, rows)
