@@ -6,7 +6,8 @@ Layers, top-down:  run (host loop: log, evaluate, checkpoint)  ->  epoch (one la
 
 One update round, as in Algorithm 1: N times {sample a batch; update the actor; update the critic},
 then {sample a batch; update the adversary; update the critic}, then Polyak-average the three target
-networks. ``flipped`` swaps the roles (N adversary updates per actor update: the paper's MaxMin).
+networks. An env step draws all its rounds' batches together before the updates (the buffer does not
+change in between): the same batches, fewer kernels in the chain of sequential updates. ``flipped`` swaps the roles (N adversary updates per actor update: the paper's MaxMin).
 ``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
 never consulted. ``alpha`` lives in the TrainState, so a population of states with different alphas
 can be vmapped (arjax.sweep).
@@ -182,8 +183,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         return ts._replace(adversary=optax.apply_updates(ts.adversary, updates), adversary_opt=opt), loss
 
     def policy_step(update_fn):
-        def step(ts, key):
-            batch = replay.sample(ts.buffer, key, c.batch_size)
+        def step(ts, batch):
             ts, policy_loss = update_fn(ts, batch)
             ts, q_loss = critic_update(ts, batch)
             return ts, (policy_loss, q_loss)
@@ -194,15 +194,23 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
     actor_step = policy_step(frozen_actor if c.freeze_actor else actor_update)
     adversary_step = policy_step(adversary_update)
 
-    def update_round(ts: TrainState, key):
+    def round_batches(buffer, key):
+        """Every batch of one update round, sampled with the keys its updates used to draw one at a time."""
         if kind == "baseline":
-            ts, (actor_loss, q_loss) = actor_step(ts, key)
+            return replay.sample(buffer, key, c.batch_size)
+        k_major, k_minor = jax.random.split(key)
+        major = jax.vmap(lambda k: replay.sample(buffer, k, c.batch_size))(jax.random.split(k_major, c.ratio))
+        return major, replay.sample(buffer, k_minor, c.batch_size)
+
+    def update_round(ts: TrainState, batches):
+        if kind == "baseline":
+            ts, (actor_loss, q_loss) = actor_step(ts, batches)
             metrics = {"actor_loss": actor_loss, "adversary_loss": jnp.zeros(()), "critic_loss": q_loss}
         else:
             major, minor = (adversary_step, actor_step) if c.flipped else (actor_step, adversary_step)
-            k_major, k_minor = jax.random.split(key)
-            ts, (major_loss, major_q) = jax.lax.scan(major, ts, jax.random.split(k_major, c.ratio))
-            ts, (minor_loss, minor_q) = minor(ts, k_minor)
+            major_batches, minor_batch = batches
+            ts, (major_loss, major_q) = jax.lax.scan(major, ts, major_batches)
+            ts, (minor_loss, minor_q) = minor(ts, minor_batch)
             actor_loss, adversary_loss = ((minor_loss, jnp.mean(major_loss)) if c.flipped
                                           else (jnp.mean(major_loss), minor_loss))
             q_loss = (jnp.sum(major_q) + minor_q) / (c.ratio + 1)
@@ -303,7 +311,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
                    "nonfinite_obs": jnp.sum(~jnp.isfinite(res.next_obs))}
         if learn:
             updates_before = ts.grad_steps
-            ts, upd = jax.lax.scan(update_round, ts, jax.random.split(k_upd, c.rounds_per_step))
+            batches = jax.vmap(lambda k: round_batches(ts.buffer, k))(jax.random.split(k_upd, c.rounds_per_step))
+            ts, upd = jax.lax.scan(update_round, ts, batches)
             metrics.update({k: jnp.mean(v) for k, v in upd.items()})
             if c.exploration == "param":
                 k_adapt, k_draw = jax.random.split(k_noise)
