@@ -7,7 +7,8 @@ Layers, top-down:  run (host loop: log, evaluate, checkpoint)  ->  epoch (one la
 One update round, as in Algorithm 1: N times {sample a batch; update the actor; update the critic},
 then {sample a batch; update the adversary; update the critic}, then Polyak-average the three target
 networks. An env step draws all its rounds' batches together before the updates (the buffer does not
-change in between): the same batches, fewer kernels in the chain of sequential updates. ``flipped`` swaps the roles (N adversary updates per actor update: the paper's MaxMin).
+change in between): the same batches, fewer kernels in the chain of sequential updates. ``flipped``
+swaps the roles (N adversary updates per actor update: the paper's MaxMin).
 ``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
 never consulted. ``alpha`` lives in the TrainState, so a population of states with different alphas
 can be vmapped (arjax.sweep).
@@ -269,7 +270,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         p = ts.probe
         closed = p.steps >= c.episode_length
         keep = lambda new, old: jnp.where(closed, new, old)
-        probe = Probe(actor=jax.tree.map(keep, ts.actor, p.actor), obs_stats=jax.tree.map(keep, ts.obs_stats, p.obs_stats),
+        probe = Probe(actor=jax.tree.map(keep, ts.actor, p.actor),
+                      obs_stats=jax.tree.map(keep, ts.obs_stats, p.obs_stats),
                       started_at=keep(ts.env_steps, p.started_at), steps=keep(0, p.steps),
                       alive=jnp.logical_or(closed, p.alive), total=keep(0.0, p.total),
                       windows=p.windows + closed.astype(jnp.int32), last_returns=keep(p.total, p.last_returns),
@@ -280,7 +282,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         e = ts.env
         env_state = e._replace(brax_state=jax.tree.map(restart, e.first_state, e.brax_state),
                                steps=e.steps.at[n_envs:].set(keep(0, e.steps[n_envs:])),
-                               episode_return=e.episode_return.at[n_envs:].set(keep(0.0, e.episode_return[n_envs:])))
+                               episode_return=e.episode_return.at[n_envs:].set(
+                                   keep(0.0, e.episode_return[n_envs:])))
         return ts._replace(probe=probe, env=env_state)
 
     def env_step(ts: TrainState, learn: bool):

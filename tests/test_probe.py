@@ -80,7 +80,8 @@ def test_probes_leave_training_unchanged():
     for _ in range(3):
         (a, _), (b, _) = epoch_p(a), epoch_0(b)
     # Same keys, same training envs (the probes reset with their own key): only XLA's batching differs.
-    for x, y in zip(jax.tree.leaves((a.actor, a.critic, a.adversary)), jax.tree.leaves((b.actor, b.critic, b.adversary))):
+    nets = lambda ts: jax.tree.leaves((ts.actor, ts.critic, ts.adversary))
+    for x, y in zip(nets(a), nets(b)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
     assert int(a.env_steps) == int(b.env_steps)
     np.testing.assert_array_equal(np.asarray(a.buffer.data.reward), np.asarray(b.buffer.data.reward))
