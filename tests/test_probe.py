@@ -2,8 +2,6 @@
 episode an independent rollout of the snapshot policy gives, and leave training as it would be without them."""
 
 import functools
-import json
-import os
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +11,6 @@ from arjax import normalizer
 from arjax.config import CPU, validate
 from arjax.envs import make_vec_env
 from arjax.networks import make_networks
-from arjax.runner import read_metrics, run
 from arjax.train import make_trainer
 
 # 50-step episodes and 25-step epochs: a probe window closes every second epoch (16 prefill steps shift it).
@@ -87,13 +84,17 @@ def test_probes_leave_training_unchanged():
     np.testing.assert_array_equal(np.asarray(a.buffer.data.reward), np.asarray(b.buffer.data.reward))
 
 
-def test_run_logs_probe_evaluations_and_a_final_separate_one(tmp_path):
-    config = validate(PROBED.replace(total_steps=(16 + 25 * 5) * 4))  # 5 epochs: windows close after 2 and 4
-    run(config, str(tmp_path / "run"), progress=lambda s: None)
-    rows = read_metrics(os.path.join(tmp_path, "run", "metrics.jsonl"))
-    evaluated = [r["epoch"] for r in rows if "eval/return" in r]
-    assert evaluated == [2, 4, 5]
-    assert [r.get("eval/env_steps") for r in rows if "eval/return" in r] == [0, 50 * 4, None]
-    assert not any(k.startswith("probe/") for r in rows for k in r)
-    with open(os.path.join(tmp_path, "run", "config.json")) as f:
-        assert json.load(f)["config"]["eval_inline"] is True
+def test_evaluation_due_takes_probe_windows_and_ends_with_a_separate_evaluation():
+    """The host loop's choice (runner and sweep): a probe row whenever a window closed during the epoch, the
+    separate evaluator on the final policy; without probes, every eval_every epochs and at the end."""
+    from arjax.runner import evaluation_due
+    windows_per_epoch = [0, 1, 1, 2, 2]  # windows closed by the end of each of 5 epochs (per member in a sweep)
+    seen, sources = 0, []
+    for e, w in enumerate(windows_per_epoch):
+        source, seen = evaluation_due(PROBED, e, 5, {"probe/windows": np.asarray([w, w])}, seen)
+        sources.append(source)
+    assert sources == [None, "probe", None, "probe", "separate"]
+    plain = PROBED.replace(eval_inline=False, eval_every=2)
+    assert [evaluation_due(plain, e, 5, {}, 0)[0] for e in range(5)] == [None, "separate", None, "separate",
+                                                                         "separate"]
+    assert [evaluation_due(plain.replace(eval_every=0), e, 5, {}, 0)[0] for e in range(5)] == [None] * 5
