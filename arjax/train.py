@@ -43,8 +43,7 @@ class Probe(NamedTuple):
     probe env's initial state. When a window closes its returns are kept and a new snapshot is taken."""
     actor: Any  # the snapshot acting in the current window
     obs_stats: normalizer.RunningStats
-    started_at: jnp.ndarray  # training env steps when the snapshot was taken
-    steps: jnp.ndarray  # vectorised steps into the window
+    started_at: jnp.ndarray  # training env steps when the snapshot was taken (the window's start)
     alive: jnp.ndarray  # (eval_envs,) the episode has not ended yet
     total: jnp.ndarray  # (eval_envs,) its return so far
     windows: jnp.ndarray  # windows closed so far
@@ -131,7 +130,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             probe_env = env.reset(jax.random.fold_in(k_env, 1), jnp.ones((n_probe,), jnp.float32))
             env_state = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), env_state, probe_env)
             zero = jnp.asarray(0, jnp.int32)
-            probe = Probe(actor=actor, obs_stats=normalizer.init(env.obs_size), started_at=zero, steps=zero,
+            probe = Probe(actor=actor, obs_stats=normalizer.init(env.obs_size), started_at=zero,
                           alive=jnp.ones((n_probe,), bool), total=jnp.zeros((n_probe,)), windows=zero,
                           last_returns=jnp.zeros((n_probe,)), last_started_at=zero)
         row = Transition(obs=jnp.zeros(env.obs_size), action=jnp.zeros(env.action_size), reward=jnp.zeros(()),
@@ -257,22 +256,21 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
                            adversary_noise=exploration.param_noise_redraw(ts.adversary_noise, k_b, ts.adversary,
                                                                           groups))
 
-    def probe_action(probe: Probe, obs):
-        return pi(probe.actor, normalizer.normalize(probe.obs_stats, obs, c.obs_clip, c.obs_norm))
+    evaluation_policy = deterministic_policy(pi, c)
 
     def probe_rewards(probe: Probe, res) -> Probe:
         reward, done = res.reward[n_envs:], res.done[n_envs:]
-        return probe._replace(steps=probe.steps + 1, total=probe.total + jnp.where(probe.alive, reward, 0.0),
+        return probe._replace(total=probe.total + jnp.where(probe.alive, reward, 0.0),
                               alive=jnp.logical_and(probe.alive, jnp.logical_not(done)))
 
     def probe_window(ts: TrainState) -> TrainState:
         """At a window's end: keep its returns, snapshot the current actor, restart the probe episodes."""
         p = ts.probe
-        closed = p.steps >= c.episode_length
+        closed = ts.env_steps - p.started_at >= c.episode_length * n_envs  # episode_length vectorised steps
         keep = lambda new, old: jnp.where(closed, new, old)
         probe = Probe(actor=jax.tree.map(keep, ts.actor, p.actor),
                       obs_stats=jax.tree.map(keep, ts.obs_stats, p.obs_stats),
-                      started_at=keep(ts.env_steps, p.started_at), steps=keep(0, p.steps),
+                      started_at=keep(ts.env_steps, p.started_at),
                       alive=jnp.logical_or(closed, p.alive), total=keep(0.0, p.total),
                       windows=p.windows + closed.astype(jnp.int32), last_returns=keep(p.total, p.last_returns),
                       last_started_at=keep(p.started_at, p.last_started_at))
@@ -296,7 +294,9 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             action = jax.random.uniform(k_act, (n_envs, env.action_size), minval=-1.0, maxval=1.0)
         env_action = action
         if n_probe:
-            env_action = jnp.concatenate([action, probe_action(ts.probe, ts.env.brax_state.obs[n_envs:])])
+            probe_obs = ts.env.brax_state.obs[n_envs:]
+            env_action = jnp.concatenate([action, evaluation_policy((ts.probe.actor, ts.probe.obs_stats),
+                                                                    probe_obs, None)])
         env_state, res = env.step(ts.env, env_action, k_env)
         if n_probe:
             ts = ts._replace(probe=probe_rewards(ts.probe, res))
@@ -353,7 +353,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
                             "probe/env_steps": ts.probe.last_started_at})
         return ts, metrics
 
-    batch_return = make_batch_return(env, deterministic_policy(pi, c))
+    batch_return = make_batch_return(env, evaluation_policy)
 
     def evaluate_members(ts: TrainState, keys):
         """Nominal returns (members, eval_envs) of a population's stacked states, one flat batch of envs;
