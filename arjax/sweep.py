@@ -52,6 +52,9 @@ def parse_args(argv):
     p.add_argument("--exploration", default=None)
     p.add_argument("--steps", type=float, default=None, help="env steps per member")
     p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--rounds-per-step", type=int, default=None,
+                   help="update rounds per vectorised env step (default: the preset's)")
+    p.add_argument("--batch-size", type=int, default=None, help="replay batch per update (default: the preset's)")
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every k-th epoch (default: the preset's)")
     p.add_argument("--eval-inline", action="store_true",
@@ -86,6 +89,10 @@ def build_configs(args, platform: str):
         base = base.replace(checkpoint_every=args.checkpoint_every)
     if args.eval_inline:
         base = base.replace(eval_inline=True)
+    if args.rounds_per_step is not None:
+        base = base.replace(rounds_per_step=args.rounds_per_step)
+    if args.batch_size is not None:
+        base = base.replace(batch_size=args.batch_size)
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs))
     ratios = [int(r) for r in parse_floats(args.ratios, "ratios")] if args.ratios else [base.ratio]

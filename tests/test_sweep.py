@@ -79,3 +79,16 @@ def test_sweep_resumes_bit_identical(tmp_path):
     said = []
     train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
     assert any("already finished" in s for s in said), said
+
+
+def test_build_configs_applies_overrides_and_refuses_bad_ones():
+    import pytest
+    from arjax.config import ConfigError
+    from arjax.sweep import build_configs, parse_args
+    configs, alphas, seeds = build_configs(parse_args(
+        ["--out", "x", "--preset", "fast", "--alphas", "0.1", "--seeds", "3", "--ratios", "5,10",
+         "--rounds-per-step", "8", "--batch-size", "4096"]), "gpu")
+    assert sorted(configs) == [5, 10] and alphas == [0.1] and seeds == [0, 1, 2]
+    assert all(c.rounds_per_step == 8 and c.batch_size == 4096 for c in configs.values())
+    with pytest.raises(ConfigError, match="rounds_per_step"):
+        build_configs(parse_args(["--out", "x", "--rounds-per-step", "0"]), "gpu")
