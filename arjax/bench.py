@@ -68,14 +68,15 @@ def env_floor(env, num_envs, steps, repeats, key):
     return num_envs * steps / dt, compile_s
 
 
-def training(config, env, repeats):
+def training(config, env, repeats, donate=True):
     import jax
 
     from arjax.train import make_trainer
     trainer = make_trainer(config, env)
     ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(jax.random.PRNGKey(config.seed)))
     g0 = int(ts.grad_steps)
-    epoch = jax.jit(trainer.epoch, donate_argnums=0)
+    # Donation lets XLA update the train state (replay buffer included) in place instead of copying it.
+    epoch = jax.jit(trainer.epoch, donate_argnums=0 if donate else ())
     compile_s, dt, (ts, _) = _timed(epoch, ts, repeats, carry=lambda out: out[0])
     grads_per_epoch = (int(ts.grad_steps) - g0) / (repeats + 1)
     return config.num_envs * config.steps_per_epoch / dt, grads_per_epoch / dt, compile_s
@@ -154,6 +155,8 @@ def main(argv=None):
                    help="update rounds per vectorised step (default: the preset's); fewer trade updates for env steps")
     p.add_argument("--eval-inline", action="store_true",
                    help="train with inline-evaluation probes in the batch (their cost; the floor stays env-only)")
+    p.add_argument("--no-donate", action="store_true",
+                   help="do not donate the train state to the epoch (the donation lever's 'before')")
     p.add_argument("--population", type=int, default=0, help="also time a vmapped population of this many members")
     p.add_argument("--population-envs", type=int, default=4096, help="num_envs of each population member")
     p.add_argument("--eval-seeds", type=int, default=0, help="also time the mass + mass_noise grids for this many seeds")
@@ -191,14 +194,14 @@ def main(argv=None):
     for n in sizes:
         floor, floor_compile = env_floor(env, n, 100, args.repeats, jax.random.PRNGKey(0))
         for m in methods:
-            sps, gps, compile_s = training(configs[(n, m)], env, args.repeats)
+            sps, gps, compile_s = training(configs[(n, m)], env, args.repeats, donate=not args.no_donate)
             peak = _peak_bytes()
             rows.append({"env": args.env, "num_envs": n, "method": m, "floor_steps_per_s": floor,
                          "train_steps_per_s": sps, "ratio": sps / floor, "grads_per_s": gps,
                          "compile_s": compile_s, "peak_mib": None if peak is None else peak / 2**20,
                          "device": jax.devices()[0].device_kind, "preset": args.preset,
                          "rounds_per_step": base.rounds_per_step, "eval_inline": base.eval_inline,
-                         "matmul_precision": args.matmul_precision,
+                         "donate": not args.no_donate, "matmul_precision": args.matmul_precision,
                          "xla_flags": os.environ.get("XLA_FLAGS", "")})
             print(f"  measured {args.env} {n} {m}: floor {floor:,.0f}/s train {sps:,.0f}/s", flush=True)
             _dump(args.json, rows)
