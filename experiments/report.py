@@ -4,9 +4,9 @@ over seeds with its 95% bootstrap interval), with the command that regenerates i
 
     python -m experiments.report [--results results] [--out RESULTS.md]
 
-Where the paper makes a qualitative claim about a domain (PR above the DDPG baseline across the mass
-grid everywhere except InvertedPendulum, where it is below), the report checks it against the numbers
-and says whether they agree. Nothing in the file is typed by hand.
+Where the paper makes a qualitative claim (PR above the DDPG baseline across the mass grid everywhere
+except InvertedPendulum, where it is below; Section 6.3's off-policy and MaxMin twins against the MinMax
+run), the report checks it against the numbers and says whether they agree. Nothing in the file is typed by hand.
 """
 
 from __future__ import annotations
@@ -46,6 +46,46 @@ def paper_check(summary: dict) -> str:
             f"at this training budget, this {verdict} the paper, which reports PR {'above' if claim else 'below'} the baseline here.")
 
 
+# The paper's Section 6.3 (Hopper), per method: (twin arm's suffix, what the paper saw of it against the
+# MinMax on-policy run). Off-policy: NR's gain comes from the operator (the twin is about equal), PR needs
+# the adversary's exploration too (the twin is below). MaxMin: below for both, against the theory's
+# "equal for PR".
+PAPER_DEEPER = {"PR": ((" off-policy", "below"), (" MaxMin", "below")),
+                "NR": ((" off-policy", "about equal"), (" MaxMin", "below"))}
+
+
+def _apart(a: dict, b: dict) -> bool:
+    return a["ci_low"] > b["ci_high"] or b["ci_low"] > a["ci_high"]
+
+
+def deeper_checks(summary: dict) -> list:
+    """One line per twin arm of the deeper experiment: its mass-grid mean against the MinMax run's, and
+    whether that agrees with what the paper reports on Hopper."""
+    if summary.get("experiment") != "deeper":
+        return []
+    arms, lines = summary["arms"], []
+    for base, a in arms.items():
+        method = base.split(" ", 1)[0]
+        if method not in PAPER_DEEPER or base.endswith((" off-policy", " MaxMin")) or "mass_mean" not in a:
+            continue
+        for suffix, claim in PAPER_DEEPER[method]:
+            twin = arms.get(base + suffix)
+            if twin is None or "mass_mean" not in twin:
+                continue
+            t, b = twin["mass_mean"], a["mass_mean"]
+            side = "below" if t["mean"] < b["mean"] else "above"
+            if _apart(t, b):
+                seen, verdict = side, ("agrees with" if side == claim else "**disagrees** with")
+            elif claim == "about equal":
+                seen, verdict = "no difference these seeds can tell", "is consistent with"
+            else:  # overlapping intervals neither confirm nor contradict a direction
+                seen, verdict = f"{side}, but not resolved by these seeds", "is inconclusive against"
+            lines.append(f"{base + suffix}: mass-grid mean {t['mean']:.0f} against {b['mean']:.0f} for {base} "
+                         f"({'intervals apart' if _apart(t, b) else 'intervals overlap'}: {seen}); at this "
+                         f"training budget, this {verdict} the paper, which reports it {claim} on Hopper.")
+    return lines
+
+
 def section(path: str, root: str) -> str:
     with open(path) as f:
         s = json.load(f)
@@ -63,9 +103,9 @@ def section(path: str, root: str) -> str:
         finals = [x for x in a["final_train_eval"] if x == x]
         final = f"{sum(finals) / len(finals):.0f}" if finals else ""
         lines.append(f"| {label} | {final} | " + " | ".join(cell(a.get(k)) for k, _ in present) + " |")
-    check = paper_check(s)
-    if check:
-        lines += ["", check]
+    checks = [c for c in [paper_check(s)] + deeper_checks(s) if c]
+    if checks:
+        lines += [""] + [f"- {c}" if len(checks) > 1 else c for c in checks]
     figures = [f for f in FIGURES if os.path.exists(os.path.join(folder, f))]
     if figures:
         lines.append("")

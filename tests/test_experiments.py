@@ -65,3 +65,25 @@ def test_ablation_arms_and_table():
                                        "ci_high": [2.0, 3.0]}}
     with pytest.raises(ConfigError):
         arms(False)[0].config(tiny().replace(num_envs=0))
+
+
+def test_deeper_checks_compare_twins_with_the_paper():
+    from experiments.report import deeper_checks
+
+    def stat(mean, half=10):
+        return {"mass_mean": {"mean": mean, "ci_low": mean - half, "ci_high": mean + half}}
+
+    summary = {"experiment": "deeper", "arms": {
+        "PR a=0.1 N=10": stat(900), "PR a=0.1 N=10 off-policy": stat(500), "PR a=0.1 N=10 MaxMin": stat(905),
+        "NR a=0.1 N=10": stat(600), "NR a=0.1 N=10 off-policy": stat(300), "NR a=0.1 N=10 MaxMin": stat(200)}}
+    lines = {line.split(":")[0]: line for line in deeper_checks(summary)}
+    assert len(lines) == 4
+    assert "intervals apart: below" in lines["PR a=0.1 N=10 off-policy"]
+    assert " agrees with" in lines["PR a=0.1 N=10 off-policy"]
+    assert "is inconclusive against" in lines["PR a=0.1 N=10 MaxMin"]  # 905 vs 900: overlapping intervals
+    assert "**disagrees**" in lines["NR a=0.1 N=10 off-policy"]  # apart and below, the paper: about equal
+    assert " agrees with" in lines["NR a=0.1 N=10 MaxMin"]
+    summary["arms"]["NR a=0.1 N=10 off-policy"] = stat(595)
+    lines = {line.split(":")[0]: line for line in deeper_checks(summary)}
+    assert "is consistent with" in lines["NR a=0.1 N=10 off-policy"]
+    assert deeper_checks({"experiment": "domains", "arms": summary["arms"]}) == []
