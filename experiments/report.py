@@ -30,6 +30,10 @@ def cell(stat) -> str:
     return f"{stat['mean']:.0f} [{stat['ci_low']:.0f}, {stat['ci_high']:.0f}]"
 
 
+def _apart(a: dict, b: dict) -> bool:
+    return a["ci_low"] > b["ci_high"] or b["ci_low"] > a["ci_high"]
+
+
 def paper_check(summary: dict) -> str:
     arms = summary["arms"]
     pr = next((a for label, a in arms.items() if label.startswith("PR") and "mass_mean" in a), None)
@@ -37,8 +41,7 @@ def paper_check(summary: dict) -> str:
     if pr is None or ddpg is None or "mass_mean" not in ddpg:
         return ""
     above = pr["mass_mean"]["mean"] > ddpg["mass_mean"]["mean"]
-    separated = (pr["mass_mean"]["ci_low"] > ddpg["mass_mean"]["ci_high"]
-                 or ddpg["mass_mean"]["ci_low"] > pr["mass_mean"]["ci_high"])
+    separated = _apart(pr["mass_mean"], ddpg["mass_mean"])
     claim = PAPER_PR_ABOVE_BASELINE.get(summary["env"], True)
     here = "above" if above else "below"
     verdict = "agrees with" if above == claim else "**disagrees** with"
@@ -54,34 +57,31 @@ PAPER_DEEPER = {"PR": ((" off-policy", "below"), (" MaxMin", "below")),
                 "NR": ((" off-policy", "about equal"), (" MaxMin", "below"))}
 
 
-def _apart(a: dict, b: dict) -> bool:
-    return a["ci_low"] > b["ci_high"] or b["ci_low"] > a["ci_high"]
-
-
 def deeper_checks(summary: dict) -> list:
     """One line per twin arm of the deeper experiment: its mass-grid mean against the MinMax run's, and
     whether that agrees with what the paper reports on Hopper."""
     if summary.get("experiment") != "deeper":
         return []
     arms, lines = summary["arms"], []
+    twin_suffixes = tuple({suffix for twins in PAPER_DEEPER.values() for suffix, _ in twins})
     for base, a in arms.items():
         method = base.split(" ", 1)[0]
-        if method not in PAPER_DEEPER or base.endswith((" off-policy", " MaxMin")) or "mass_mean" not in a:
+        if method not in PAPER_DEEPER or base.endswith(twin_suffixes) or "mass_mean" not in a:
             continue
         for suffix, claim in PAPER_DEEPER[method]:
             twin = arms.get(base + suffix)
             if twin is None or "mass_mean" not in twin:
                 continue
             t, b = twin["mass_mean"], a["mass_mean"]
-            side = "below" if t["mean"] < b["mean"] else "above"
-            if _apart(t, b):
+            side, apart = ("below" if t["mean"] < b["mean"] else "above"), _apart(t, b)
+            if apart:
                 seen, verdict = side, ("agrees with" if side == claim else "**disagrees** with")
             elif claim == "about equal":
                 seen, verdict = "no difference these seeds can tell", "is consistent with"
             else:  # overlapping intervals neither confirm nor contradict a direction
                 seen, verdict = f"{side}, but not resolved by these seeds", "is inconclusive against"
             lines.append(f"{base + suffix}: mass-grid mean {t['mean']:.0f} against {b['mean']:.0f} for {base} "
-                         f"({'intervals apart' if _apart(t, b) else 'intervals overlap'}: {seen}); at this "
+                         f"({'intervals apart' if apart else 'intervals overlap'}: {seen}); at this "
                          f"training budget, this {verdict} the paper, which reports it {claim} on Hopper.")
     return lines
 
