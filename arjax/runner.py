@@ -21,6 +21,7 @@ import numpy as np
 
 from arjax import __version__
 from arjax.config import BACKENDS, ENVS, EXPLORATIONS, METHODS, PRESETS, Config, ConfigError, validate
+from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
 
 CPU_HOPPER_WARNING = ("warning: no GPU found; MJX Hopper runs at about 2k env steps/s on 2 CPU cores, "
                       "so this run uses the CPU-sized preset '{preset}'")
@@ -215,35 +216,41 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     last = {}
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
     windows_seen = int(ts.probe.windows) if config.eval_inline else 0
-    for e in range(start_epoch, n_epochs):
-        t0 = time.time()
-        ts, m = epoch_fn(ts)
-        m = jax.device_get(m)
-        dt = time.time() - t0
-        probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
-        row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
-               "wall_time": time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
-        row.update({k: float(v) for k, v in m.items()})
-        source, windows_seen = evaluation_due(config, e, n_epochs, probe, windows_seen)
-        if source:
-            if source == "probe":
-                returns = np.asarray(probe["probe/returns"])
-                row["eval/env_steps"] = int(probe["probe/env_steps"])
-            else:
-                returns = np.asarray(evaluate(ts, jax.random.fold_in(k_eval, e)))
-            row["eval/return"] = float(returns.mean())
-            row["eval/return_std"] = float(returns.std())
-        bad = nonfinite_quantity(row)
-        if bad:
-            raise FloatingPointError(f"epoch {e + 1}: {bad}; stopping, the last good checkpoint in {ckpt_dir} "
-                                     "is kept")
-        with open(metrics_path, "a") as f:
-            f.write(json.dumps(row) + "\n")
-            f.flush()
-        progress(_progress_line(row))
-        if (config.checkpoint_every and (e + 1) % config.checkpoint_every == 0) or e + 1 == n_epochs:
-            checkpoint.save(ckpt_dir, e + 1, jax.device_get(ts), config.digest(), include_buffer)
-        last = row
+    with sigterm_requests_stop() as stop_requested:
+        for e in range(start_epoch, n_epochs):
+            t0 = time.time()
+            ts, m = epoch_fn(ts)
+            m = jax.device_get(m)
+            dt = time.time() - t0
+            probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
+            row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
+                   "wall_time": time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
+            row.update({k: float(v) for k, v in m.items()})
+            source, windows_seen = evaluation_due(config, e, n_epochs, probe, windows_seen)
+            if source:
+                if source == "probe":
+                    returns = np.asarray(probe["probe/returns"])
+                    row["eval/env_steps"] = int(probe["probe/env_steps"])
+                else:
+                    returns = np.asarray(evaluate(ts, jax.random.fold_in(k_eval, e)))
+                row["eval/return"] = float(returns.mean())
+                row["eval/return_std"] = float(returns.std())
+            bad = nonfinite_quantity(row)
+            if bad:
+                raise FloatingPointError(f"epoch {e + 1}: {bad}; stopping, the last good checkpoint in {ckpt_dir} "
+                                         "is kept")
+            with open(metrics_path, "a") as f:
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+            progress(_progress_line(row))
+            stopping = stop_requested() and e + 1 < n_epochs
+            periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
+            if periodic or e + 1 == n_epochs or stopping:
+                checkpoint.save(ckpt_dir, e + 1, jax.device_get(ts), config.digest(), include_buffer)
+            last = row
+            if stopping:
+                raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, checkpointed in {ckpt_dir}; "
+                              "continue with --resume")
     plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
                title=f"{config.env} {config.method} alpha={config.alpha}")
     return last
@@ -324,4 +331,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    except Stopped as exc:
+        print(str(exc), file=sys.stderr)
+        return STOPPED_EXIT_CODE
     return 0

@@ -30,6 +30,7 @@ from typing import List, Optional, Sequence
 import numpy as np
 
 from arjax.config import PRESETS, ConfigError, validate
+from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
 
 
 def parse_floats(text: str, name: str) -> List[float]:
@@ -260,43 +261,49 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             ts = place(ts)
             progress(f"[sweep N={config.ratio}] chunk {chunk} resumed from epoch {first}")
         windows_seen = int(np.asarray(ts.probe.windows)[0]) if config.eval_inline else 0
-        for e in range(first, n_epochs):
-            t0 = time.time()
-            ts, m = epoch_v(ts)
-            m = jax.device_get(m)
-            dt = time.time() - t0
-            probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
-            source, windows_seen = evaluation_due(config, e, config.epochs, probe, windows_seen)
-            returns = None
-            if source == "probe":
-                returns = np.asarray(probe["probe/returns"])
-            elif source == "separate":
-                returns = np.asarray(evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)))
-            sps = per_chunk * config.num_envs * config.steps_per_epoch / dt
-            env_steps = np.asarray(ts.env_steps)
-            for i, (a, s) in enumerate(part[:real]):
-                row = {"epoch": e + 1, "env_steps": int(env_steps[i]), "wall_time": time.time() - t_start,
-                       "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
-                row.update({k: float(v[i]) for k, v in m.items()})
+        with sigterm_requests_stop() as stop_requested:
+            for e in range(first, n_epochs):
+                t0 = time.time()
+                ts, m = epoch_v(ts)
+                m = jax.device_get(m)
+                dt = time.time() - t0
+                probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
+                source, windows_seen = evaluation_due(config, e, config.epochs, probe, windows_seen)
+                returns = None
                 if source == "probe":
-                    row["eval/env_steps"] = int(probe["probe/env_steps"][i])
+                    returns = np.asarray(probe["probe/returns"])
+                elif source == "separate":
+                    returns = np.asarray(evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)))
+                sps = per_chunk * config.num_envs * config.steps_per_epoch / dt
+                env_steps = np.asarray(ts.env_steps)
+                for i, (a, s) in enumerate(part[:real]):
+                    row = {"epoch": e + 1, "env_steps": int(env_steps[i]), "wall_time": time.time() - t_start,
+                           "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
+                    row.update({k: float(v[i]) for k, v in m.items()})
+                    if source == "probe":
+                        row["eval/env_steps"] = int(probe["probe/env_steps"][i])
+                    if returns is not None:
+                        row["eval/return"] = float(returns[i].mean())
+                        row["eval/return_std"] = float(returns[i].std())
+                    bad = nonfinite_quantity(row)
+                    if bad:
+                        raise FloatingPointError(f"member {member_name(a, s, config.ratio, several_ratios)}, epoch "
+                                                 f"{e + 1}: {bad}; stopping the sweep, the last good population "
+                                                 f"checkpoint in {pop_dir} is kept")
+                    with open(os.path.join(folders[(a, s)][0], "metrics.jsonl"), "a") as f:
+                        f.write(json.dumps(row) + "\n")
+                line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
                 if returns is not None:
-                    row["eval/return"] = float(returns[i].mean())
-                    row["eval/return_std"] = float(returns[i].std())
-                bad = nonfinite_quantity(row)
-                if bad:
-                    raise FloatingPointError(f"member {member_name(a, s, config.ratio, several_ratios)}, epoch "
-                                             f"{e + 1}: {bad}; stopping the sweep, the last good population "
-                                             f"checkpoint in {pop_dir} is kept")
-                with open(os.path.join(folders[(a, s)][0], "metrics.jsonl"), "a") as f:
-                    f.write(json.dumps(row) + "\n")
-            line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
-            if returns is not None:
-                means = returns[:real].mean(axis=1)
-                line += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
-            progress(line)
-            if config.checkpoint_every and (e + 1) % config.checkpoint_every == 0 and e + 1 < config.epochs:
-                checkpoint.save(pop_dir, e + 1, jax.device_get(ts), pop_digest)
+                    means = returns[:real].mean(axis=1)
+                    line += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
+                progress(line)
+                stopping = stop_requested() and e + 1 < config.epochs
+                periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
+                if (periodic and e + 1 < config.epochs) or stopping:
+                    checkpoint.save(pop_dir, e + 1, jax.device_get(ts), pop_digest)
+                if stopping:
+                    raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, the population checkpointed in "
+                                  f"{pop_dir}; continue with --resume")
         if n_epochs < config.epochs:
             continue
         host = jax.device_get(ts)
@@ -353,6 +360,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    except Stopped as exc:
+        print(str(exc), file=sys.stderr)
+        return STOPPED_EXIT_CODE
     summary = summarise(all_folders, args.out)
     print(json.dumps(summary["ablation"], indent=1))
     if not args.no_eval:

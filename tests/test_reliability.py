@@ -17,6 +17,7 @@ import pytest
 from arjax import checkpoint
 from arjax.config import CPU, validate
 from arjax.runner import read_metrics, run
+from arjax.stopping import Stopped
 from arjax.train import make_trainer
 
 TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
@@ -63,6 +64,25 @@ def _final_state(folder):
     trainer = make_trainer(TINY)
     abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(TINY.seed))
     return checkpoint.restore(f"{folder}/checkpoints", abstract, TINY.digest())
+
+
+def test_sigterm_checkpoints_the_epoch_then_resume_finishes(tmp_path):
+    """SIGTERM (what `timeout` and pre-empting hosts send first) during epoch 1 of a run that checkpoints
+    only at its end: the run saves epoch 1, raises Stopped and restores the old handler; --resume goes on
+    from epoch 1 to the end."""
+    config = TINY.replace(checkpoint_every=0)
+    folder = str(tmp_path / "r")
+    terminate = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s.startswith("epoch     1") else None
+    handler = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(Stopped, match="after epoch 1"):
+        run(config, folder, progress=terminate)
+    assert signal.getsignal(signal.SIGTERM) == handler
+    assert checkpoint.latest_epoch(f"{folder}/checkpoints") == 1
+    said = []
+    run(config, folder, resume=True, progress=said.append)
+    assert any("resumed from epoch 1" in s for s in said), said
+    assert [r["epoch"] for r in read_metrics(f"{folder}/metrics.jsonl")] == list(range(1, config.epochs + 1))
+    assert checkpoint.latest_epoch(f"{folder}/checkpoints") == config.epochs
 
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):

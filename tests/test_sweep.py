@@ -1,10 +1,14 @@
 """A 2 alpha x 2 seed sweep is one program whose members match the same configs run alone."""
 
 import json
+import os
+import signal
 
 import jax
 import numpy as np
+import pytest
 from arjax.config import CPU, validate
+from arjax.stopping import Stopped
 from arjax.sweep import plan_chunks, summarise, train_population
 from arjax.train import make_trainer
 
@@ -52,14 +56,19 @@ def test_plan_chunks():
     assert plan_chunks(3, 10, 5) == 1
 
 
-def test_sweep_resumes_bit_identical(tmp_path):
-    """A sweep stopped after epoch 1 (population checkpoint every epoch) and resumed ends with the same
-    member checkpoints, bit for bit, as one run through; a finished chunk is then skipped."""
+def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
+    """A sweep sent SIGTERM during epoch 1 saves the population (it has no periodic checkpoints) and raises
+    Stopped; resumed, it ends with the same member checkpoints, bit for bit, as one run through; a
+    finished chunk is then skipped."""
     from arjax import checkpoint
-    config = TINY.replace(checkpoint_every=1)
+    config = TINY
     quiet = lambda s: None
     whole = train_population(config, [0.3], [0, 1], str(tmp_path / "whole"), progress=quiet)
-    train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=quiet, max_epochs=1)
+    terminate = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s.startswith("epoch     1") else None
+    handler = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(Stopped, match="after epoch 1"):
+        train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=terminate)
+    assert signal.getsignal(signal.SIGTERM) == handler
     assert checkpoint.latest_epoch(str(tmp_path / "split" / "population" / "N2-chunk0")) == 1
     said = []
     split = train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
@@ -82,7 +91,6 @@ def test_sweep_resumes_bit_identical(tmp_path):
 
 
 def test_build_configs_applies_overrides_and_refuses_bad_ones():
-    import pytest
     from arjax.config import ConfigError
     from arjax.sweep import build_configs, parse_args
     configs, alphas, seeds = build_configs(parse_args(

@@ -1,0 +1,33 @@
+"""A graceful stop on SIGTERM, the signal that `timeout`, batch schedulers and pre-empting hosts send
+before they kill. The host loop finishes the epoch in flight, saves a checkpoint of it and raises
+``Stopped``, so that ``--resume`` loses nothing; a kill without warning between checkpoints costs up to
+``checkpoint_every`` epochs."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+
+# What a shell reports for a process that SIGTERM ended: callers can treat both alike.
+STOPPED_EXIT_CODE = 128 + signal.SIGTERM
+
+
+class Stopped(Exception):
+    """Raised by a host loop after it checkpointed the epoch during which SIGTERM arrived."""
+
+
+@contextlib.contextmanager
+def sigterm_requests_stop():
+    """Yield a function saying whether SIGTERM arrived since entry; the previous handler comes back on
+    exit. Python installs signal handlers only in the main thread: elsewhere the function says no."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    arrived = []
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: arrived.append(signum))
+    try:
+        yield lambda: bool(arrived)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
