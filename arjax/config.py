@@ -204,7 +204,8 @@ PAPER = Config(num_envs=1, batch_size=64, hidden=(64, 64), activation="tanh", st
 # about four epochs' worth, hence every 10th epoch. With 1024 envs each vectorised step yields 1024 transitions,
 # so the paper's batch of 64 would see each sample a fraction of a time: a 1024 batch and wider ReLU
 # nets with 3e-4 learning rates. Hopper learns with gradient updates, not env steps (BENCHMARKS.md: per
-# env step, 8 rounds learned about twice as fast as 4), so 8 rounds, at 0.41 of the env floor's throughput.
+# env step, 8 rounds learned about twice as fast as 4), so 8 rounds, at 0.39 of the env floor's
+# throughput at 1024 envs and 0.60 at 65,536 (H100).
 FAST = Config(num_envs=1024, batch_size=1024, hidden=(256, 256), activation="relu", actor_lr=3e-4,
               adversary_lr=3e-4, critic_lr=3e-4, critic_weight_decay=0.0, tau=0.005, rounds_per_step=8,
               steps_per_epoch=100, learning_starts=20_000, total_steps=20_000_000, eval_envs=64,
