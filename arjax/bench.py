@@ -153,8 +153,6 @@ def main(argv=None):
     p.add_argument("--ls-iterations", type=int, default=None)
     p.add_argument("--rounds-per-step", type=int, default=None,
                    help="update rounds per vectorised step (default: the preset's); fewer trade updates for env steps")
-    p.add_argument("--update-unroll", type=int, default=None,
-                   help="update-loop iterations compiled as straight-line code (default: the preset's)")
     p.add_argument("--eval-inline", action="store_true",
                    help="train with inline-evaluation probes in the batch (their cost; the floor stays env-only)")
     p.add_argument("--no-donate", action="store_true",
@@ -173,8 +171,6 @@ def main(argv=None):
     base = PRESETS[args.preset]
     if args.rounds_per_step is not None:
         base = base.replace(rounds_per_step=args.rounds_per_step)
-    if args.update_unroll is not None:
-        base = base.replace(update_unroll=args.update_unroll)
     if args.eval_inline:
         base = base.replace(eval_inline=True)
     configs = {(n, m): validate(base.replace(env=args.env, num_envs=n, method=m, steps_per_epoch=args.steps_per_epoch,
@@ -204,8 +200,7 @@ def main(argv=None):
                          "train_steps_per_s": sps, "ratio": sps / floor, "grads_per_s": gps,
                          "compile_s": compile_s, "peak_mib": None if peak is None else peak / 2**20,
                          "device": jax.devices()[0].device_kind, "preset": args.preset,
-                         "rounds_per_step": base.rounds_per_step, "update_unroll": base.update_unroll,
-                         "eval_inline": base.eval_inline,
+                         "rounds_per_step": base.rounds_per_step, "eval_inline": base.eval_inline,
                          "donate": not args.no_donate, "matmul_precision": args.matmul_precision,
                          "xla_flags": os.environ.get("XLA_FLAGS", "")})
             print(f"  measured {args.env} {n} {m}: floor {floor:,.0f}/s train {sps:,.0f}/s", flush=True)

@@ -68,10 +68,6 @@ class Config:
     batch_size: int = 64
     replay_capacity: int = 1_000_000
     rounds_per_step: int = 1  # update rounds (N major + 1 minor update) per vectorised env step
-    # Iterations of the update loops (the N major updates, the rounds) that XLA compiles as straight-line
-    # code. On a GPU each loop iteration costs a device-to-host sync of its condition; unrolling trades
-    # them for a longer compile. A speed lever only: the arithmetic is the same.
-    update_unroll: int = 1
     obs_norm: bool = True
     obs_clip: float = 10.0
     # --- schedule of the run
@@ -130,7 +126,7 @@ class Config:
     def digest(self) -> str:
         """Stable hash of the fields that shape the train state (used to refuse foreign checkpoints)."""
         shape_fields = {k: v for k, v in self.to_dict().items()
-                        if k not in ("total_steps", "eval_every", "checkpoint_every", "update_unroll")
+                        if k not in ("total_steps", "eval_every", "checkpoint_every")
                         and (k not in ("eval_envs", "eval_inline") or self.eval_inline)}
         return hashlib.sha256(json.dumps(shape_fields, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -184,7 +180,6 @@ def validate(c: Config) -> Config:
     _require(c.batch_size <= c.replay_capacity, "batch_size", f"<= replay_capacity={c.replay_capacity}",
              c.batch_size)
     _require(c.rounds_per_step >= 1, "rounds_per_step", ">= 1", c.rounds_per_step)
-    _require(c.update_unroll >= 1, "update_unroll", ">= 1", c.update_unroll)
     _require(c.obs_clip > 0, "obs_clip", "> 0", c.obs_clip)
     _require(c.total_steps >= 1, "total_steps", ">= 1", c.total_steps)
     _require(c.steps_per_epoch >= 1, "steps_per_epoch", ">= 1", c.steps_per_epoch)

@@ -209,7 +209,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         else:
             major, minor = (adversary_step, actor_step) if c.flipped else (actor_step, adversary_step)
             major_batches, minor_batch = batches
-            ts, (major_loss, major_q) = jax.lax.scan(major, ts, major_batches, unroll=c.update_unroll)
+            ts, (major_loss, major_q) = jax.lax.scan(major, ts, major_batches)
             ts, (minor_loss, minor_q) = minor(ts, minor_batch)
             actor_loss, adversary_loss = ((minor_loss, jnp.mean(major_loss)) if c.flipped
                                           else (jnp.mean(major_loss), minor_loss))
@@ -315,7 +315,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         if learn:
             updates_before = ts.grad_steps
             batches = jax.vmap(lambda k: round_batches(ts.buffer, k))(jax.random.split(k_upd, c.rounds_per_step))
-            ts, upd = jax.lax.scan(update_round, ts, batches, unroll=c.update_unroll)
+            ts, upd = jax.lax.scan(update_round, ts, batches)
             metrics.update({k: jnp.mean(v) for k, v in upd.items()})
             if c.exploration == "param":
                 k_adapt, k_draw = jax.random.split(k_noise)

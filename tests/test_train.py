@@ -59,18 +59,6 @@ def test_update_schedule_counts(method, flipped, actor_per_step, adversary_per_s
     assert int(after.grad_steps - before.grad_steps) == critic_per_step * steps
 
 
-def test_unrolled_update_loops_compute_the_same_updates():
-    """update_unroll only changes how XLA lays the update loops out (2 unrolls the 2 rounds whole and
-    leaves a remainder of the 3 major updates). Params agree to float32 rounding: XLA may fuse the
-    unrolled code differently."""
-    _, rolled, _ = run_epoch(TINY)
-    _, unrolled, _ = run_epoch(TINY.replace(update_unroll=2))
-    assert int(unrolled.grad_steps) == int(rolled.grad_steps)
-    nets = lambda ts: jax.tree.leaves((ts.actor, ts.adversary, ts.critic))
-    for x, y in zip(nets(rolled), nets(unrolled)):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
-
-
 @pytest.mark.parametrize("adapt_every", [5, 3])
 def test_param_noise_adapts_once_per_period_of_updates(adapt_every):
     # A desired distance no perturbation reaches makes every adaptation a growth by exactly the factor, so
