@@ -249,8 +249,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
                 checkpoint.save(ckpt_dir, e + 1, jax.device_get(ts), config.digest(), include_buffer)
             last = row
             if stopping:
-                raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, checkpointed in {ckpt_dir}; "
-                              "continue with --resume")
+                raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, checkpointed in {ckpt_dir}")
     plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
                title=f"{config.env} {config.method} alpha={config.alpha}")
     return last
@@ -332,6 +331,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except Stopped as exc:
-        print(str(exc), file=sys.stderr)
+        print(f"{exc}; continue with --resume", file=sys.stderr)
         return STOPPED_EXIT_CODE
     return 0

@@ -303,7 +303,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                     checkpoint.save(pop_dir, e + 1, jax.device_get(ts), pop_digest)
                 if stopping:
                     raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, the population checkpointed in "
-                                  f"{pop_dir}; continue with --resume")
+                                  f"{pop_dir}")
         if n_epochs < config.epochs:
             continue
         host = jax.device_get(ts)
@@ -361,7 +361,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except Stopped as exc:
-        print(str(exc), file=sys.stderr)
+        print(f"{exc}; continue with --resume", file=sys.stderr)
         return STOPPED_EXIT_CODE
     summary = summarise(all_folders, args.out)
     print(json.dumps(summary["ablation"], indent=1))
