@@ -64,6 +64,9 @@ def parse_args(argv):
     p.add_argument("--resume", action="store_true", help="continue a killed sweep from its population checkpoints")
     p.add_argument("--checkpoint-every", type=int, default=None,
                    help="epochs between population checkpoints (default: the preset's)")
+    p.add_argument("--no-buffer-checkpoint", action="store_true",
+                   help="leave the replay buffers out of the checkpoints (small enough to move to another "
+                        "machine); a resume refills them with random-action steps and says so")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per mass-grid point (default 100)")
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
     p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")
@@ -159,13 +162,15 @@ def population_digest(config, members) -> str:
 
 
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, several_ratios=False,
-                     trace_counter=None, resume=False, max_epochs=None, devices=None):
+                     trace_counter=None, resume=False, max_epochs=None, devices=None, include_buffer=True):
     """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders.
 
     Every ``checkpoint_every`` epochs the whole chunk's stacked state is saved under
     ``out/population/`` (removed once the members' own final checkpoints are written); with ``resume`` a
     chunk continues from its latest such checkpoint, a chunk whose members all hold final checkpoints is
-    skipped, and the result is bit-identical to an uninterrupted sweep. ``max_epochs`` stops early (tests).
+    skipped, and the result is bit-identical to an uninterrupted sweep. Without ``include_buffer`` the
+    checkpoints leave the replay buffers out and a resume refills them as a single run's does (no longer
+    bit-identical). ``max_epochs`` stops early (tests).
     """
     import jax
     import jax.numpy as jnp
@@ -212,6 +217,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     if mesh is None:
         start_v = jax.jit(jax.vmap(start))
         epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0)
+        refill_v = jax.jit(jax.vmap(trainer.prefill), donate_argnums=0)
         place = jax.device_put
     else:
         shape = jax.eval_shape(jax.vmap(start), jnp.zeros((per_chunk, 2), jnp.uint32), jnp.zeros(per_chunk))
@@ -219,6 +225,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         start_v = jax.jit(jax.vmap(start), out_shardings=shardings)
         epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0, out_shardings=(shardings, population_shardings(
             jax.eval_shape(jax.vmap(epoch), shape)[1], mesh)))
+        refill_v = jax.jit(jax.vmap(trainer.prefill), donate_argnums=0, out_shardings=shardings)
         place = lambda ts: jax.device_put(ts, shardings)
     evaluate_v = jax.jit(trainer.evaluate_members)
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
@@ -257,9 +264,14 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             ts, first = start_v(k_inits, alphas_arr), 0
         else:
             abstract = jax.eval_shape(start_v, k_inits, alphas_arr)
-            ts, first, _ = checkpoint.restore(pop_dir, abstract, pop_digest)
+            ts, first, had_buffer = checkpoint.restore(pop_dir, abstract, pop_digest)
             ts = place(ts)
-            progress(f"[sweep N={config.ratio}] chunk {chunk} resumed from epoch {first}")
+            if not had_buffer:
+                progress(f"[sweep N={config.ratio}] chunk {chunk} resumed epoch {first} without replay buffers: "
+                         f"refilling each with {config.prefill_steps * config.num_envs} random-action steps")
+                ts = refill_v(ts)
+            else:
+                progress(f"[sweep N={config.ratio}] chunk {chunk} resumed from epoch {first}")
         windows_seen = int(np.asarray(ts.probe.windows)[0]) if config.eval_inline else 0
         with sigterm_requests_stop() as stop_requested:
             for e in range(first, n_epochs):
@@ -300,7 +312,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 stopping = stop_requested() and e + 1 < config.epochs
                 periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
                 if (periodic and e + 1 < config.epochs) or stopping:
-                    checkpoint.save(pop_dir, e + 1, jax.device_get(ts), pop_digest)
+                    checkpoint.save(pop_dir, e + 1, jax.device_get(ts), pop_digest, include_buffer)
                 if stopping:
                     raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, the population checkpointed in "
                                   f"{pop_dir}")
@@ -310,7 +322,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         for i, (a, s) in enumerate(part[:real]):
             member = jax.tree.map(lambda x: x[i], host)
             folder, member_cfg = folders[(a, s)]
-            checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest())
+            checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
+                            include_buffer)
             plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
                        title=f"{config.env} {config.method} alpha={a} seed={s}")
         shutil.rmtree(pop_dir, ignore_errors=True)  # the member checkpoints now hold the final state
@@ -356,7 +369,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for ratio, config in configs.items():
             all_folders[ratio] = train_population(config, alphas, seeds, args.out,
                                                   memory_fraction=args.memory_fraction,
-                                                  several_ratios=len(configs) > 1, resume=args.resume)
+                                                  several_ratios=len(configs) > 1, resume=args.resume,
+                                                  include_buffer=not args.no_buffer_checkpoint)
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -90,6 +90,22 @@ def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
     assert any("already finished" in s for s in said), said
 
 
+def test_sweep_without_buffer_checkpoints_resumes_by_refilling(tmp_path):
+    """--no-buffer-checkpoint: the population checkpoint that SIGTERM leaves holds no replay buffers, so
+    it is small enough to move to another machine; the resume refills them, says so, and finishes."""
+    out = str(tmp_path / "sweep")
+    terminate = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s.startswith("epoch     1") else None
+    with pytest.raises(Stopped):
+        train_population(TINY, [0.3], [0], out, progress=terminate, include_buffer=False)
+    population = tmp_path / "sweep" / "population" / "N2-chunk0"
+    assert not list(population.glob("*/buffer")), list(population.rglob("*"))[:20]
+    said = []
+    folders = train_population(TINY, [0.3], [0], out, progress=said.append, resume=True, include_buffer=False)
+    assert any("without replay buffers" in s for s in said), said
+    rows = [json.loads(l) for l in open(f"{folders[(0.3, 0)][0]}/metrics.jsonl")]
+    assert [r["epoch"] for r in rows] == [1, 2]
+
+
 def test_build_configs_applies_overrides_and_refuses_bad_ones():
     from arjax.config import ConfigError
     from arjax.sweep import build_configs, parse_args
