@@ -65,8 +65,8 @@ def parse_args(argv):
     p.add_argument("--checkpoint-every", type=int, default=None,
                    help="epochs between population checkpoints (default: the preset's)")
     p.add_argument("--no-buffer-checkpoint", action="store_true",
-                   help="leave the replay buffers out of the checkpoints (small enough to move to another "
-                        "machine); a resume refills them with random-action steps and says so")
+                   help="leave the replay buffers out of the checkpoints (a sixth of the size for the fast "
+                        "preset); a resume refills them with random-action steps and says so")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per mass-grid point (default 100)")
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
     p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")

@@ -91,8 +91,8 @@ def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
 
 
 def test_sweep_without_buffer_checkpoints_resumes_by_refilling(tmp_path):
-    """--no-buffer-checkpoint: the population checkpoint that SIGTERM leaves holds no replay buffers, so
-    it is small enough to move to another machine; the resume refills them, says so, and finishes."""
+    """--no-buffer-checkpoint: the population checkpoint that SIGTERM leaves holds no replay buffers; the
+    resume refills them, says so, and finishes."""
     out = str(tmp_path / "sweep")
     terminate = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s.startswith("epoch     1") else None
     with pytest.raises(Stopped):
