@@ -218,11 +218,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     windows_seen = int(ts.probe.windows) if config.eval_inline else 0
     with sigterm_requests_stop() as stop_requested:
         for e in range(start_epoch, n_epochs):
-            t0 = time.time()
-            ts, m = epoch_fn(ts)
-            m = jax.device_get(m)
-            dt = time.time() - t0
-            probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
+            ts, m, probe, dt = timed_epoch(epoch_fn, ts)
             row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
                    "wall_time": time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
             row.update({k: float(v) for k, v in m.items()})
@@ -253,6 +249,18 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
                title=f"{config.env} {config.method} alpha={config.alpha}")
     return last
+
+
+def timed_epoch(epoch_fn, ts):
+    """One compiled epoch and its wall time: (state, training metrics, ``probe/*`` metrics, seconds). Fetching
+    the metrics is the epoch's one host sync, so the time covers the device work."""
+    import jax
+    t0 = time.time()
+    ts, m = epoch_fn(ts)
+    m = jax.device_get(m)
+    dt = time.time() - t0
+    probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
+    return ts, m, probe, dt
 
 
 def evaluation_due(config: Config, e: int, n_epochs: int, probe: dict, windows_seen: int) -> tuple:

@@ -177,7 +177,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
 
     from arjax import checkpoint
     from arjax.plots import plot_curve
-    from arjax.runner import evaluation_due, nonfinite_quantity, read_metrics, truncate_metrics, write_run_config
+    from arjax.runner import (evaluation_due, nonfinite_quantity, read_metrics, timed_epoch, truncate_metrics,
+                              write_run_config)
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
 
@@ -275,11 +276,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         windows_seen = int(np.asarray(ts.probe.windows)[0]) if config.eval_inline else 0
         with sigterm_requests_stop() as stop_requested:
             for e in range(first, n_epochs):
-                t0 = time.time()
-                ts, m = epoch_v(ts)
-                m = jax.device_get(m)
-                dt = time.time() - t0
-                probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
+                ts, m, probe, dt = timed_epoch(epoch_v, ts)
                 source, windows_seen = evaluation_due(config, e, config.epochs, probe, windows_seen)
                 returns = None
                 if source == "probe":
