@@ -192,7 +192,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
                            out_shardings=(shardings, NamedSharding(mesh, PartitionSpec())))
     evaluate = jax.jit(trainer.evaluate)
 
-    start_epoch = 0
+    start_epoch, wall_before = 0, 0.0
     if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
         abstract = jax.eval_shape(trainer.init, k_init)
         ts, start_epoch, had_buffer = checkpoint.restore(ckpt_dir, abstract, config.digest())
@@ -203,7 +203,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
             ts = prefill(ts)
         else:
             progress(f"resumed from epoch {start_epoch}")
-        truncate_metrics(metrics_path, start_epoch)
+        wall_before = truncate_metrics(metrics_path, start_epoch)
     else:
         ts = prefill(init(k_init))
         open(metrics_path, "w").close()
@@ -220,7 +220,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
         for e in range(start_epoch, n_epochs):
             ts, m, probe, dt = timed_epoch(epoch_fn, ts)
             row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
-                   "wall_time": time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
+                   "wall_time": wall_before + time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
             row.update({k: float(v) for k, v in m.items()})
             source, windows_seen = evaluation_due(config, e, n_epochs, probe, windows_seen)
             if source:
@@ -289,12 +289,15 @@ def nonfinite_quantity(row: dict) -> Optional[str]:
     return None
 
 
-def truncate_metrics(path: str, epoch: int) -> None:
-    """Drop metric lines written after the checkpoint we resume from (they will be recomputed)."""
+def truncate_metrics(path: str, epoch: int) -> float:
+    """Drop metric lines written after the checkpoint we resume from (they will be recomputed). Returns
+    the wall time the kept lines had reached, so that a resumed run's ``wall_time`` goes on from there
+    and a learning curve against wall time counts every process's setup, compile and training once."""
     rows = [r for r in read_metrics(path) if r["epoch"] <= epoch] if os.path.exists(path) else []
     with open(path + ".tmp", "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in rows)
     os.replace(path + ".tmp", path)
+    return float(rows[-1]["wall_time"]) if rows else 0.0
 
 
 def read_metrics(path: str) -> list:

@@ -244,6 +244,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             checkpoint.latest_epoch(os.path.join(out, member_name(a, s, config.ratio, several_ratios), "checkpoints"))
             == config.epochs for a, s in part[:real])
         done = checkpoint.latest_epoch(pop_dir) if resume else None
+        wall_before = 0.0  # the members of a chunk share one clock
         for a, s in part[:real]:
             folder = os.path.join(out, member_name(a, s, config.ratio, several_ratios))
             os.makedirs(folder, exist_ok=True)
@@ -256,7 +257,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             if done is None:
                 open(metrics, "w").close()
             else:
-                truncate_metrics(metrics, done)
+                wall_before = truncate_metrics(metrics, done)
         if finished:
             progress(f"[sweep N={config.ratio}] chunk {chunk} already finished: skipped")
             continue
@@ -286,8 +287,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 sps = per_chunk * config.num_envs * config.steps_per_epoch / dt
                 env_steps = np.asarray(ts.env_steps)
                 for i, (a, s) in enumerate(part[:real]):
-                    row = {"epoch": e + 1, "env_steps": int(env_steps[i]), "wall_time": time.time() - t_start,
-                           "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
+                    row = {"epoch": e + 1, "env_steps": int(env_steps[i]),
+                           "wall_time": wall_before + time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
                     row.update({k: float(v[i]) for k, v in m.items()})
                     if source == "probe":
                         row["eval/env_steps"] = int(probe["probe/env_steps"][i])

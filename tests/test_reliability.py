@@ -78,11 +78,24 @@ def test_sigterm_checkpoints_the_epoch_then_resume_finishes(tmp_path):
         run(config, folder, progress=terminate)
     assert signal.getsignal(signal.SIGTERM) == handler
     assert checkpoint.latest_epoch(f"{folder}/checkpoints") == 1
-    said = []
+    _pretend_the_first_process_took(1000.0, f"{folder}/metrics.jsonl")
+    said, t0 = [], time.time()
     run(config, folder, resume=True, progress=said.append)
+    resumed_for = time.time() - t0
     assert any("resumed from epoch 1" in s for s in said), said
-    assert [r["epoch"] for r in read_metrics(f"{folder}/metrics.jsonl")] == list(range(1, config.epochs + 1))
+    rows = read_metrics(f"{folder}/metrics.jsonl")
+    assert [r["epoch"] for r in rows] == list(range(1, config.epochs + 1))
+    # The clock goes on from the kept rows: a curve against wall time counts both processes.
+    walls = [r["wall_time"] for r in rows]
+    assert walls == sorted(walls) and 1000.0 < walls[1] and walls[-1] < 1000.0 + resumed_for, walls
     assert checkpoint.latest_epoch(f"{folder}/checkpoints") == config.epochs
+
+
+def _pretend_the_first_process_took(seconds, metrics_path):
+    rows = read_metrics(metrics_path)
+    rows[-1]["wall_time"] = seconds
+    with open(metrics_path, "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in rows)
 
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):

@@ -1,8 +1,10 @@
 """A 2 alpha x 2 seed sweep is one program whose members match the same configs run alone."""
 
+import glob
 import json
 import os
 import signal
+import time
 
 import jax
 import numpy as np
@@ -70,8 +72,12 @@ def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
         train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=terminate)
     assert signal.getsignal(signal.SIGTERM) == handler
     assert checkpoint.latest_epoch(str(tmp_path / "split" / "population" / "N2-chunk0")) == 1
-    said = []
+    for metrics in glob.glob(str(tmp_path / "split" / "*" / "metrics.jsonl")):  # as if epoch 1 took 1000 s
+        row = json.loads(open(metrics).read())
+        open(metrics, "w").write(json.dumps({**row, "wall_time": 1000.0}) + "\n")
+    said, t0 = [], time.time()
     split = train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
+    resumed_for = time.time() - t0
     assert any("resumed from epoch 1" in s for s in said), said
     assert not (tmp_path / "split" / "population" / "N2-chunk0").exists()
     trainer = make_trainer(config)
@@ -83,6 +89,8 @@ def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
             states.append(checkpoint.restore(f"{folder}/checkpoints", abstract, cfg.digest())[0])
             rows = [json.loads(l) for l in open(f"{folder}/metrics.jsonl")]
             assert [r["epoch"] for r in rows] == [1, 2]
+        walls = [r["wall_time"] for r in rows]  # the split run's: its clock went on from epoch 1's
+        assert 1000.0 < walls[1] < 1000.0 + resumed_for, walls
         for a, b in zip(*map(jax.tree.leaves, states)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     said = []
