@@ -288,7 +288,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 env_steps = np.asarray(ts.env_steps)
                 for i, (a, s) in enumerate(part[:real]):
                     row = {"epoch": e + 1, "env_steps": int(env_steps[i]),
-                           "wall_time": wall_before + time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
+                           "wall_time": wall_before + time.time() - t_start,
+                           "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
                     row.update({k: float(v[i]) for k, v in m.items()})
                     if source == "probe":
                         row["eval/env_steps"] = int(probe["probe/env_steps"][i])
