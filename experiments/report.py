@@ -5,8 +5,8 @@ over seeds with its 95% bootstrap interval), with the command that regenerates i
     python -m experiments.report [--results results] [--out RESULTS.md]
 
 Where the paper makes a qualitative claim (PR above the DDPG baseline across the mass grid everywhere
-except InvertedPendulum, where it is below; Section 6.3's off-policy and MaxMin twins against the MinMax
-run), the report checks it against the numbers and says whether they agree. Nothing in the file is typed by hand.
+except InvertedPendulum, where it is below; PR's best alpha in [0.1, 0.15]; Section 6.3's off-policy and
+MaxMin twins against the MinMax run), the report checks it against the numbers and says whether they agree. Nothing in the file is typed by hand.
 """
 
 from __future__ import annotations
@@ -86,6 +86,41 @@ def deeper_checks(summary: dict) -> list:
     return lines
 
 
+# The paper's Section 6.1 (Hopper): PR's optimum is at alpha in [0.1, 0.15] and it deteriorates away from
+# that range; NR shows no clear pattern, so only PR is checked.
+PAPER_PR_BEST_ALPHAS = (0.1, 0.15)
+
+
+def ablation_checks(summary: dict) -> list:
+    """One line per PR arm group of the alpha ablation (e.g. "PR N=10 param"): the alpha with the best
+    mass-grid mean (nominal where there is no grid), and whether it sits where the paper's optimum does."""
+    if summary.get("experiment") != "hopper_ablation":
+        return []
+    groups = {}
+    for label, a in summary["arms"].items():
+        if label.startswith("PR") and " a=" in label:
+            groups.setdefault(label.rsplit(" a=", 1)[0], []).append(a)
+    lines = []
+    lo, hi = PAPER_PR_BEST_ALPHAS
+    for group, arms in groups.items():
+        key = "mass_mean" if all("mass_mean" in a for a in arms) else "nominal"
+        best = max(arms, key=lambda a: a[key]["mean"])
+        inside = lambda a: lo - 1e-9 <= a["alpha"] <= hi + 1e-9
+        rivals = [a for a in arms if inside(a) != inside(best)]  # the alphas on the other side of the range
+        beaten = [a for a in rivals if _apart(best[key], a[key])]
+        if inside(best):
+            verdict = "agrees with" if beaten else "is inconclusive against"
+        else:
+            verdict = "**disagrees** with" if rivals and len(beaten) == len(rivals) else "is inconclusive against"
+        others = ", ".join(f"{a['alpha']:g}" for a in beaten) or "none"
+        where = "outside" if inside(best) else "inside"
+        lines.append(f"{group}: the best {dict(COLUMNS)[key]} is at alpha {best['alpha']:g} ({cell(best[key])}); "
+                     f"its interval is apart from those of alpha {others} {where} [{lo:g}, {hi:g}]. At this "
+                     f"training budget, this {verdict} the paper, which finds PR's optimum in [{lo:g}, {hi:g}] "
+                     f"on Hopper.")
+    return lines
+
+
 def section(path: str, root: str) -> str:
     with open(path) as f:
         s = json.load(f)
@@ -103,7 +138,7 @@ def section(path: str, root: str) -> str:
         finals = [x for x in a["final_train_eval"] if x == x]
         final = f"{sum(finals) / len(finals):.0f}" if finals else ""
         lines.append(f"| {label} | {final} | " + " | ".join(cell(a.get(k)) for k, _ in present) + " |")
-    checks = [c for c in [paper_check(s)] + deeper_checks(s) if c]
+    checks = [c for c in [paper_check(s)] + deeper_checks(s) + ablation_checks(s) if c]
     if checks:
         lines += [""] + [f"- {c}" if len(checks) > 1 else c for c in checks]
     figures = [f for f in FIGURES if os.path.exists(os.path.join(folder, f))]

@@ -87,3 +87,26 @@ def test_deeper_checks_compare_twins_with_the_paper():
     lines = {line.split(":")[0]: line for line in deeper_checks(summary)}
     assert "is consistent with" in lines["NR a=0.1 N=10 off-policy"]
     assert deeper_checks({"experiment": "domains", "arms": summary["arms"]}) == []
+
+
+def test_ablation_checks_place_prs_best_alpha_against_the_paper():
+    from experiments.report import ablation_checks
+
+    def summary(means, half=10):
+        arms = {f"PR N=10 param a={a:g}": {"alpha": a, "mass_mean": {"mean": m, "ci_low": m - half,
+                                                                      "ci_high": m + half}}
+                for a, m in means.items()}
+        arms["NR N=10 param a=0.2"] = {"alpha": 0.2, "mass_mean": {"mean": 9999, "ci_low": 0, "ci_high": 1e5}}
+        return {"experiment": "hopper_ablation", "arms": arms}
+
+    def check(means, half=10):
+        lines = ablation_checks(summary(means, half))
+        assert len(lines) == 1 and lines[0].startswith("PR N=10 param:"), lines  # NR is not checked
+        return lines[0]
+
+    line = check({0.01: 100, 0.1: 300, 0.15: 250, 0.2: 295})
+    assert "alpha 0.1 (300 [290, 310])" in line and "alpha 0.01 outside" in line and " agrees with" in line
+    assert "is inconclusive against" in check({0.01: 100, 0.1: 300, 0.2: 295}, half=250)  # all overlap
+    assert "**disagrees**" in check({0.01: 100, 0.1: 150, 0.15: 160, 0.2: 400})  # apart from both inside
+    assert "is inconclusive against" in check({0.05: 400, 0.1: 150, 0.15: 395})  # apart from 0.1 only
+    assert ablation_checks({**summary({0.1: 1}), "experiment": "deeper"}) == []
