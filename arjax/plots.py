@@ -72,6 +72,26 @@ def plot_grid(results: dict, path: str) -> None:
     os.replace(path + ".tmp.png", path)
 
 
+def plot_learning_curves(curves: dict, path: str) -> None:
+    """Several runs' deterministic nominal return over training, mean and 95% CI over seeds (one line
+    per label), against env steps and against wall time."""
+    if not curves:
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, x_key, x_label in ((axes[0], "env_steps", "env steps"), (axes[1], "wall_time", "wall time [s]")):
+        for label, c in curves.items():
+            ax.plot(c[x_key], c["mean"], lw=2, label=label)
+            ax.fill_between(c[x_key], c["ci_low"], c["ci_high"], alpha=0.25)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel("return (nominal mass, deterministic)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path + ".tmp.png", dpi=110)
+    plt.close(fig)
+    os.replace(path + ".tmp.png", path)
+
+
 def plot_alpha_ablation(ablation: dict, path: str) -> None:
     """Return at nominal mass vs alpha: mean and 95% CI over seeds, one line per ratio/exploration."""
     fig, ax = plt.subplots(figsize=(5, 3.6))

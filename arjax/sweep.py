@@ -56,6 +56,8 @@ def parse_args(argv):
     p.add_argument("--rounds-per-step", type=int, default=None,
                    help="update rounds per vectorised env step (default: the preset's)")
     p.add_argument("--batch-size", type=int, default=None, help="replay batch per update (default: the preset's)")
+    p.add_argument("--replay-capacity", type=int, default=None,
+                   help="replay rows per member (default: the preset's); the memory plan counts them")
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every k-th epoch (default: the preset's)")
     p.add_argument("--eval-inline", action="store_true",
@@ -97,6 +99,8 @@ def build_configs(args, platform: str):
         base = base.replace(rounds_per_step=args.rounds_per_step)
     if args.batch_size is not None:
         base = base.replace(batch_size=args.batch_size)
+    if args.replay_capacity is not None:
+        base = base.replace(replay_capacity=args.replay_capacity)
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs))
     ratios = [int(r) for r in parse_floats(args.ratios, "ratios")] if args.ratios else [base.ratio]
@@ -329,19 +333,44 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     return folders
 
 
-def summarise(all_folders, out) -> dict:
-    """summary.json and the alpha-ablation figure: final nominal return vs alpha, mean and 95% CI."""
+def seed_mean_curve(rows_per_seed: list) -> dict:
+    """The evaluation return of one (ratio, alpha) over training: mean and 95% CI over seeds at each
+    evaluation point, against env steps and wall time, and the best point of the mean. The seeds of a
+    chunk share one schedule, so their evaluation rows line up; a point missing for a seed is dropped."""
     from arjax.evaluate import bootstrap_ci
-    from arjax.plots import plot_alpha_ablation
+    n = min(len(rows) for rows in rows_per_seed)
+    if n == 0:
+        return {}
+    first = rows_per_seed[0][:n]
+    returns = np.asarray([[r["eval/return"] for r in rows[:n]] for rows in rows_per_seed])  # seeds x points
+    mean, lo, hi = bootstrap_ci(returns)
+    best = int(np.argmax(mean))
+    curve = {"env_steps": [int(r.get("eval/env_steps", r["env_steps"])) for r in first],
+             "wall_time": [float(r["wall_time"]) for r in first],
+             "mean": mean.tolist(), "ci_low": lo.tolist(), "ci_high": hi.tolist()}
+    curve["best"] = {k: curve[k][best] for k in ("env_steps", "wall_time", "mean")}
+    return curve
+
+
+def summarise(all_folders, out) -> dict:
+    """summary.json, the alpha-ablation figure (final nominal return vs alpha, mean and 95% CI) and the
+    learning curves (mean and 95% CI over seeds against env steps and wall time)."""
+    from arjax.evaluate import bootstrap_ci
+    from arjax.plots import plot_alpha_ablation, plot_learning_curves
     from arjax.runner import read_metrics, write_json_atomic
-    summary = {"members": {}, "ablation": {}}
-    by_ratio = {}
+    summary = {"members": {}, "ablation": {}, "curves": {}}
+    by_ratio, eval_rows = {}, {}
     for ratio, folders in all_folders.items():
         for (a, s), (folder, _) in folders.items():
             rows = [r for r in read_metrics(os.path.join(folder, "metrics.jsonl")) if "eval/return" in r]
             final = rows[-1]["eval/return"] if rows else float("nan")
             summary["members"][os.path.basename(folder)] = {"alpha": a, "seed": s, "ratio": ratio, "final_eval": final}
             by_ratio.setdefault(ratio, {}).setdefault(a, []).append(final)
+            eval_rows.setdefault(f"N={ratio} alpha={a:g}", []).append(rows)
+    for label, rows_per_seed in eval_rows.items():
+        curve = seed_mean_curve(rows_per_seed)
+        if curve:
+            summary["curves"][label] = curve
     for ratio, per_alpha in by_ratio.items():
         alphas = sorted(per_alpha)
         stats = [bootstrap_ci(np.asarray(per_alpha[a])[:, None]) for a in alphas]
@@ -350,6 +379,7 @@ def summarise(all_folders, out) -> dict:
                                              "ci_high": [float(hi[0]) for _, _, hi in stats]}
     write_json_atomic(os.path.join(out, "summary.json"), summary)
     plot_alpha_ablation(summary["ablation"], os.path.join(out, "alpha_ablation.png"))
+    plot_learning_curves(summary["curves"], os.path.join(out, "learning_curves.png"))
     return summary
 
 
@@ -378,6 +408,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return STOPPED_EXIT_CODE
     summary = summarise(all_folders, args.out)
     print(json.dumps(summary["ablation"], indent=1))
+    for label, curve in summary["curves"].items():
+        b = curve["best"]
+        print(f"{label}: best mean over {len(seeds)} seeds {b['mean']:.1f} at {b['env_steps']:,} env steps "
+              f"({b['wall_time']:.0f} s)")
     if not args.no_eval:
         from arjax.evaluate import evaluate_runs
         folders = [f for folders in all_folders.values() for f, _ in folders.values()]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from arjax.config import CPU, validate
 from arjax.stopping import Stopped
-from arjax.sweep import plan_chunks, summarise, train_population
+from arjax.sweep import plan_chunks, seed_mean_curve, summarise, train_population
 from arjax.train import make_trainer
 
 TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
@@ -27,7 +27,9 @@ def test_sweep_is_one_program_and_matches_single_runs(tmp_path):
     assert traces == {"start": 1, "epoch": 1}, traces  # one trace (one compile) for all four members
     summary = summarise({TINY.ratio: folders}, str(tmp_path))
     assert (tmp_path / "alpha_ablation.png").stat().st_size > 1000
+    assert (tmp_path / "learning_curves.png").stat().st_size > 1000
     assert set(summary["ablation"]["N=2"]["alphas"]) == {0.0, 0.3}
+    assert set(summary["curves"]) == {"N=2 alpha=0", "N=2 alpha=0.3"}
     # Member (alpha 0.3, seed 1) against the same config trained alone.
     from arjax import checkpoint
     folder, cfg = folders[(0.3, 1)]
@@ -50,6 +52,21 @@ def test_sweep_is_one_program_and_matches_single_runs(tmp_path):
     assert not np.allclose(jax.tree.leaves(other.adversary)[0], jax.tree.leaves(member.adversary)[0])
     rows = [json.loads(l) for l in open(f"{folder}/metrics.jsonl")]
     assert len(rows) == 2 and "eval/return" in rows[-1]
+
+
+def test_seed_mean_curve_against_numpy():
+    rng = np.random.default_rng(0)
+    returns = rng.normal(1000, 300, size=(3, 5))  # seeds x evaluation points
+    rows = [[{"env_steps": 100 * (j + 1), "eval/env_steps": 100 * j, "wall_time": 10.0 * j + s,
+              "eval/return": float(returns[s, j])} for j in range(5)] for s in range(3)]
+    rows[1].append({"env_steps": 600, "wall_time": 60.0, "eval/return": 1e9})  # seed 1 ran one point further
+    curve = seed_mean_curve(rows)
+    np.testing.assert_allclose(curve["mean"], returns.mean(axis=0))
+    assert curve["env_steps"] == [0, 100, 200, 300, 400] and curve["wall_time"] == [0, 10, 20, 30, 40]
+    assert all(lo <= m <= hi for lo, m, hi in zip(curve["ci_low"], curve["mean"], curve["ci_high"]))
+    j = int(np.argmax(returns.mean(axis=0)))
+    assert curve["best"] == {"env_steps": 100 * j, "wall_time": 10.0 * j, "mean": returns.mean(axis=0)[j]}
+    assert seed_mean_curve([rows[0], []]) == {}
 
 
 def test_plan_chunks():
@@ -119,8 +136,11 @@ def test_build_configs_applies_overrides_and_refuses_bad_ones():
     from arjax.sweep import build_configs, parse_args
     configs, alphas, seeds = build_configs(parse_args(
         ["--out", "x", "--preset", "fast", "--alphas", "0.1", "--seeds", "3", "--ratios", "5,10",
-         "--rounds-per-step", "8", "--batch-size", "4096"]), "gpu")
+         "--rounds-per-step", "8", "--batch-size", "4096", "--replay-capacity", "4000000"]), "gpu")
     assert sorted(configs) == [5, 10] and alphas == [0.1] and seeds == [0, 1, 2]
-    assert all(c.rounds_per_step == 8 and c.batch_size == 4096 for c in configs.values())
+    assert all(c.rounds_per_step == 8 and c.batch_size == 4096 and c.replay_capacity == 4_000_000
+               for c in configs.values())
+    with pytest.raises(ConfigError, match="replay_capacity"):
+        build_configs(parse_args(["--out", "x", "--preset", "fast", "--replay-capacity", "100"]), "gpu")
     with pytest.raises(ConfigError, match="rounds_per_step"):
         build_configs(parse_args(["--out", "x", "--rounds-per-step", "0"]), "gpu")
