@@ -220,7 +220,8 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
         for e in range(start_epoch, n_epochs):
             ts, m, probe, dt = timed_epoch(epoch_fn, ts)
             row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
-                   "wall_time": wall_before + time.time() - t_start, "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
+                   "wall_time": wall_before + time.time() - t_start,
+                   "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
             row.update({k: float(v) for k, v in m.items()})
             source, windows_seen = evaluation_due(config, e, n_epochs, probe, windows_seen)
             if source:

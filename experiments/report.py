@@ -6,7 +6,8 @@ over seeds with its 95% bootstrap interval), with the command that regenerates i
 
 Where the paper makes a qualitative claim (PR above the DDPG baseline across the mass grid everywhere
 except InvertedPendulum, where it is below; PR's best alpha in [0.1, 0.15]; Section 6.3's off-policy and
-MaxMin twins against the MinMax run), the report checks it against the numbers and says whether they agree. Nothing in the file is typed by hand.
+MaxMin twins against the MinMax run), the report checks it against the numbers and says whether they
+agree. Nothing in the file is typed by hand.
 """
 
 from __future__ import annotations
@@ -102,10 +103,10 @@ def ablation_checks(summary: dict) -> list:
             groups.setdefault(label.rsplit(" a=", 1)[0], []).append(a)
     lines = []
     lo, hi = PAPER_PR_BEST_ALPHAS
+    inside = lambda a: lo - 1e-9 <= a["alpha"] <= hi + 1e-9
     for group, arms in groups.items():
         key = "mass_mean" if all("mass_mean" in a for a in arms) else "nominal"
         best = max(arms, key=lambda a: a[key]["mean"])
-        inside = lambda a: lo - 1e-9 <= a["alpha"] <= hi + 1e-9
         rivals = [a for a in arms if inside(a) != inside(best)]  # the alphas on the other side of the range
         beaten = [a for a in rivals if _apart(best[key], a[key])]
         if inside(best):
