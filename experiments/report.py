@@ -45,7 +45,10 @@ def paper_check(summary: dict) -> str:
     separated = _apart(pr["mass_mean"], ddpg["mass_mean"])
     claim = PAPER_PR_ABOVE_BASELINE.get(summary["env"], True)
     here = "above" if above else "below"
-    verdict = "agrees with" if above == claim else "**disagrees** with"
+    if not separated:  # overlapping intervals neither confirm nor contradict a direction
+        verdict = "is inconclusive against"
+    else:
+        verdict = "agrees with" if above == claim else "**disagrees** with"
     return (f"PR's mass-grid mean is {here} DDPG's ({'intervals apart' if separated else 'intervals overlap'}): "
             f"at this training budget, this {verdict} the paper, which reports PR {'above' if claim else 'below'} the baseline here.")
 

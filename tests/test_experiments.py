@@ -110,3 +110,17 @@ def test_ablation_checks_place_prs_best_alpha_against_the_paper():
     assert "**disagrees**" in check({0.01: 100, 0.1: 150, 0.15: 160, 0.2: 400})  # apart from both inside
     assert "is inconclusive against" in check({0.05: 400, 0.1: 150, 0.15: 395})  # apart from 0.1 only
     assert ablation_checks({**summary({0.1: 1}), "experiment": "deeper"}) == []
+
+
+def test_paper_check_calls_overlapping_intervals_inconclusive():
+    from experiments.report import paper_check
+
+    def summary(env, pr, ddpg, half=10):
+        stat = lambda m: {"mass_mean": {"mean": m, "ci_low": m - half, "ci_high": m + half}}
+        return {"env": env, "arms": {"PR a=0.1 N=10": stat(pr), "DDPG": stat(ddpg)}}
+
+    apart = paper_check(summary("hopper", 300, 100))
+    assert "intervals apart" in apart and " agrees with" in apart
+    assert "**disagrees**" in paper_check(summary("inverted_pendulum", 300, 100))  # the paper: PR below here
+    assert "is inconclusive against" in paper_check(summary("hopper", 105, 100))
+    assert "is inconclusive against" in paper_check(summary("inverted_pendulum", 105, 100))
