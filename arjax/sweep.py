@@ -330,6 +330,9 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
                        title=f"{config.env} {config.method} alpha={a} seed={s}")
         shutil.rmtree(pop_dir, ignore_errors=True)  # the member checkpoints now hold the final state
+        population = os.path.dirname(pop_dir)
+        if os.path.isdir(population) and not os.listdir(population):  # nor an empty folder once all are done
+            os.rmdir(population)
     return folders
 
 

@@ -96,7 +96,7 @@ def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
     split = train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
     resumed_for = time.time() - t0
     assert any("resumed from epoch 1" in s for s in said), said
-    assert not (tmp_path / "split" / "population" / "N2-chunk0").exists()
+    assert not (tmp_path / "split" / "population").exists()
     trainer = make_trainer(config)
     for member in whole:
         states = []
