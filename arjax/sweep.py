@@ -4,8 +4,10 @@
         [--exploration param] [--steps 2e7] [--preset fast] --out runs/sweep-NAME
 
 Which axes are vmapped, and why:
-- alpha and the seed are traced data (alpha lives in the TrainState, the seed in its key), so every
-  (alpha, seed) member trains inside one ``vmap`` of the epoch function: one compile for the population.
+- alpha, the seed and the learning rates are traced data (alpha and the learning rates live in the
+  TrainState, the seed in its key), so every (alpha, seed, learning rates) member trains inside one
+  ``vmap`` of the epoch function: one compile for the population. ``--actor-lrs`` and ``--critic-lrs``
+  span a grid of learning rates (the adversary learns at the actor's rate, as in the paper's settings).
 - the ratio N is the length of the update scan, the method and the exploration pick different code, so
   each ratio (and each method or exploration) is its own program, run one after another on the host.
 
@@ -58,6 +60,11 @@ def parse_args(argv):
     p.add_argument("--batch-size", type=int, default=None, help="replay batch per update (default: the preset's)")
     p.add_argument("--replay-capacity", type=int, default=None,
                    help="replay rows per member (default: the preset's); the memory plan counts them")
+    p.add_argument("--actor-lrs", default=None,
+                   help="actor (and adversary) learning rates, a grid axis inside the one program "
+                        "(default: the preset's)")
+    p.add_argument("--critic-lrs", default=None,
+                   help="critic learning rates, a grid axis inside the one program (default: the preset's)")
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every k-th epoch (default: the preset's)")
     p.add_argument("--eval-inline", action="store_true",
@@ -75,8 +82,21 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
+def learning_rate_grid(args, base) -> List[tuple]:
+    """(actor, adversary, critic) learning rates of every grid point; the adversary follows the actor
+    where --actor-lrs is given."""
+    actor = parse_floats(args.actor_lrs, "actor-lrs") if args.actor_lrs else None
+    critic = parse_floats(args.critic_lrs, "critic-lrs") if args.critic_lrs else [base.critic_lr]
+    for name, values in (("actor-lrs", actor or []), ("critic-lrs", critic)):
+        if any(not v > 0 for v in values):
+            raise ConfigError(f"{name} contains {min(values)!r}: every learning rate must be > 0")
+    pairs = [(a, a) for a in actor] if actor else [(base.actor_lr, base.adversary_lr)]
+    return [(a, adv, c) for a, adv in pairs for c in critic]
+
+
 def build_configs(args, platform: str):
-    """Validate every input before anything is compiled. Returns (member configs per ratio, alphas, seeds)."""
+    """Validate every input before anything is compiled. Returns (member configs per ratio, alphas, seeds,
+    learning-rate grid)."""
     alphas = parse_floats(args.alphas, "alphas")
     for a in alphas:
         if not 0.0 <= a <= 1.0:
@@ -107,14 +127,17 @@ def build_configs(args, platform: str):
     if any(r < 1 for r in ratios):
         raise ConfigError(f"ratios={args.ratios!r}: every ratio must be an integer >= 1")
     validate(base)
-    return {r: validate(base.replace(ratio=r)) for r in ratios}, alphas, list(range(args.seeds))
+    return ({r: validate(base.replace(ratio=r)) for r in ratios}, alphas, list(range(args.seeds)),
+            learning_rate_grid(args, base))
 
 
-def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool) -> None:
+def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, learning_rates=None) -> None:
     """sweep.json names the sweep; a folder holding another sweep, or any sweep without --resume, is refused."""
     from arjax.runner import write_json_atomic
     spec = {"alphas": [float(a) for a in alphas], "seeds": list(seeds),
             "configs": {str(r): c.digest() for r, c in configs.items()}}
+    if learning_rates is not None:
+        spec["learning_rates"] = [list(map(float, lr)) for lr in learning_rates]
     path = os.path.join(out, "sweep.json")
     if os.path.exists(path):
         with open(path) as f:
@@ -154,20 +177,27 @@ def plan_chunks(n_members: int, member_bytes: int, budget: Optional[int]) -> int
     return -(-n_members // n_chunks)  # equal chunks
 
 
-def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool) -> str:
-    return f"a{alpha:g}-s{seed}" + (f"-N{ratio}" if several_ratios else "")
+def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool, lrs=None) -> str:
+    """``lrs`` (actor, adversary, critic) only where the sweep spans several learning rates."""
+    return (f"a{alpha:g}-s{seed}" + (f"-N{ratio}" if several_ratios else "")
+            + (f"-lr{lrs[0]:g}-{lrs[2]:g}" if lrs is not None else ""))
 
 
 def population_digest(config, members) -> str:
-    """Names one chunk's population: the member config (alpha and seed aside) and its (alpha, seed) list."""
+    """Names one chunk's population: the member config (alpha, seed and learning rates aside) and its
+    (alpha, seed, learning rates) list."""
     import hashlib
-    text = json.dumps({"config": config.digest(), "members": [[float(a), int(s)] for a, s in members]})
+    text = json.dumps({"config": config.digest(),
+                       "members": [[float(a), int(s)] + [float(x) for x in lr] for a, s, lr in members]})
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, several_ratios=False,
-                     trace_counter=None, resume=False, max_epochs=None, devices=None, include_buffer=True):
-    """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders.
+                     trace_counter=None, resume=False, max_epochs=None, devices=None, include_buffer=True,
+                     learning_rates=None):
+    """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders, keyed
+    by (alpha, seed), or by (alpha, seed, (actor, adversary, critic) learning rates) where
+    ``learning_rates`` lists several such triples (a grid axis of the same program).
 
     Every ``checkpoint_every`` epochs the whole chunk's stacked state is saved under
     ``out/population/`` (removed once the members' own final checkpoints are written); with ``resume`` a
@@ -187,7 +217,11 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     from arjax.train import make_trainer
 
     trainer = make_trainer(config)
-    members = [(a, s) for a in alphas for s in seeds]
+    grid = learning_rates or [(config.actor_lr, config.adversary_lr, config.critic_lr)]
+    several_lrs = len(grid) > 1
+    members = [(a, s, tuple(lr)) for lr in grid for a in alphas for s in seeds]
+    key_of = lambda a, s, lr: (a, s, lr) if several_lrs else (a, s)
+    name_of = lambda a, s, lr: member_name(a, s, config.ratio, several_ratios, lr if several_lrs else None)
     member_bytes = tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
     mesh = make_mesh(devices)
     n_dev = 1 if mesh is None else mesh.devices.size
@@ -195,7 +229,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     per_chunk = plan_chunks(len(members), member_bytes, None if budget is None else budget * n_dev)
     per_chunk = -(-per_chunk // n_dev) * n_dev  # whole members per device
     n_chunks = -(-len(members) // per_chunk)
-    progress(f"[sweep N={config.ratio}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds), "
+    progress(f"[sweep N={config.ratio}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds"
+             + (f" x {len(grid)} learning-rate triples" if several_lrs else "") + "), "
              f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}"
              + (f", split over {n_dev} devices" if n_dev > 1 else ""))
 
@@ -212,8 +247,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         return jax.random.split(jax.random.PRNGKey(seed))
 
     @counted
-    def start(k_init, alpha):
-        return trainer.prefill(trainer.init(k_init, alpha))
+    def start(k_init, alpha, lrs):
+        return trainer.prefill(trainer.init(k_init, alpha, tuple(lrs)))
 
     @counted
     def epoch(ts):
@@ -225,7 +260,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         refill_v = jax.jit(jax.vmap(trainer.prefill), donate_argnums=0)
         place = jax.device_put
     else:
-        shape = jax.eval_shape(jax.vmap(start), jnp.zeros((per_chunk, 2), jnp.uint32), jnp.zeros(per_chunk))
+        shape = jax.eval_shape(jax.vmap(start), jnp.zeros((per_chunk, 2), jnp.uint32), jnp.zeros(per_chunk),
+                               jnp.zeros((per_chunk, 3)))
         shardings = population_shardings(shape, mesh)
         start_v = jax.jit(jax.vmap(start), out_shardings=shardings)
         epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0, out_shardings=(shardings, population_shardings(
@@ -239,22 +275,24 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         part = members[chunk * per_chunk:(chunk + 1) * per_chunk]
         real = len(part)
         part = part + [part[-1]] * (per_chunk - real)  # equal chunk shapes: one compile for all chunks
-        k_inits = jnp.stack([keys_of(s)[0] for _, s in part])
-        k_evals = jnp.stack([keys_of(s)[1] for _, s in part])
-        alphas_arr = jnp.asarray([a for a, _ in part], jnp.float32)
+        k_inits = jnp.stack([keys_of(s)[0] for _, s, _ in part])
+        k_evals = jnp.stack([keys_of(s)[1] for _, s, _ in part])
+        alphas_arr = jnp.asarray([a for a, _, _ in part], jnp.float32)
+        lrs_arr = jnp.asarray([lr for _, _, lr in part], jnp.float32)
         pop_dir = os.path.join(out, "population", f"N{config.ratio}-chunk{chunk}")
         pop_digest = population_digest(config, part)
         finished = resume and all(
-            checkpoint.latest_epoch(os.path.join(out, member_name(a, s, config.ratio, several_ratios), "checkpoints"))
-            == config.epochs for a, s in part[:real])
+            checkpoint.latest_epoch(os.path.join(out, name_of(*m), "checkpoints")) == config.epochs
+            for m in part[:real])
         done = checkpoint.latest_epoch(pop_dir) if resume else None
         wall_before = 0.0  # the members of a chunk share one clock
-        for a, s in part[:real]:
-            folder = os.path.join(out, member_name(a, s, config.ratio, several_ratios))
+        for a, s, lr in part[:real]:
+            folder = os.path.join(out, name_of(a, s, lr))
             os.makedirs(folder, exist_ok=True)
-            member_cfg = config.replace(alpha=float(a), seed=int(s))
+            member_cfg = config.replace(alpha=float(a), seed=int(s), actor_lr=float(lr[0]),
+                                        adversary_lr=float(lr[1]), critic_lr=float(lr[2]))
             write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds})
-            folders[(a, s)] = (folder, member_cfg)
+            folders[key_of(a, s, lr)] = (folder, member_cfg)
             if finished:
                 continue
             metrics = os.path.join(folder, "metrics.jsonl")
@@ -267,9 +305,9 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             continue
         t_start = time.time()
         if done is None:
-            ts, first = start_v(k_inits, alphas_arr), 0
+            ts, first = start_v(k_inits, alphas_arr, lrs_arr), 0
         else:
-            abstract = jax.eval_shape(start_v, k_inits, alphas_arr)
+            abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr)
             ts, first, had_buffer = checkpoint.restore(pop_dir, abstract, pop_digest)
             ts = place(ts)
             if not had_buffer:
@@ -290,7 +328,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                     returns = np.asarray(evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)))
                 sps = per_chunk * config.num_envs * config.steps_per_epoch / dt
                 env_steps = np.asarray(ts.env_steps)
-                for i, (a, s) in enumerate(part[:real]):
+                for i, entry in enumerate(part[:real]):
                     row = {"epoch": e + 1, "env_steps": int(env_steps[i]),
                            "wall_time": wall_before + time.time() - t_start,
                            "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
@@ -302,10 +340,10 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                         row["eval/return_std"] = float(returns[i].std())
                     bad = nonfinite_quantity(row)
                     if bad:
-                        raise FloatingPointError(f"member {member_name(a, s, config.ratio, several_ratios)}, epoch "
+                        raise FloatingPointError(f"member {name_of(*entry)}, epoch "
                                                  f"{e + 1}: {bad}; stopping the sweep, the last good population "
                                                  f"checkpoint in {pop_dir} is kept")
-                    with open(os.path.join(folders[(a, s)][0], "metrics.jsonl"), "a") as f:
+                    with open(os.path.join(folders[key_of(*entry)][0], "metrics.jsonl"), "a") as f:
                         f.write(json.dumps(row) + "\n")
                 line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
                 if returns is not None:
@@ -322,13 +360,14 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         if n_epochs < config.epochs:
             continue
         host = jax.device_get(ts)
-        for i, (a, s) in enumerate(part[:real]):
+        for i, (a, s, lr) in enumerate(part[:real]):
             member = jax.tree.map(lambda x: x[i], host)
-            folder, member_cfg = folders[(a, s)]
+            folder, member_cfg = folders[key_of(a, s, lr)]
             checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
                             include_buffer)
             plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
-                       title=f"{config.env} {config.method} alpha={a} seed={s}")
+                       title=f"{config.env} {config.method} alpha={a} seed={s}"
+                             + (f" lr={lr[0]:g}/{lr[2]:g}" if several_lrs else ""))
         shutil.rmtree(pop_dir, ignore_errors=True)  # the member checkpoints now hold the final state
         population = os.path.dirname(pop_dir)
         if os.path.isdir(population) and not os.listdir(population):  # nor an empty folder once all are done
@@ -362,22 +401,27 @@ def summarise(all_folders, out) -> dict:
     from arjax.plots import plot_alpha_ablation, plot_learning_curves
     from arjax.runner import read_metrics, write_json_atomic
     summary = {"members": {}, "ablation": {}, "curves": {}}
-    by_ratio, eval_rows = {}, {}
+    by_line, eval_rows = {}, {}
     for ratio, folders in all_folders.items():
-        for (a, s), (folder, _) in folders.items():
+        for key, (folder, cfg) in folders.items():
+            a, s = key[:2]
             rows = [r for r in read_metrics(os.path.join(folder, "metrics.jsonl")) if "eval/return" in r]
             final = rows[-1]["eval/return"] if rows else float("nan")
-            summary["members"][os.path.basename(folder)] = {"alpha": a, "seed": s, "ratio": ratio, "final_eval": final}
-            by_ratio.setdefault(ratio, {}).setdefault(a, []).append(final)
-            eval_rows.setdefault(f"N={ratio} alpha={a:g}", []).append(rows)
+            summary["members"][os.path.basename(folder)] = {
+                "alpha": a, "seed": s, "ratio": ratio, "actor_lr": cfg.actor_lr, "critic_lr": cfg.critic_lr,
+                "final_eval": final}
+            # one ablation line per ratio, and per learning rates where the sweep spans several
+            line = f"N={ratio}" + (f" lr={cfg.actor_lr:g}/{cfg.critic_lr:g}" if len(key) > 2 else "")
+            by_line.setdefault(line, {}).setdefault(a, []).append(final)
+            eval_rows.setdefault(f"{line} alpha={a:g}", []).append(rows)
     for label, rows_per_seed in eval_rows.items():
         curve = seed_mean_curve(rows_per_seed)
         if curve:
             summary["curves"][label] = curve
-    for ratio, per_alpha in by_ratio.items():
+    for line, per_alpha in by_line.items():
         alphas = sorted(per_alpha)
         stats = [bootstrap_ci(np.asarray(per_alpha[a])[:, None]) for a in alphas]
-        summary["ablation"][f"N={ratio}"] = {"alphas": alphas, "mean": [float(m[0]) for m, _, _ in stats],
+        summary["ablation"][line] = {"alphas": alphas, "mean": [float(m[0]) for m, _, _ in stats],
                                              "ci_low": [float(lo[0]) for _, lo, _ in stats],
                                              "ci_high": [float(hi[0]) for _, _, hi in stats]}
     write_json_atomic(os.path.join(out, "summary.json"), summary)
@@ -390,8 +434,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parse_args(argv)
     try:
         import jax
-        configs, alphas, seeds = build_configs(args, jax.default_backend())
-        prepare_sweep_folder(args.out, configs, alphas, seeds, args.resume)
+        configs, alphas, seeds, learning_rates = build_configs(args, jax.default_backend())
+        prepare_sweep_folder(args.out, configs, alphas, seeds, args.resume,
+                             learning_rates if len(learning_rates) > 1 else None)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -402,7 +447,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             all_folders[ratio] = train_population(config, alphas, seeds, args.out,
                                                   memory_fraction=args.memory_fraction,
                                                   several_ratios=len(configs) > 1, resume=args.resume,
-                                                  include_buffer=not args.no_buffer_checkpoint)
+                                                  include_buffer=not args.no_buffer_checkpoint,
+                                                  learning_rates=learning_rates)
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -10,8 +10,8 @@ networks. An env step draws all its rounds' batches together before the updates 
 change in between): the same batches, fewer kernels in the chain of sequential updates. ``flipped``
 swaps the roles (N adversary updates per actor update: the paper's MaxMin).
 ``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
-never consulted. ``alpha`` lives in the TrainState, so a population of states with different alphas
-can be vmapped (arjax.sweep).
+never consulted. ``alpha`` and the three learning rates live in the TrainState, so a population of
+states with different alphas and learning rates can be vmapped (arjax.sweep).
 """
 
 from __future__ import annotations
@@ -51,6 +51,13 @@ class Probe(NamedTuple):
     last_started_at: jnp.ndarray  # and the training env steps of its snapshot
 
 
+class LearningRates(NamedTuple):
+    """Adam step sizes, traced (not baked into the optimiser) so that a sweep can vmap over them."""
+    actor: jnp.ndarray
+    adversary: jnp.ndarray
+    critic: jnp.ndarray
+
+
 class TrainState(NamedTuple):
     actor: Any
     adversary: Any
@@ -71,7 +78,8 @@ class TrainState(NamedTuple):
     key: jnp.ndarray
     env_steps: jnp.ndarray  # env steps so far, summed over envs
     grad_steps: jnp.ndarray  # critic updates so far
-    probe: Any = None  # Probe with eval_inline, else None (last, so older checkpoints keep their layout)
+    probe: Any = None  # Probe with eval_inline, else None
+    learning_rates: Any = None  # LearningRates; init always sets them
 
 
 def deterministic_policy(policy_apply, config: Config):
@@ -105,11 +113,12 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
     env = env or make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range)
     nets = make_networks(env.obs_size, env.action_size, c.hidden, c.activation, c.critic_layer_norm)
     pi = nets.policy_apply
-    actor_tx = optax.adam(c.actor_lr)
-    adversary_tx = optax.adam(c.adversary_lr)
+    # Adam without its step size, which `descend` applies from the TrainState: optax.adam(lr) is exactly
+    # scale_by_adam followed by a scale of -lr.
+    actor_tx = adversary_tx = optax.scale_by_adam()
     # torch's Adam(weight_decay) adds an L2 term to the gradient before the moments: decayed weights
     # first, then adam, reproduces it.
-    critic_tx = optax.chain(optax.add_decayed_weights(c.critic_weight_decay), optax.adam(c.critic_lr))
+    critic_tx = optax.chain(optax.add_decayed_weights(c.critic_weight_decay), optax.scale_by_adam())
     n_envs, groups = c.num_envs, c.param_groups
     n_probe = c.eval_envs if c.eval_inline else 0  # probe envs follow the n_envs training envs in one batch
     acts_with_adversary = c.uses_adversary and not c.off_policy
@@ -120,8 +129,14 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
     def q_of(params):
         return lambda obs, act: nets.critic_apply(params, obs, act)
 
+    def descend(tx, params, grads, opt, lr):
+        """One optimiser step: the transform's direction, scaled by the (traced) learning rate."""
+        direction, opt = tx.update(grads, opt, params)
+        return optax.apply_updates(params, jax.tree.map(lambda d: -lr * d, direction)), opt
+
     # ------------------------------------------------------------------ init
-    def init(key, alpha=c.alpha) -> TrainState:
+    def init(key, alpha=c.alpha, learning_rates=None) -> TrainState:
+        """``learning_rates`` (actor, adversary, critic) default to the config's."""
         k_actor, k_adv, k_critic, k_env, k_na, k_nb, key = jax.random.split(key, 7)
         actor, adversary, critic = nets.policy_init(k_actor), nets.policy_init(k_adv), nets.critic_init(k_critic)
         env_state = env.reset(k_env, jnp.full((n_envs,), c.mass_scale, jnp.float32))
@@ -136,6 +151,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         row = Transition(obs=jnp.zeros(env.obs_size), action=jnp.zeros(env.action_size), reward=jnp.zeros(()),
                          next_obs=jnp.zeros(env.obs_size), discount=jnp.zeros(()))
         pn_groups = groups if c.exploration == "param" else 1
+        lrs = (c.actor_lr, c.adversary_lr, c.critic_lr) if learning_rates is None else learning_rates
         return TrainState(
             actor=actor, adversary=adversary, critic=critic,
             actor_target=actor, adversary_target=adversary, critic_target=critic,
@@ -146,7 +162,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             actor_noise=exploration.param_noise_init(k_na, actor, c.param_sigma, pn_groups),
             adversary_noise=exploration.param_noise_init(k_nb, adversary, c.param_sigma, pn_groups),
             alpha=jnp.asarray(alpha, jnp.float32), key=key,
-            env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32), probe=probe)
+            env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32), probe=probe,
+            learning_rates=LearningRates(*(jnp.asarray(lr, jnp.float32) for lr in lrs)))
 
     # ------------------------------------------------------------------ updates
     def critic_update(ts: TrainState, batch: Transition):
@@ -156,9 +173,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         y = robust.critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
                                  next_obs, next_a, next_abar)
         loss, grads = jax.value_and_grad(lambda p: robust.critic_loss(q_of(p), obs, batch.action, y))(ts.critic)
-        updates, opt = critic_tx.update(grads, ts.critic_opt, ts.critic)
-        return ts._replace(critic=optax.apply_updates(ts.critic, updates), critic_opt=opt,
-                           grad_steps=ts.grad_steps + 1), loss
+        critic, opt = descend(critic_tx, ts.critic, grads, ts.critic_opt, ts.learning_rates.critic)
+        return ts._replace(critic=critic, critic_opt=opt, grad_steps=ts.grad_steps + 1), loss
 
     def actor_update(ts: TrainState, batch: Transition):
         obs = norm(ts, batch.obs)
@@ -168,8 +184,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             return -robust.actor_objective(kind, ts.alpha, q_of(ts.critic), obs, pi(p, obs), abar)
 
         loss, grads = jax.value_and_grad(loss_fn)(ts.actor)
-        updates, opt = actor_tx.update(grads, ts.actor_opt, ts.actor)
-        return ts._replace(actor=optax.apply_updates(ts.actor, updates), actor_opt=opt), loss
+        actor, opt = descend(actor_tx, ts.actor, grads, ts.actor_opt, ts.learning_rates.actor)
+        return ts._replace(actor=actor, actor_opt=opt), loss
 
     def adversary_update(ts: TrainState, batch: Transition):
         obs = norm(ts, batch.obs)
@@ -179,8 +195,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             return robust.adversary_objective(kind, ts.alpha, q_of(ts.critic), obs, pi(p, obs), a)
 
         loss, grads = jax.value_and_grad(loss_fn)(ts.adversary)
-        updates, opt = adversary_tx.update(grads, ts.adversary_opt, ts.adversary)
-        return ts._replace(adversary=optax.apply_updates(ts.adversary, updates), adversary_opt=opt), loss
+        adversary, opt = descend(adversary_tx, ts.adversary, grads, ts.adversary_opt, ts.learning_rates.adversary)
+        return ts._replace(adversary=adversary, adversary_opt=opt), loss
 
     def policy_step(update_fn):
         def step(ts, batch):

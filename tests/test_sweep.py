@@ -54,6 +54,37 @@ def test_sweep_is_one_program_and_matches_single_runs(tmp_path):
     assert len(rows) == 2 and "eval/return" in rows[-1]
 
 
+def test_learning_rates_are_a_grid_axis_of_the_same_program(tmp_path):
+    traces = {}
+    grid = [(1e-3, 1e-3, 1e-3), (3e-3, 3e-3, 1e-2)]
+    folders = train_population(TINY, [0.3], [1], str(tmp_path), progress=lambda s: None, trace_counter=traces,
+                               learning_rates=grid)
+    assert traces == {"start": 1, "epoch": 1}, traces
+    assert sorted(folders) == [(0.3, 1, grid[0]), (0.3, 1, grid[1])]
+    assert sorted(os.path.basename(f) for f, _ in folders.values()) == ["a0.3-s1-lr0.001-0.001",
+                                                                       "a0.3-s1-lr0.003-0.01"]
+    summary = summarise({TINY.ratio: folders}, str(tmp_path))
+    assert set(summary["ablation"]) == {"N=2 lr=0.001/0.001", "N=2 lr=0.003/0.01"}
+    # The second member against its config (those learning rates in the config) trained alone.
+    from arjax import checkpoint
+    folder, cfg = folders[(0.3, 1, grid[1])]
+    assert (cfg.actor_lr, cfg.adversary_lr, cfg.critic_lr) == grid[1]
+    trainer = make_trainer(cfg)
+    k_init, _ = jax.random.split(jax.random.PRNGKey(1))
+    ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(k_init, 0.3))
+    epoch = jax.jit(trainer.epoch)
+    for _ in range(cfg.epochs):
+        ts, _ = epoch(ts)
+    abstract = jax.eval_shape(trainer.init, k_init)
+    member, _, _ = checkpoint.restore(f"{folder}/checkpoints", abstract, cfg.digest())
+    for a, b in zip(jax.tree.leaves((ts.actor, ts.critic, ts.adversary)),
+                    jax.tree.leaves((member.actor, member.critic, member.adversary))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)  # as in the test above
+    other_folder, other_cfg = folders[(0.3, 1, grid[0])]
+    other, _, _ = checkpoint.restore(f"{other_folder}/checkpoints", abstract, other_cfg.digest())
+    assert not np.allclose(jax.tree.leaves(other.actor)[0], jax.tree.leaves(member.actor)[0])
+
+
 def test_seed_mean_curve_against_numpy():
     rng = np.random.default_rng(0)
     returns = rng.normal(1000, 300, size=(3, 5))  # seeds x evaluation points
@@ -134,10 +165,16 @@ def test_sweep_without_buffer_checkpoints_resumes_by_refilling(tmp_path):
 def test_build_configs_applies_overrides_and_refuses_bad_ones():
     from arjax.config import ConfigError
     from arjax.sweep import build_configs, parse_args
-    configs, alphas, seeds = build_configs(parse_args(
+    configs, alphas, seeds, lrs = build_configs(parse_args(
         ["--out", "x", "--preset", "fast", "--alphas", "0.1", "--seeds", "3", "--ratios", "5,10",
          "--rounds-per-step", "8", "--batch-size", "4096", "--replay-capacity", "4000000"]), "gpu")
     assert sorted(configs) == [5, 10] and alphas == [0.1] and seeds == [0, 1, 2]
+    assert lrs == [(3e-4, 3e-4, 3e-4)]  # the fast preset's
+    _, _, _, lrs = build_configs(parse_args(["--out", "x", "--actor-lrs", "3e-4,1e-4", "--critic-lrs", "1e-3"]),
+                                 "gpu")
+    assert lrs == [(3e-4, 3e-4, 1e-3), (1e-4, 1e-4, 1e-3)]  # the adversary follows the actor
+    with pytest.raises(ConfigError, match="critic-lrs"):
+        build_configs(parse_args(["--out", "x", "--critic-lrs", "1e-3,-1"]), "gpu")
     assert all(c.rounds_per_step == 8 and c.batch_size == 4096 and c.replay_capacity == 4_000_000
                for c in configs.values())
     with pytest.raises(ConfigError, match="replay_capacity"):

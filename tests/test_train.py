@@ -59,6 +59,25 @@ def test_update_schedule_counts(method, flipped, actor_per_step, adversary_per_s
     assert int(after.grad_steps - before.grad_steps) == critic_per_step * steps
 
 
+def test_learning_rates_in_the_state_act_as_the_configs():
+    """init(learning_rates=...) trains exactly as a config holding those rates (the sweep's grid relies on
+    it), and the rates reach the optimisers: a near-zero actor rate leaves the actor where it started."""
+    c = TINY.replace(actor_lr=2e-3, adversary_lr=5e-4, critic_lr=4e-3)
+    _, by_config, _ = run_epoch(c)
+    trainer, _, epoch = compiled(TINY)
+    ts = jax.jit(lambda key: trainer.prefill(trainer.init(key, TINY.alpha, (2e-3, 5e-4, 4e-3))))(
+        jax.random.PRNGKey(c.seed))
+    by_state, _ = epoch(ts)
+    for a, b in zip(jax.tree.leaves(by_config), jax.tree.leaves(by_state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    still = jax.jit(lambda key: trainer.prefill(trainer.init(key, TINY.alpha, (1e-30, 1e-3, 1e-3))))(
+        jax.random.PRNGKey(c.seed))
+    after, _ = epoch(still)
+    for a, b in zip(jax.tree.leaves(still.actor), jax.tree.leaves(after.actor)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-20)
+    assert not all(np.allclose(a, b) for a, b in zip(jax.tree.leaves(still.critic), jax.tree.leaves(after.critic)))
+
+
 @pytest.mark.parametrize("adapt_every", [5, 3])
 def test_param_noise_adapts_once_per_period_of_updates(adapt_every):
     # A desired distance no perturbation reaches makes every adaptation a growth by exactly the factor, so
