@@ -200,14 +200,16 @@ PAPER = Config(num_envs=1, batch_size=64, hidden=(64, 64), activation="tanh", st
 # so the paper's batch of 64 would see each sample a fraction of a time: a 1024 batch and wider ReLU
 # nets with 3e-4 learning rates. Hopper learns with gradient updates, not env steps (BENCHMARKS.md: per
 # env step, 8 rounds learned about twice as fast as 4), so 8 rounds, at 0.39 of the env floor's
-# throughput at 1024 envs and 0.60 at 65,536 (H100).
+# throughput at 1024 envs and 0.60 at 65,536 (H100). An epoch adds 102,400 transitions, so the paper's 1M-row
+# replay would hold only the last ten epochs: with it three Hopper seeds peaked at a mean of 2018 and
+# settled near 1200; with 4M rows they averaged 2887 at 7.2M env steps (BENCHMARKS.md).
 FAST = Config(num_envs=1024, batch_size=1024, hidden=(256, 256), activation="relu", actor_lr=3e-4,
               adversary_lr=3e-4, critic_lr=3e-4, critic_weight_decay=0.0, tau=0.005, rounds_per_step=8,
               steps_per_epoch=100, learning_starts=20_000, total_steps=20_000_000, eval_envs=64,
-              param_groups=16, eval_every=10)
+              param_groups=16, eval_every=10, replay_capacity=4_000_000)
 
-# A CPU-sized variant of FAST: MJX Hopper runs ~2k steps/s on 2 cores.
+# A CPU-sized variant of FAST: MJX Hopper runs ~2k steps/s on 2 cores. Its 200k steps never fill 1M rows.
 CPU = FAST.replace(num_envs=32, rounds_per_step=1, batch_size=256, hidden=(64, 64), steps_per_epoch=50, learning_starts=2000,
-                   total_steps=200_000, eval_envs=8, param_groups=4)
+                   total_steps=200_000, eval_envs=8, param_groups=4, replay_capacity=1_000_000)
 
 PRESETS = {"paper": PAPER, "fast": FAST, "cpu": CPU}

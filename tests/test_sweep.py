@@ -167,7 +167,7 @@ def test_build_configs_applies_overrides_and_refuses_bad_ones():
     from arjax.sweep import build_configs, parse_args
     configs, alphas, seeds, lrs = build_configs(parse_args(
         ["--out", "x", "--preset", "fast", "--alphas", "0.1", "--seeds", "3", "--ratios", "5,10",
-         "--rounds-per-step", "8", "--batch-size", "4096", "--replay-capacity", "4000000"]), "gpu")
+         "--rounds-per-step", "8", "--batch-size", "4096", "--replay-capacity", "2000000"]), "gpu")
     assert sorted(configs) == [5, 10] and alphas == [0.1] and seeds == [0, 1, 2]
     assert lrs == [(3e-4, 3e-4, 3e-4)]  # the fast preset's
     _, _, _, lrs = build_configs(parse_args(["--out", "x", "--actor-lrs", "3e-4,1e-4", "--critic-lrs", "1e-3"]),
@@ -175,7 +175,7 @@ def test_build_configs_applies_overrides_and_refuses_bad_ones():
     assert lrs == [(3e-4, 3e-4, 1e-3), (1e-4, 1e-4, 1e-3)]  # the adversary follows the actor
     with pytest.raises(ConfigError, match="critic-lrs"):
         build_configs(parse_args(["--out", "x", "--critic-lrs", "1e-3,-1"]), "gpu")
-    assert all(c.rounds_per_step == 8 and c.batch_size == 4096 and c.replay_capacity == 4_000_000
+    assert all(c.rounds_per_step == 8 and c.batch_size == 4096 and c.replay_capacity == 2_000_000
                for c in configs.values())
     with pytest.raises(ConfigError, match="replay_capacity"):
         build_configs(parse_args(["--out", "x", "--preset", "fast", "--replay-capacity", "100"]), "gpu")
