@@ -153,6 +153,8 @@ def main(argv=None):
     p.add_argument("--ls-iterations", type=int, default=None)
     p.add_argument("--rounds-per-step", type=int, default=None,
                    help="update rounds per vectorised step (default: the preset's); fewer trade updates for env steps")
+    p.add_argument("--replay-capacity", type=int, default=None,
+                   help="replay rows per run (default: the preset's, at least 4 x num_envs)")
     p.add_argument("--eval-inline", action="store_true",
                    help="train with inline-evaluation probes in the batch (their cost; the floor stays env-only)")
     p.add_argument("--no-donate", action="store_true",
@@ -173,6 +175,8 @@ def main(argv=None):
         base = base.replace(rounds_per_step=args.rounds_per_step)
     if args.eval_inline:
         base = base.replace(eval_inline=True)
+    if args.replay_capacity is not None:
+        base = base.replace(replay_capacity=args.replay_capacity)
     configs = {(n, m): validate(base.replace(env=args.env, num_envs=n, method=m, steps_per_epoch=args.steps_per_epoch,
                                             ls_iterations=args.ls_iterations,
                                             replay_capacity=max(base.replay_capacity, 4 * n),
@@ -201,6 +205,7 @@ def main(argv=None):
                          "compile_s": compile_s, "peak_mib": None if peak is None else peak / 2**20,
                          "device": jax.devices()[0].device_kind, "preset": args.preset,
                          "rounds_per_step": base.rounds_per_step, "eval_inline": base.eval_inline,
+                         "replay_capacity": configs[(n, m)].replay_capacity,
                          "donate": not args.no_donate, "matmul_precision": args.matmul_precision,
                          "xla_flags": os.environ.get("XLA_FLAGS", "")})
             print(f"  measured {args.env} {n} {m}: floor {floor:,.0f}/s train {sps:,.0f}/s", flush=True)
