@@ -66,6 +66,8 @@ def common_parser(prog: str, description: str, default_out: str) -> argparse.Arg
     p.add_argument("--rounds-per-step", type=int, default=None,
                    help="update rounds per vectorised step (default: the preset's); with few envs, more rounds "
                         "keep the updates per env step up")
+    p.add_argument("--replay-capacity", type=int, default=None,
+                   help="replay rows per member (default: the preset's; a 4M-row Humanoid buffer is 7.6 GiB)")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per grid point (default: the paper's)")
     p.add_argument("--out", default=default_out, help="small outputs: summary.json, eval_*.json/npz/png")
     p.add_argument("--runs", default=None, help="run folders with checkpoints (default: runs/<out's name>)")
@@ -93,6 +95,8 @@ def base_config(args, env: str) -> Config:
                             replay_capacity=max(base.replay_capacity, args.num_envs))
     if args.rounds_per_step is not None:
         base = base.replace(rounds_per_step=args.rounds_per_step)
+    if args.replay_capacity is not None:
+        base = base.replace(replay_capacity=args.replay_capacity)
     return validate(base)
 
 

@@ -52,6 +52,18 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
     assert hopper_ablation.main(["--steps", "0", "--out", "/nonexistent/x"]) == 2
     assert domains.main(["--rounds-per-step", "0", "--out", "/nonexistent/x"]) == 2
     assert "rounds_per_step" in capsys.readouterr().err
+    assert domains.main(["--replay-capacity", "10", "--out", "/nonexistent/x"]) == 2
+    assert "replay_capacity" in capsys.readouterr().err
+
+
+def test_experiment_base_config_takes_the_overrides():
+    from experiments.common import base_config, common_parser
+    args = common_parser("x", "x", "/tmp/x").parse_args(["--preset", "fast", "--replay-capacity", "1000000",
+                                                         "--rounds-per-step", "4", "--steps", "2e6"])
+    c = base_config(args, "humanoid")
+    assert (c.env, c.replay_capacity, c.rounds_per_step, c.total_steps) == ("humanoid", 1_000_000, 4, 2_000_000)
+    default = base_config(common_parser("x", "x", "/tmp/x").parse_args(["--preset", "fast"]), "hopper")
+    assert default.replay_capacity == 4_000_000
 
 
 def test_ablation_arms_and_table():
