@@ -291,7 +291,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             os.makedirs(folder, exist_ok=True)
             member_cfg = config.replace(alpha=float(a), seed=int(s), actor_lr=float(lr[0]),
                                         adversary_lr=float(lr[1]), critic_lr=float(lr[2]))
-            write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds})
+            write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds}
+                             | ({"learning_rates": [list(g) for g in grid]} if several_lrs else {}))
             folders[key_of(a, s, lr)] = (folder, member_cfg)
             if finished:
                 continue
@@ -422,8 +423,8 @@ def summarise(all_folders, out) -> dict:
         alphas = sorted(per_alpha)
         stats = [bootstrap_ci(np.asarray(per_alpha[a])[:, None]) for a in alphas]
         summary["ablation"][line] = {"alphas": alphas, "mean": [float(m[0]) for m, _, _ in stats],
-                                             "ci_low": [float(lo[0]) for _, lo, _ in stats],
-                                             "ci_high": [float(hi[0]) for _, _, hi in stats]}
+                                     "ci_low": [float(lo[0]) for _, lo, _ in stats],
+                                     "ci_high": [float(hi[0]) for _, _, hi in stats]}
     write_json_atomic(os.path.join(out, "summary.json"), summary)
     plot_alpha_ablation(summary["ablation"], os.path.join(out, "alpha_ablation.png"))
     plot_learning_curves(summary["curves"], os.path.join(out, "learning_curves.png"))

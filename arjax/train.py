@@ -91,6 +91,13 @@ def deterministic_policy(policy_apply, config: Config):
     return policy
 
 
+def descend(tx, params, grads, opt, lr):
+    """One optimiser step: the transform's direction (Adam's, without its step size), scaled by the
+    traced learning rate ``lr``."""
+    direction, opt = tx.update(grads, opt, params)
+    return optax.apply_updates(params, jax.tree.map(lambda d: -lr * d, direction)), opt
+
+
 def count_nonfinite(tree) -> jax.Array:
     return sum(jnp.sum(~jnp.isfinite(x)) for x in jax.tree.leaves(tree))
 
@@ -128,11 +135,6 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
 
     def q_of(params):
         return lambda obs, act: nets.critic_apply(params, obs, act)
-
-    def descend(tx, params, grads, opt, lr):
-        """One optimiser step: the transform's direction, scaled by the (traced) learning rate."""
-        direction, opt = tx.update(grads, opt, params)
-        return optax.apply_updates(params, jax.tree.map(lambda d: -lr * d, direction)), opt
 
     # ------------------------------------------------------------------ init
     def init(key, alpha=c.alpha, learning_rates=None) -> TrainState:

@@ -59,6 +59,32 @@ def test_update_schedule_counts(method, flipped, actor_per_step, adversary_per_s
     assert int(after.grad_steps - before.grad_steps) == critic_per_step * steps
 
 
+def test_descend_is_adam_with_torch_style_weight_decay_against_numpy():
+    """Three steps of the critic's optimiser (L2 term, then Adam, then the traced step size) against a
+    float64 NumPy Adam (b1 0.9, b2 0.999, eps 1e-8, bias-corrected)."""
+    from arjax.train import descend
+    rng = np.random.default_rng(0)
+    params = {"w": rng.normal(size=(4, 3)), "b": rng.normal(size=3)}
+    grads = [{k: rng.normal(size=v.shape) for k, v in params.items()} for _ in range(3)]
+    lr, decay = 3e-3, 1e-2
+    tx = optax.chain(optax.add_decayed_weights(decay), optax.scale_by_adam())
+    p32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), params)
+    opt = tx.init(p32)
+    step = jax.jit(lambda p, g, o, r: descend(tx, p, g, o, r))
+    ref = {k: v.copy() for k, v in params.items()}
+    m = {k: np.zeros_like(v) for k, v in params.items()}
+    v2 = {k: np.zeros_like(v) for k, v in params.items()}
+    for t, g in enumerate(grads, start=1):
+        p32, opt = step(p32, jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), g), opt, jnp.float32(lr))
+        for k in ref:
+            d = g[k] + decay * ref[k]
+            m[k] = 0.9 * m[k] + 0.1 * d
+            v2[k] = 0.999 * v2[k] + 0.001 * d * d
+            ref[k] = ref[k] - lr * (m[k] / (1 - 0.9 ** t)) / (np.sqrt(v2[k] / (1 - 0.999 ** t)) + 1e-8)
+        for k in ref:
+            np.testing.assert_allclose(np.asarray(p32[k]), ref[k], rtol=1e-5, atol=1e-6)
+
+
 def test_learning_rates_in_the_state_act_as_the_configs():
     """init(learning_rates=...) trains exactly as a config holding those rates (the sweep's grid relies on
     it), and the rates reach the optimisers: a near-zero actor rate leaves the actor where it started."""
