@@ -7,7 +7,9 @@ Layers, top-down:  run (host loop: log, evaluate, checkpoint)  ->  epoch (one la
 One update round, as in Algorithm 1: N times {sample a batch; update the actor; update the critic},
 then {sample a batch; update the adversary; update the critic}, then Polyak-average the three target
 networks. An env step draws all its rounds' batches together before the updates (the buffer does not
-change in between): the same batches, fewer kernels in the chain of sequential updates. ``flipped``
+change in between): the same batches, fewer kernels in the chain of sequential updates. For the same
+reason a round computes the critic targets of all its N + 1 batches in one pass before its updates: the
+target networks they use move only at the round's end. ``flipped``
 swaps the roles (N adversary updates per actor update: the paper's MaxMin).
 ``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
 never consulted. ``alpha`` and the three learning rates live in the TrainState, so a population of
@@ -111,6 +113,7 @@ class Trainer(NamedTuple):
     epoch: Any  # TrainState -> (TrainState, metrics)
     evaluate: Any  # (TrainState, key) -> (eval_envs,) deterministic returns at nominal mass
     evaluate_members: Any  # (stacked TrainStates, keys (K, 2)) -> (K, eval_envs): the same for a population
+    critic_targets: Any  # (TrainState, Transition with any leading axes) -> the critic's targets y
     train: Any  # (key, alpha) -> (TrainState, per-epoch metrics): the whole run as one function
 
 
@@ -168,12 +171,18 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             learning_rates=LearningRates(*(jnp.asarray(lr, jnp.float32) for lr in lrs)))
 
     # ------------------------------------------------------------------ updates
-    def critic_update(ts: TrainState, batch: Transition):
-        obs, next_obs = norm(ts, batch.obs), norm(ts, batch.next_obs)
+    def critic_targets(ts: TrainState, batch: Transition):
+        """The critic's regression targets y for a batch with any leading axes. Only the target networks,
+        the normaliser and alpha enter, and none changes inside an update round, so a round computes the
+        targets of all its N + 1 batches in one pass ahead of its chain of sequential updates."""
+        next_obs = norm(ts, batch.next_obs)
         next_a = pi(ts.actor_target, next_obs)
         next_abar = pi(ts.adversary_target, next_obs) if c.uses_adversary else None
-        y = robust.critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
-                                 next_obs, next_a, next_abar)
+        return robust.critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
+                                    next_obs, next_a, next_abar)
+
+    def critic_update(ts: TrainState, batch: Transition, y):
+        obs = norm(ts, batch.obs)
         loss, grads = jax.value_and_grad(lambda p: robust.critic_loss(q_of(p), obs, batch.action, y))(ts.critic)
         critic, opt = descend(critic_tx, ts.critic, grads, ts.critic_opt, ts.learning_rates.critic)
         return ts._replace(critic=critic, critic_opt=opt, grad_steps=ts.grad_steps + 1), loss
@@ -201,9 +210,10 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         return ts._replace(adversary=adversary, adversary_opt=opt), loss
 
     def policy_step(update_fn):
-        def step(ts, batch):
+        def step(ts, batch_and_targets):
+            batch, y = batch_and_targets
             ts, policy_loss = update_fn(ts, batch)
-            ts, q_loss = critic_update(ts, batch)
+            ts, q_loss = critic_update(ts, batch, y)
             return ts, (policy_loss, q_loss)
         return step
 
@@ -222,13 +232,15 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
 
     def update_round(ts: TrainState, batches):
         if kind == "baseline":
-            ts, (actor_loss, q_loss) = actor_step(ts, batches)
+            ts, (actor_loss, q_loss) = actor_step(ts, (batches, critic_targets(ts, batches)))
             metrics = {"actor_loss": actor_loss, "adversary_loss": jnp.zeros(()), "critic_loss": q_loss}
         else:
             major, minor = (adversary_step, actor_step) if c.flipped else (actor_step, adversary_step)
             major_batches, minor_batch = batches
-            ts, (major_loss, major_q) = jax.lax.scan(major, ts, major_batches)
-            ts, (minor_loss, minor_q) = minor(ts, minor_batch)
+            every_batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), major_batches, minor_batch)
+            y = critic_targets(ts, every_batch)  # (N + 1, batch): one pass instead of N + 1 in the chain
+            ts, (major_loss, major_q) = jax.lax.scan(major, ts, (major_batches, y[:c.ratio]))
+            ts, (minor_loss, minor_q) = minor(ts, (minor_batch, y[c.ratio]))
             actor_loss, adversary_loss = ((minor_loss, jnp.mean(major_loss)) if c.flipped
                                           else (jnp.mean(major_loss), minor_loss))
             q_loss = (jnp.sum(major_q) + minor_q) / (c.ratio + 1)
@@ -388,7 +400,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         return jax.lax.scan(lambda t, _: epoch(t), ts, None, c.epochs)
 
     return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate,
-                   evaluate_members=evaluate_members, train=train)
+                   evaluate_members=evaluate_members, critic_targets=critic_targets, train=train)
 
 
 if __name__ == "__main__":

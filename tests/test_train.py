@@ -104,6 +104,24 @@ def test_learning_rates_in_the_state_act_as_the_configs():
     assert not all(np.allclose(a, b) for a, b in zip(jax.tree.leaves(still.critic), jax.tree.leaves(after.critic)))
 
 
+@pytest.mark.parametrize("method", ["pr", "nr", "baseline"])
+def test_critic_targets_of_stacked_batches_equal_each_batch_alone(method):
+    """A round computes the targets of its N + 1 batches in one pass; each must equal its batch's own."""
+    from arjax import replay
+    c = TINY.replace(method=method)
+    trainer, start, epoch = compiled(c)
+    ts, _ = epoch(start(jax.random.PRNGKey(0)))  # target networks apart from the online ones
+    batches = jax.vmap(lambda k: replay.sample(ts.buffer, k, c.batch_size))(
+        jax.random.split(jax.random.PRNGKey(1), c.ratio + 1))
+    targets = jax.jit(trainer.critic_targets)
+    together = targets(ts, batches)
+    assert together.shape == (c.ratio + 1, c.batch_size)
+    for i in range(c.ratio + 1):
+        alone = targets(ts, jax.tree.map(lambda x: x[i], batches))
+        np.testing.assert_allclose(np.asarray(together[i]), np.asarray(alone), rtol=1e-6, atol=1e-6)
+    assert float(jnp.std(together)) > 0
+
+
 @pytest.mark.parametrize("adapt_every", [5, 3])
 def test_param_noise_adapts_once_per_period_of_updates(adapt_every):
     # A desired distance no perturbation reaches makes every adaptation a growth by exactly the factor, so
