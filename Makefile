@@ -9,6 +9,10 @@ ARGS ?=
 # A persistent XLA cache makes the second run of anything skip its compiles.
 export JAX_COMPILATION_CACHE_DIR ?= $(or $(TMPDIR),/tmp)/arjax-jax-cache
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0
+# Without a size limit JAX writes cache entries unlocked, and a second process (a pytest-xdist worker, a
+# second run) can read one half-written and abort; with a limit it takes a file lock around every read
+# and write. 8 GiB never evicts in practice.
+export JAX_COMPILATION_CACHE_MAX_SIZE ?= 8589934592
 export PYTHONUNBUFFERED := 1
 
 .PHONY: venv hopper-pr demo test bench clean
