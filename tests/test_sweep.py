@@ -19,6 +19,27 @@ TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, 
                             replay_capacity=1000, ratio=2, checkpoint_every=0, exploration="ou"))
 
 
+def assert_member_matches_its_run_alone(folder, cfg):
+    """Train ``cfg`` alone (the sweep's key derivation for its seed) and compare it with the member's final
+    checkpoint in ``folder``. Returns (the member's restored state, the abstract state to restore others)."""
+    from arjax import checkpoint
+    trainer = make_trainer(cfg)
+    k_init, _ = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(k_init, cfg.alpha))
+    epoch = jax.jit(trainer.epoch)
+    for _ in range(cfg.epochs):
+        ts, _ = epoch(ts)
+    abstract = jax.eval_shape(trainer.init, k_init)
+    member, _, _ = checkpoint.restore(f"{folder}/checkpoints", abstract, cfg.digest())
+    # vmapped and unbatched kernels may round differently in float32, and RL feeds rounding back into
+    # the data, so the comparison allows float32-level drift after these few updates.
+    for a, b in zip(jax.tree.leaves((ts.actor, ts.critic, ts.adversary)),
+                    jax.tree.leaves((member.actor, member.critic, member.adversary))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(ts.env_steps), np.asarray(member.env_steps))
+    return member, abstract
+
+
 def test_sweep_is_one_program_and_matches_single_runs(tmp_path):
     traces = {}
     folders = train_population(TINY, [0.0, 0.3], [0, 1], str(tmp_path), progress=lambda s: None,
@@ -33,22 +54,10 @@ def test_sweep_is_one_program_and_matches_single_runs(tmp_path):
     # Member (alpha 0.3, seed 1) against the same config trained alone.
     from arjax import checkpoint
     folder, cfg = folders[(0.3, 1)]
-    trainer = make_trainer(cfg)
-    k_init, _ = jax.random.split(jax.random.PRNGKey(1))
-    ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(k_init, 0.3))
-    epoch = jax.jit(trainer.epoch)
-    for _ in range(cfg.epochs):
-        ts, _ = epoch(ts)
-    member, _, _ = checkpoint.restore(f"{folder}/checkpoints", jax.eval_shape(trainer.init, k_init), cfg.digest())
-    # vmapped and unbatched kernels may round differently in float32, and RL feeds rounding back into
-    # the data, so the comparison allows float32-level drift after these few updates.
-    for a, b in zip(jax.tree.leaves((ts.actor, ts.critic, ts.adversary)),
-                    jax.tree.leaves((member.actor, member.critic, member.adversary))):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
-    np.testing.assert_array_equal(np.asarray(ts.env_steps), np.asarray(member.env_steps))
+    assert (cfg.alpha, cfg.seed) == (0.3, 1)
+    member, abstract = assert_member_matches_its_run_alone(folder, cfg)
     # Different alphas really produce different members.
-    other, _, _ = checkpoint.restore(f"{folders[(0.0, 1)][0]}/checkpoints", jax.eval_shape(trainer.init, k_init),
-                                     folders[(0.0, 1)][1].digest())
+    other, _, _ = checkpoint.restore(f"{folders[(0.0, 1)][0]}/checkpoints", abstract, folders[(0.0, 1)][1].digest())
     assert not np.allclose(jax.tree.leaves(other.adversary)[0], jax.tree.leaves(member.adversary)[0])
     rows = [json.loads(l) for l in open(f"{folder}/metrics.jsonl")]
     assert len(rows) == 2 and "eval/return" in rows[-1]
@@ -69,17 +78,7 @@ def test_learning_rates_are_a_grid_axis_of_the_same_program(tmp_path):
     from arjax import checkpoint
     folder, cfg = folders[(0.3, 1, grid[1])]
     assert (cfg.actor_lr, cfg.adversary_lr, cfg.critic_lr) == grid[1]
-    trainer = make_trainer(cfg)
-    k_init, _ = jax.random.split(jax.random.PRNGKey(1))
-    ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(k_init, 0.3))
-    epoch = jax.jit(trainer.epoch)
-    for _ in range(cfg.epochs):
-        ts, _ = epoch(ts)
-    abstract = jax.eval_shape(trainer.init, k_init)
-    member, _, _ = checkpoint.restore(f"{folder}/checkpoints", abstract, cfg.digest())
-    for a, b in zip(jax.tree.leaves((ts.actor, ts.critic, ts.adversary)),
-                    jax.tree.leaves((member.actor, member.critic, member.adversary))):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)  # as in the test above
+    member, abstract = assert_member_matches_its_run_alone(folder, cfg)
     other_folder, other_cfg = folders[(0.3, 1, grid[0])]
     other, _, _ = checkpoint.restore(f"{other_folder}/checkpoints", abstract, other_cfg.digest())
     assert not np.allclose(jax.tree.leaves(other.actor)[0], jax.tree.leaves(member.actor)[0])
