@@ -5,11 +5,16 @@ import os
 import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "arjax-jax-cache"))
+# Each pytest-xdist worker compiles into its own cache folder: no entry is ever read by one process while
+# another writes or evicts it (a shared folder aborted a worker twice in fresh-clone runs). The root is
+# pinned in the controller, so the workers it spawns derive their folders from the same one.
+root = os.environ.setdefault("ARJAX_TEST_CACHE_ROOT", os.environ.get(
+    "JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "arjax-jax-cache")))
+os.environ["JAX_COMPILATION_CACHE_DIR"] = os.path.join(root, "tests-" + os.environ.get("PYTEST_XDIST_WORKER", "main"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
-# A size limit makes JAX lock the cache (filelock) around reads and writes: unlocked, one xdist worker
-# can read an entry the other is still writing and abort (seen once in a fresh-clone CI run).
+# A size limit makes JAX lock the cache (filelock) around reads and writes, for the subprocesses a test
+# starts beside its worker.
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 * 2**30))
 os.environ.setdefault("MUJOCO_GL", "disable")
 

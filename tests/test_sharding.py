@@ -50,7 +50,10 @@ print("SHARDING OK")
 
 
 def test_sharded_runs_equal_one_device(tmp_path):
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    # JAX leaves the host device count out of its cache key: a 2-device process gets its own cache folder,
+    # so one-device runs never load what it compiled.
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
+               JAX_COMPILATION_CACHE_DIR=os.environ["JAX_COMPILATION_CACHE_DIR"] + "-2devices")
     proc = subprocess.run([sys.executable, "-c", "import sys\n" + CHILD, str(tmp_path)], capture_output=True,
                           text=True, timeout=900, env=env)
     assert proc.returncode == 0 and "SHARDING OK" in proc.stdout, proc.stderr[-3000:]
