@@ -223,12 +223,13 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
     adversary_step = policy_step(adversary_update)
 
     def round_batches(buffer, key):
-        """Every batch of one update round, sampled with the keys its updates used to draw one at a time."""
+        """Every batch of one update round, sampled with the keys its updates used to draw one at a time:
+        the baseline's one batch, else the N major batches and the minor one stacked as (N + 1, batch)."""
         if kind == "baseline":
             return replay.sample(buffer, key, c.batch_size)
         k_major, k_minor = jax.random.split(key)
-        major = jax.vmap(lambda k: replay.sample(buffer, k, c.batch_size))(jax.random.split(k_major, c.ratio))
-        return major, replay.sample(buffer, k_minor, c.batch_size)
+        keys = jnp.concatenate([jax.random.split(k_major, c.ratio), k_minor[None]])
+        return jax.vmap(lambda k: replay.sample(buffer, k, c.batch_size))(keys)
 
     def update_round(ts: TrainState, batches):
         if kind == "baseline":
@@ -236,11 +237,9 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             metrics = {"actor_loss": actor_loss, "adversary_loss": jnp.zeros(()), "critic_loss": q_loss}
         else:
             major, minor = (adversary_step, actor_step) if c.flipped else (actor_step, adversary_step)
-            major_batches, minor_batch = batches
-            every_batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), major_batches, minor_batch)
-            y = critic_targets(ts, every_batch)  # (N + 1, batch): one pass instead of N + 1 in the chain
-            ts, (major_loss, major_q) = jax.lax.scan(major, ts, (major_batches, y[:c.ratio]))
-            ts, (minor_loss, minor_q) = minor(ts, (minor_batch, y[c.ratio]))
+            y = critic_targets(ts, batches)  # (N + 1, batch): one pass instead of N + 1 in the chain
+            ts, (major_loss, major_q) = jax.lax.scan(major, ts, jax.tree.map(lambda x: x[:c.ratio], (batches, y)))
+            ts, (minor_loss, minor_q) = minor(ts, jax.tree.map(lambda x: x[c.ratio], (batches, y)))
             actor_loss, adversary_loss = ((minor_loss, jnp.mean(major_loss)) if c.flipped
                                           else (jnp.mean(major_loss), minor_loss))
             q_loss = (jnp.sum(major_q) + minor_q) / (c.ratio + 1)
