@@ -232,7 +232,7 @@ def plot(errors, env, path):
         x = np.sort(np.maximum(rel, 1e-9))
         ax.plot(x, np.arange(1, x.size + 1) / x.size, label=label)
     ax.set_xscale("log")
-    ax.set_xlabel("one-step qvel error / the step's qvel change (against the reference solve)")
+    ax.set_xlabel("one-step qvel error / the step's qvel change, vs the reference (0 drawn at 1e-9)")
     ax.set_ylabel("fraction of visited states")
     ax.set_title(f"{env}: solver iteration caps")
     ax.grid(alpha=0.3)
