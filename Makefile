@@ -41,8 +41,10 @@ demo: venv
 		--rounds-per-step 4 --num-envs 4 --batch-size 128 --learning-starts 400 \
 		--steps 20000 --steps-per-epoch 100 --eval-every 2 --eval-envs 4 --out runs/demo --resume $(ARGS)
 
+# pytest on 2 workers; a test whose worker crashed (jaxlib's CPU executable serialization has aborted one
+# now and then) runs once more, a failing test never does (tests/suite.py).
 test: venv
-	JAX_PLATFORMS=cpu $(PY) -m pytest -n 2 --dist loadfile $(ARGS)
+	JAX_PLATFORMS=cpu $(PY) tests/suite.py $(ARGS)
 
 bench: venv
 	$(PY) -m arjax.bench --tabular $(ARGS)

@@ -6,8 +6,9 @@ import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # Each pytest-xdist worker compiles into its own cache folder: no entry is ever read by one process while
-# another writes or evicts it (a shared folder aborted a worker twice in fresh-clone runs). The root is
-# pinned in the controller, so the workers it spawns derive their folders from the same one.
+# another writes or evicts it, and entries left by older layouts are never read. The root is pinned in the
+# controller, so the workers it spawns derive their folders from the same one. (The worker aborts seen in
+# fresh-clone runs happened inside jaxlib's executable serialization, not in a read: tests/suite.py.)
 root = os.environ.setdefault("ARJAX_TEST_CACHE_ROOT", os.environ.get(
     "JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "arjax-jax-cache")))
 os.environ["JAX_COMPILATION_CACHE_DIR"] = os.path.join(root, "tests-" + os.environ.get("PYTEST_XDIST_WORKER", "main"))
