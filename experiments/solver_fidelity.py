@@ -84,7 +84,6 @@ def settings(name, ls_values):
 def visited_states(env, key, n_envs, steps):
     """(steps * n_envs) brax states and the random actions taken from them, under ``env``'s physics."""
     import jax
-    import jax.numpy as jnp
     k_reset, k_act = jax.random.split(key)
     state = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
     actions = jax.random.uniform(k_act, (steps, n_envs, env.action_size), minval=-1.0, maxval=1.0)
@@ -100,7 +99,7 @@ def visited_states(env, key, n_envs, steps):
 def one_step(env, states, actions, chunk):
     """The next qpos and qvel of every (state, action), ``chunk`` states at a time. One vmap over all
     6,400 Hopper states deadlocked XLA's CPU runtime (every thread idle, the result never ready) in each
-    of four runs, at a different setting each time; in chunks of 32 the same run finished."""
+    of four runs, not always at the same setting; in chunks of 32 the same run finished."""
     import jax
 
     def step(sa):
