@@ -69,13 +69,14 @@ def _parse(argv):
 def settings(name, ls_values):
     """(label -> iteration caps, label -> brax env): one model, differing only in the solver's caps."""
     from arjax.envs import make_brax_env
-    opt = make_brax_env(name).sys.opt
+    default = make_brax_env(name)
+    opt = default.sys.opt
     out = {"reference": REFERENCE, "default": {"iterations": int(opt.iterations),
                                                "ls_iterations": int(opt.ls_iterations)}}
     out.update({f"ls={k}": {"iterations": int(opt.iterations), "ls_iterations": k} for k in ls_values})
     envs = {}
     for label, caps in out.items():
-        e = make_brax_env(name)
+        e = default if label == "default" else make_brax_env(name)
         e.unwrapped.sys = e.sys.replace(opt=e.sys.opt.replace(**caps))
         envs[label] = e
     return out, envs
