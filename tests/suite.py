@@ -46,7 +46,7 @@ def main(args) -> int:
         if failed or not crashed:
             return code
         print(f"\n{len(crashed)} test(s) ran in a crashed worker and run again: {', '.join(crashed)}", flush=True)
-        return subprocess.call(base + [t for t in crashed])
+        return subprocess.call(base + crashed)
 
 
 if __name__ == "__main__":
