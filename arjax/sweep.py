@@ -4,12 +4,15 @@
         [--exploration param] [--steps 2e7] [--preset fast] --out runs/sweep-NAME
 
 Which axes are vmapped, and why:
-- alpha, the seed and the learning rates are traced data (alpha and the learning rates live in the
-  TrainState, the seed in its key), so every (alpha, seed, learning rates) member trains inside one
-  ``vmap`` of the epoch function: one compile for the population. ``--actor-lrs`` and ``--critic-lrs``
-  span a grid of learning rates (the adversary learns at the actor's rate, as in the paper's settings).
-- the ratio N is the length of the update scan, the method and the exploration pick different code, so
-  each ratio (and each method or exploration) is its own program, run one after another on the host.
+- alpha, the seed, the learning rates and the ratio N are traced data (alpha, the learning rates and
+  N live in the TrainState, the seed in its key), so every (N, alpha, seed, learning rates) member
+  trains inside one ``vmap`` of the epoch function: one compile for the population. ``--actor-lrs`` and
+  ``--critic-lrs`` span a grid of learning rates (the adversary learns at the actor's rate, as in the
+  paper's settings). With several ratios the update scan runs the largest N and a member of smaller N
+  skips the rest (``arjax.train``): every member pays for the largest N's chain of updates, and in
+  exchange the ratios share one compile and run side by side instead of one after another.
+- the method and the exploration pick different code, so each is its own program, run one after another
+  on the host.
 
 Memory is planned: the population is split into as few equal chunks as fit in the device's memory
 (the last chunk is padded with copies of its last member, whose results are dropped), and the plan is
@@ -184,20 +187,22 @@ def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool, lrs=N
 
 
 def population_digest(config, members) -> str:
-    """Names one chunk's population: the member config (alpha, seed and learning rates aside) and its
-    (alpha, seed, learning rates) list."""
+    """Names one chunk's population: the program's config (alpha, seed and learning rates aside; its
+    ratio the largest N) and its (alpha, seed, learning rates, N) list."""
     import hashlib
     text = json.dumps({"config": config.digest(),
-                       "members": [[float(a), int(s)] + [float(x) for x in lr] for a, s, lr in members]})
+                       "members": [[float(a), int(s)] + [float(x) for x in lr] + [int(n)]
+                                   for a, s, lr, n in members]})
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, several_ratios=False,
-                     trace_counter=None, resume=False, max_epochs=None, devices=None, include_buffer=True,
-                     learning_rates=None):
-    """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders, keyed
-    by (alpha, seed), or by (alpha, seed, (actor, adversary, critic) learning rates) where
-    ``learning_rates`` lists several such triples (a grid axis of the same program).
+def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, trace_counter=None,
+                     resume=False, max_epochs=None, devices=None, include_buffer=True, learning_rates=None,
+                     ratios=None):
+    """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders with
+    their configs, keyed by (alpha, seed), extended by the (actor, adversary, critic) learning rates where
+    ``learning_rates`` lists several such triples, and by N where ``ratios`` lists several (grid axes of
+    the same program).
 
     Every ``checkpoint_every`` epochs the whole chunk's stacked state is saved under
     ``out/population/`` (removed once the members' own final checkpoints are written); with ``resume`` a
@@ -216,12 +221,16 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
 
-    trainer = make_trainer(config)
+    ratios = sorted({int(n) for n in ratios}) if ratios else [config.ratio]
+    several_ratios = len(ratios) > 1
+    config = config.replace(ratio=ratios[-1])  # the program's update scan: the largest N
+    trainer = make_trainer(config, ratio_varies=several_ratios)
     grid = learning_rates or [(config.actor_lr, config.adversary_lr, config.critic_lr)]
     several_lrs = len(grid) > 1
-    members = [(a, s, tuple(lr)) for lr in grid for a in alphas for s in seeds]
-    key_of = lambda a, s, lr: (a, s, lr) if several_lrs else (a, s)
-    name_of = lambda a, s, lr: member_name(a, s, config.ratio, several_ratios, lr if several_lrs else None)
+    members = [(a, s, tuple(lr), n) for n in ratios for lr in grid for a in alphas for s in seeds]
+    key_of = lambda a, s, lr, n: (a, s) + ((lr,) if several_lrs else ()) + ((n,) if several_ratios else ())
+    name_of = lambda a, s, lr, n: member_name(a, s, n, several_ratios, lr if several_lrs else None)
+    tag = "N=" + ",".join(map(str, ratios))
     member_bytes = tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
     mesh = make_mesh(devices)
     n_dev = 1 if mesh is None else mesh.devices.size
@@ -229,8 +238,9 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     per_chunk = plan_chunks(len(members), member_bytes, None if budget is None else budget * n_dev)
     per_chunk = -(-per_chunk // n_dev) * n_dev  # whole members per device
     n_chunks = -(-len(members) // per_chunk)
-    progress(f"[sweep N={config.ratio}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds"
-             + (f" x {len(grid)} learning-rate triples" if several_lrs else "") + "), "
+    progress(f"[sweep {tag}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds"
+             + (f" x {len(grid)} learning-rate triples" if several_lrs else "")
+             + (f" x {len(ratios)} ratios, one program scanning N={ratios[-1]}" if several_ratios else "") + "), "
              f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}"
              + (f", split over {n_dev} devices" if n_dev > 1 else ""))
 
@@ -247,8 +257,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         return jax.random.split(jax.random.PRNGKey(seed))
 
     @counted
-    def start(k_init, alpha, lrs):
-        return trainer.prefill(trainer.init(k_init, alpha, tuple(lrs)))
+    def start(k_init, alpha, lrs, n):
+        return trainer.prefill(trainer.init(k_init, alpha, tuple(lrs), n))
 
     @counted
     def epoch(ts):
@@ -261,7 +271,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         place = jax.device_put
     else:
         shape = jax.eval_shape(jax.vmap(start), jnp.zeros((per_chunk, 2), jnp.uint32), jnp.zeros(per_chunk),
-                               jnp.zeros((per_chunk, 3)))
+                               jnp.zeros((per_chunk, 3)), jnp.zeros(per_chunk, jnp.int32))
         shardings = population_shardings(shape, mesh)
         start_v = jax.jit(jax.vmap(start), out_shardings=shardings)
         epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0, out_shardings=(shardings, population_shardings(
@@ -275,25 +285,27 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         part = members[chunk * per_chunk:(chunk + 1) * per_chunk]
         real = len(part)
         part = part + [part[-1]] * (per_chunk - real)  # equal chunk shapes: one compile for all chunks
-        k_inits = jnp.stack([keys_of(s)[0] for _, s, _ in part])
-        k_evals = jnp.stack([keys_of(s)[1] for _, s, _ in part])
-        alphas_arr = jnp.asarray([a for a, _, _ in part], jnp.float32)
-        lrs_arr = jnp.asarray([lr for _, _, lr in part], jnp.float32)
-        pop_dir = os.path.join(out, "population", f"N{config.ratio}-chunk{chunk}")
+        k_inits = jnp.stack([keys_of(s)[0] for _, s, _, _ in part])
+        k_evals = jnp.stack([keys_of(s)[1] for _, s, _, _ in part])
+        alphas_arr = jnp.asarray([a for a, _, _, _ in part], jnp.float32)
+        lrs_arr = jnp.asarray([lr for _, _, lr, _ in part], jnp.float32)
+        ratios_arr = jnp.asarray([n for _, _, _, n in part], jnp.int32)
+        pop_dir = os.path.join(out, "population", f"N{'-'.join(map(str, ratios))}-chunk{chunk}")
         pop_digest = population_digest(config, part)
         finished = resume and all(
             checkpoint.latest_epoch(os.path.join(out, name_of(*m), "checkpoints")) == config.epochs
             for m in part[:real])
         done = checkpoint.latest_epoch(pop_dir) if resume else None
         wall_before = 0.0  # the members of a chunk share one clock
-        for a, s, lr in part[:real]:
-            folder = os.path.join(out, name_of(a, s, lr))
+        for a, s, lr, n in part[:real]:
+            folder = os.path.join(out, name_of(a, s, lr, n))
             os.makedirs(folder, exist_ok=True)
             member_cfg = config.replace(alpha=float(a), seed=int(s), actor_lr=float(lr[0]),
-                                        adversary_lr=float(lr[1]), critic_lr=float(lr[2]))
+                                        adversary_lr=float(lr[1]), critic_lr=float(lr[2]), ratio=int(n))
             write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds}
-                             | ({"learning_rates": [list(g) for g in grid]} if several_lrs else {}))
-            folders[key_of(a, s, lr)] = (folder, member_cfg)
+                             | ({"learning_rates": [list(g) for g in grid]} if several_lrs else {})
+                             | ({"ratios": ratios} if several_ratios else {}))
+            folders[key_of(a, s, lr, n)] = (folder, member_cfg)
             if finished:
                 continue
             metrics = os.path.join(folder, "metrics.jsonl")
@@ -302,21 +314,21 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             else:
                 wall_before = truncate_metrics(metrics, done)
         if finished:
-            progress(f"[sweep N={config.ratio}] chunk {chunk} already finished: skipped")
+            progress(f"[sweep {tag}] chunk {chunk} already finished: skipped")
             continue
         t_start = time.time()
         if done is None:
-            ts, first = start_v(k_inits, alphas_arr, lrs_arr), 0
+            ts, first = start_v(k_inits, alphas_arr, lrs_arr, ratios_arr), 0
         else:
-            abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr)
+            abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr, ratios_arr)
             ts, first, had_buffer = checkpoint.restore(pop_dir, abstract, pop_digest)
             ts = place(ts)
             if not had_buffer:
-                progress(f"[sweep N={config.ratio}] chunk {chunk} resumed epoch {first} without replay buffers: "
+                progress(f"[sweep {tag}] chunk {chunk} resumed epoch {first} without replay buffers: "
                          f"refilling each with {config.prefill_steps * config.num_envs} random-action steps")
                 ts = refill_v(ts)
             else:
-                progress(f"[sweep N={config.ratio}] chunk {chunk} resumed from epoch {first}")
+                progress(f"[sweep {tag}] chunk {chunk} resumed from epoch {first}")
         windows_seen = int(np.asarray(ts.probe.windows)[0]) if config.eval_inline else 0
         with sigterm_requests_stop() as stop_requested:
             for e in range(first, n_epochs):
@@ -361,13 +373,13 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         if n_epochs < config.epochs:
             continue
         host = jax.device_get(ts)
-        for i, (a, s, lr) in enumerate(part[:real]):
+        for i, (a, s, lr, n) in enumerate(part[:real]):
             member = jax.tree.map(lambda x: x[i], host)
-            folder, member_cfg = folders[key_of(a, s, lr)]
+            folder, member_cfg = folders[key_of(a, s, lr, n)]
             checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
                             include_buffer)
             plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
-                       title=f"{config.env} {config.method} alpha={a} seed={s}"
+                       title=f"{config.env} {config.method} alpha={a} seed={s} N={n}"
                              + (f" lr={lr[0]:g}/{lr[2]:g}" if several_lrs else ""))
         shutil.rmtree(pop_dir, ignore_errors=True)  # the member checkpoints now hold the final state
         population = os.path.dirname(pop_dir)
@@ -444,12 +456,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from arjax.checkpoint import CheckpointError
     all_folders = {}
     try:
-        for ratio, config in configs.items():
-            all_folders[ratio] = train_population(config, alphas, seeds, args.out,
-                                                  memory_fraction=args.memory_fraction,
-                                                  several_ratios=len(configs) > 1, resume=args.resume,
-                                                  include_buffer=not args.no_buffer_checkpoint,
-                                                  learning_rates=learning_rates)
+        folders = train_population(next(iter(configs.values())), alphas, seeds, args.out,
+                                   memory_fraction=args.memory_fraction, resume=args.resume,
+                                   include_buffer=not args.no_buffer_checkpoint, learning_rates=learning_rates,
+                                   ratios=list(configs))
+        for key, (folder, cfg) in folders.items():  # per ratio, keyed as a sweep of that ratio alone
+            all_folders.setdefault(cfg.ratio, {})[key[:-1] if len(configs) > 1 else key] = (folder, cfg)
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -12,8 +12,11 @@ reason a round computes the critic targets of all its N + 1 batches in one pass 
 target networks they use move only at the round's end. ``flipped``
 swaps the roles (N adversary updates per actor update: the paper's MaxMin).
 ``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
-never consulted. ``alpha`` and the three learning rates live in the TrainState, so a population of
-states with different alphas and learning rates can be vmapped (arjax.sweep).
+never consulted. ``alpha``, the three learning rates and N live in the TrainState, so a population of
+states with different alphas, learning rates and N can be vmapped (arjax.sweep). With
+``ratio_varies`` the round scans ``config.ratio`` major updates and a state whose N is smaller keeps
+its networks, optimiser states and update count through the rest: the same updates as a run of its own
+N, at the cost of the largest N's chain for every member.
 """
 
 from __future__ import annotations
@@ -82,6 +85,7 @@ class TrainState(NamedTuple):
     grad_steps: jnp.ndarray  # critic updates so far
     probe: Any = None  # Probe with eval_inline, else None
     learning_rates: Any = None  # LearningRates; init always sets them
+    ratio: Any = None  # int32 scalar N; traced so that one program can train members of several N
 
 
 def deterministic_policy(policy_apply, config: Config):
@@ -117,7 +121,12 @@ class Trainer(NamedTuple):
     train: Any  # (key, alpha) -> (TrainState, per-epoch metrics): the whole run as one function
 
 
-def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
+# The TrainState fields an actor, adversary or critic update writes: what a skipped update must keep.
+UPDATED_BY_AN_UPDATE = ("actor", "adversary", "critic", "actor_opt", "adversary_opt", "critic_opt", "grad_steps")
+
+
+def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool = False) -> Trainer:
+    """``ratio_varies``: states may carry any N <= ``config.ratio`` (see the module docstring)."""
     c = config
     kind = c.method  # the criterion of robust.py: pr | nr | baseline
     env = env or make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range)
@@ -140,7 +149,7 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         return lambda obs, act: nets.critic_apply(params, obs, act)
 
     # ------------------------------------------------------------------ init
-    def init(key, alpha=c.alpha, learning_rates=None) -> TrainState:
+    def init(key, alpha=c.alpha, learning_rates=None, ratio=c.ratio) -> TrainState:
         """``learning_rates`` (actor, adversary, critic) default to the config's."""
         k_actor, k_adv, k_critic, k_env, k_na, k_nb, key = jax.random.split(key, 7)
         actor, adversary, critic = nets.policy_init(k_actor), nets.policy_init(k_adv), nets.critic_init(k_critic)
@@ -168,7 +177,8 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
             adversary_noise=exploration.param_noise_init(k_nb, adversary, c.param_sigma, pn_groups),
             alpha=jnp.asarray(alpha, jnp.float32), key=key,
             env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32), probe=probe,
-            learning_rates=LearningRates(*(jnp.asarray(lr, jnp.float32) for lr in lrs)))
+            learning_rates=LearningRates(*(jnp.asarray(lr, jnp.float32) for lr in lrs)),
+            ratio=jnp.asarray(ratio, jnp.int32))
 
     # ------------------------------------------------------------------ updates
     def critic_targets(ts: TrainState, batch: Transition):
@@ -231,6 +241,16 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         keys = jnp.concatenate([jax.random.split(k_major, c.ratio), k_minor[None]])
         return jax.vmap(lambda k: replay.sample(buffer, k, c.batch_size))(keys)
 
+    def skipped_beyond_ratio(step):
+        """The i-th major update, kept only where i < the state's N."""
+        def masked(ts, i_batch_and_targets):
+            i, batch_and_targets = i_batch_and_targets
+            new, losses = step(ts, batch_and_targets)
+            keep = i < ts.ratio
+            return ts._replace(**{f: jax.tree.map(lambda n, o: jnp.where(keep, n, o), getattr(new, f), getattr(ts, f))
+                                  for f in UPDATED_BY_AN_UPDATE}), losses
+        return masked
+
     def update_round(ts: TrainState, batches):
         if kind == "baseline":
             ts, (actor_loss, q_loss) = actor_step(ts, (batches, critic_targets(ts, batches)))
@@ -238,11 +258,22 @@ def make_trainer(config: Config, env: VecEnv | None = None) -> Trainer:
         else:
             major, minor = (adversary_step, actor_step) if c.flipped else (actor_step, adversary_step)
             y = critic_targets(ts, batches)  # (N + 1, batch): one pass instead of N + 1 in the chain
-            ts, (major_loss, major_q) = jax.lax.scan(major, ts, jax.tree.map(lambda x: x[:c.ratio], (batches, y)))
+            majors = jax.tree.map(lambda x: x[:c.ratio], (batches, y))
+            if ratio_varies:
+                n = ts.ratio
+                ts, (major_loss, major_q) = jax.lax.scan(skipped_beyond_ratio(major), ts,
+                                                         (jnp.arange(c.ratio), majors))
+                kept = jnp.arange(c.ratio) < n
+                major_loss, major_q = jnp.where(kept, major_loss, 0.0), jnp.where(kept, major_q, 0.0)
+                major_mean = jnp.sum(major_loss) / n
+            else:
+                n = c.ratio
+                ts, (major_loss, major_q) = jax.lax.scan(major, ts, majors)
+                major_mean = jnp.mean(major_loss)
+            # The minor batch is the last row whatever the state's N: a run of N alone draws it with the same key.
             ts, (minor_loss, minor_q) = minor(ts, jax.tree.map(lambda x: x[c.ratio], (batches, y)))
-            actor_loss, adversary_loss = ((minor_loss, jnp.mean(major_loss)) if c.flipped
-                                          else (jnp.mean(major_loss), minor_loss))
-            q_loss = (jnp.sum(major_q) + minor_q) / (c.ratio + 1)
+            actor_loss, adversary_loss = (minor_loss, major_mean) if c.flipped else (major_mean, minor_loss)
+            q_loss = (jnp.sum(major_q) + minor_q) / (n + 1)
             metrics = {"actor_loss": actor_loss, "adversary_loss": adversary_loss, "critic_loss": q_loss}
         ts = ts._replace(actor_target=soft_update(ts.actor_target, ts.actor, c.tau),
                          adversary_target=soft_update(ts.adversary_target, ts.adversary, c.tau),

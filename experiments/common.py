@@ -1,7 +1,8 @@
 """What every experiment does: train its arms, evaluate them on the robustness grids, summarise.
 
 An *arm* is one configuration (method, exploration, ratio, ...) over a list of alphas. Its alphas x
-seeds train as one vmapped sweep program (``arjax.sweep.train_population``); run folders go under
+seeds train as one vmapped sweep program (``arjax.sweep.train_population``), and so do the arms that
+differ only in the ratio N (``programs``: the full Hopper grid's 24 arms are 6 programs); run folders go under
 ``--runs`` (checkpoints included, not committed), the small outputs under ``--out``
 (``results/<figure>/``): ``eval_<grid>.{json,npz,png}`` from ``arjax.evaluate`` (all arms of one
 network shape, and all grids, in one compiled call) and ``summary.json``.
@@ -127,6 +128,20 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
     return 0
 
 
+def programs(arms: Sequence[Arm], base: Config) -> List[List[Tuple[Arm, Config]]]:
+    """The arms grouped into vmapped programs, in order of first appearance: arms whose configs differ
+    only in the ratio N (and that share their alphas) train as one program (``train_population``'s
+    ``ratios``). Validates every config, so bad input stops before anything compiles."""
+    groups: Dict[tuple, List[Tuple[Arm, Config]]] = {}
+    for a in arms:
+        config = a.config(base)
+        same = groups.setdefault((config.replace(ratio=1), a.alphas), [])
+        if any(c.ratio == config.ratio for _, c in same):
+            raise ConfigError(f"arms {same[0][0].label!r} and {a.label!r} have the same config")
+        same.append((a, config))
+    return list(groups.values())
+
+
 def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str, out: str,
                    grids: Sequence[str] = ("mass", "noise"), episodes: Optional[int] = None,
                    progress: Callable = print, command: str = "") -> dict:
@@ -135,19 +150,24 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
     from arjax.runner import read_metrics, write_json_atomic
     from arjax.sweep import prepare_sweep_folder, train_population
 
-    configs = [(a, a.config(base)) for a in arms]  # every config validated before anything compiles
     labels, members = {}, {}
-    for a, config in configs:
-        arm_dir = os.path.join(runs_dir, slug(a.label))
-        prepare_sweep_folder(arm_dir, {config.ratio: config}, a.alphas, seeds, resume=True)
-        progress(f"[{name}] arm {a.label}: alphas {list(a.alphas)} x {len(seeds)} seeds, {config.total_steps:,} "
-                 f"env steps each")
-        folders = train_population(config, list(a.alphas), list(seeds), arm_dir, progress=progress, resume=True)
-        for alpha in a.alphas:
-            label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
-            runs = [folders[(alpha, s)][0] for s in seeds]
-            labels.update({f: label for f in runs})
-            members[label] = (a, alpha, runs)
+    for group in programs(arms, base):
+        config = group[0][1]
+        ratios = [c.ratio for _, c in group]
+        alphas = list(group[0][0].alphas)
+        arm_dir = os.path.join(runs_dir, "+".join(slug(a.label) for a, _ in group))
+        prepare_sweep_folder(arm_dir, {c.ratio: c for _, c in group}, alphas, seeds, resume=True)
+        progress(f"[{name}] arm{'s' if len(group) > 1 else ''} {', '.join(a.label for a, _ in group)}: alphas "
+                 f"{alphas} x {len(seeds)} seeds{f' x N in {ratios}' if len(group) > 1 else ''}, "
+                 f"{config.total_steps:,} env steps each")
+        folders = train_population(config, alphas, list(seeds), arm_dir, progress=progress, resume=True,
+                                   ratios=ratios)
+        for a, c in group:
+            for alpha in a.alphas:
+                label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
+                runs = [folders[(alpha, s, c.ratio) if len(group) > 1 else (alpha, s)][0] for s in seeds]
+                labels.update({f: label for f in runs})
+                members[label] = (a, alpha, runs)
     results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
                             progress=progress, labels=labels)
     import jax

@@ -79,6 +79,25 @@ def test_ablation_arms_and_table():
         arms(False)[0].config(tiny().replace(num_envs=0))
 
 
+def test_arms_that_differ_only_in_n_are_one_program(tmp_path):
+    from experiments.common import arm, programs, run_experiment
+    from experiments.hopper_ablation import arms
+    groups = programs(arms(True), tiny())
+    assert [[c.ratio for _, c in g] for g in groups] == [[2, 5, 10, 20]] * 6
+    assert len({(c.method, c.exploration) for g in groups for _, c in g}) == 6
+    with pytest.raises(ConfigError, match="same config"):
+        programs([arm("a", method="pr"), arm("b", method="pr")], tiny())
+    lines = []
+    two = [arm("PR N=1", method="pr", ratio=1), arm("PR N=2", method="pr", ratio=2)]
+    summary = run_experiment("ratios", tiny(), two, [0], str(tmp_path / "runs"), str(tmp_path / "out"), ("mass",),
+                             episodes=1, progress=lines.append, command="test")
+    assert sum(line.startswith("[sweep N=1,2] 2 members") for line in lines) == 1, lines
+    for label, n in (("PR N=1", 1), ("PR N=2", 2)):
+        (run,) = summary["arms"][label]["runs"]
+        assert run.endswith(f"-N{n}")
+        assert json.loads(open(f"{run}/config.json").read())["config"]["ratio"] == n
+
+
 def test_deeper_checks_compare_twins_with_the_paper():
     from experiments.report import deeper_checks
 

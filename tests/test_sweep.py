@@ -37,6 +37,7 @@ def assert_member_matches_its_run_alone(folder, cfg):
                     jax.tree.leaves((member.actor, member.critic, member.adversary))):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(np.asarray(ts.env_steps), np.asarray(member.env_steps))
+    np.testing.assert_array_equal(np.asarray(ts.grad_steps), np.asarray(member.grad_steps))
     return member, abstract
 
 
@@ -82,6 +83,27 @@ def test_learning_rates_are_a_grid_axis_of_the_same_program(tmp_path):
     other_folder, other_cfg = folders[(0.3, 1, grid[0])]
     other, _, _ = checkpoint.restore(f"{other_folder}/checkpoints", abstract, other_cfg.digest())
     assert not np.allclose(jax.tree.leaves(other.actor)[0], jax.tree.leaves(member.actor)[0])
+
+
+@pytest.mark.parametrize("flipped", [False, True])
+def test_ratios_are_a_grid_axis_of_the_same_program(tmp_path, flipped):
+    """N = 1 and N = 3 in one program (it scans 3 major updates; the N = 1 member skips two): each member
+    equals its config trained alone, updates counted included."""
+    traces = {}
+    config = TINY.replace(flipped=flipped)
+    folders = train_population(config, [0.3], [1], str(tmp_path), progress=lambda s: None, trace_counter=traces,
+                               ratios=[3, 1])
+    assert traces == {"start": 1, "epoch": 1}, traces
+    assert sorted(folders) == [(0.3, 1, 1), (0.3, 1, 3)]
+    assert sorted(os.path.basename(f) for f, _ in folders.values()) == ["a0.3-s1-N1", "a0.3-s1-N3"]
+    steps = {}
+    for n in (1, 3):
+        folder, cfg = folders[(0.3, 1, n)]
+        assert cfg.ratio == n
+        member, _ = assert_member_matches_its_run_alone(folder, cfg)
+        steps[n] = int(member.grad_steps)
+    # every round is N + 1 critic updates; the N = 1 member's skipped updates left its count alone
+    assert steps[3] * 2 == steps[1] * 4 > 0, steps
 
 
 def test_seed_mean_curve_against_numpy():
