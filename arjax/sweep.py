@@ -54,7 +54,7 @@ def parse_args(argv):
     p.add_argument("--method", default="pr")
     p.add_argument("--alphas", default="0.01,0.1,0.2")
     p.add_argument("--seeds", type=int, default=5, help="seeds 0 .. n-1")
-    p.add_argument("--ratios", default=None, help="N values, one program each (default: the preset's)")
+    p.add_argument("--ratios", default=None, help="N values, all in the same program (default: the preset's)")
     p.add_argument("--exploration", default=None)
     p.add_argument("--steps", type=float, default=None, help="env steps per member")
     p.add_argument("--num-envs", type=int, default=None)

@@ -4,7 +4,7 @@
 
 Default (reduced) grid: alpha in {0.01, 0.05, 0.1, 0.15, 0.2} x N = 10 x parameter noise, PR and NR.
 ``--full``: alpha x N in {2, 5, 10, 20} x exploration in {none, ou, param}, PR and NR, 5 seeds.
-Each (method, N, exploration) arm trains its alphas x seeds as one vmapped program. Writes
+Each (method, exploration) trains its N x alphas x seeds as one vmapped program. Writes
 ``results/hopper_ablation/``: summary.json, ``alpha_ablation.png`` (nominal return vs alpha, one line
 per method/N/exploration, 95% CI over seeds) and the evaluation grids (see experiments/common.py).
 """
