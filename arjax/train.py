@@ -242,13 +242,14 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         return jax.vmap(lambda k: replay.sample(buffer, k, c.batch_size))(keys)
 
     def skipped_beyond_ratio(step):
-        """The i-th major update, kept only where i < the state's N."""
+        """The i-th major update, kept only where i < the state's N; a skipped one's losses read 0."""
         def masked(ts, i_batch_and_targets):
             i, batch_and_targets = i_batch_and_targets
             new, losses = step(ts, batch_and_targets)
             keep = i < ts.ratio
-            return ts._replace(**{f: jax.tree.map(lambda n, o: jnp.where(keep, n, o), getattr(new, f), getattr(ts, f))
-                                  for f in UPDATED_BY_AN_UPDATE}), losses
+            return (ts._replace(**{f: jax.tree.map(lambda n, o: jnp.where(keep, n, o), getattr(new, f), getattr(ts, f))
+                                   for f in UPDATED_BY_AN_UPDATE}),
+                    jax.tree.map(lambda l: jnp.where(keep, l, 0.0), losses))
         return masked
 
     def update_round(ts: TrainState, batches):
@@ -263,8 +264,6 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
                 n = ts.ratio
                 ts, (major_loss, major_q) = jax.lax.scan(skipped_beyond_ratio(major), ts,
                                                          (jnp.arange(c.ratio), majors))
-                kept = jnp.arange(c.ratio) < n
-                major_loss, major_q = jnp.where(kept, major_loss, 0.0), jnp.where(kept, major_q, 0.0)
                 major_mean = jnp.sum(major_loss) / n
             else:
                 n = c.ratio
