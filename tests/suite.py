@@ -4,7 +4,7 @@
 
 jaxlib's CPU executable serialization, which the persistent compilation cache calls after each compile,
 has killed an xdist worker now and then (`Fatal Python error: Aborted`, once `Segmentation fault`, inside
-`compilation_cache.put_executable_and_time`, at `executable.serialize()`; seen in six of ten runs of
+`compilation_cache.put_executable_and_time`, at `executable.serialize()`; seen in seven of eleven runs of
 the suite from a clean clone, in four different tests; the rerun in a fresh process passed every time).
 A crash is not a test result, so the tests that were running in a crashed worker run again, in a fresh
 process, and their second result counts.
