@@ -443,6 +443,15 @@ def summarise(all_folders, out) -> dict:
     return summary
 
 
+def members_by_ratio(folders):
+    """``train_population``'s members regrouped per N, each group keyed as a population of that N alone."""
+    several_ratios = len({cfg.ratio for _, cfg in folders.values()}) > 1
+    groups = {}
+    for key, (folder, cfg) in folders.items():  # N is the last element of a key where there are several
+        groups.setdefault(cfg.ratio, {})[key[:-1] if several_ratios else key] = (folder, cfg)
+    return groups
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parse_args(argv)
     try:
@@ -454,14 +463,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     from arjax.checkpoint import CheckpointError
-    all_folders = {}
     try:
         folders = train_population(next(iter(configs.values())), alphas, seeds, args.out,
                                    memory_fraction=args.memory_fraction, resume=args.resume,
                                    include_buffer=not args.no_buffer_checkpoint, learning_rates=learning_rates,
                                    ratios=list(configs))
-        for key, (folder, cfg) in folders.items():  # per ratio, keyed as a sweep of that ratio alone
-            all_folders.setdefault(cfg.ratio, {})[key[:-1] if len(configs) > 1 else key] = (folder, cfg)
+        all_folders = members_by_ratio(folders)
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

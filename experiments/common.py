@@ -148,7 +148,7 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
     from arjax.runner import read_metrics, write_json_atomic
-    from arjax.sweep import prepare_sweep_folder, train_population
+    from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
 
     labels, members = {}, {}
     for group in programs(arms, base):
@@ -160,12 +160,12 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
         progress(f"[{name}] arm{'s' if len(group) > 1 else ''} {', '.join(a.label for a, _ in group)}: alphas "
                  f"{alphas} x {len(seeds)} seeds{f' x N in {ratios}' if len(group) > 1 else ''}, "
                  f"{config.total_steps:,} env steps each")
-        folders = train_population(config, alphas, list(seeds), arm_dir, progress=progress, resume=True,
-                                   ratios=ratios)
+        by_ratio = members_by_ratio(train_population(config, alphas, list(seeds), arm_dir, progress=progress,
+                                                     resume=True, ratios=ratios))
         for a, c in group:
             for alpha in a.alphas:
                 label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
-                runs = [folders[(alpha, s, c.ratio) if len(group) > 1 else (alpha, s)][0] for s in seeds]
+                runs = [by_ratio[c.ratio][(alpha, s)][0] for s in seeds]
                 labels.update({f: label for f in runs})
                 members[label] = (a, alpha, runs)
     results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
