@@ -3,9 +3,12 @@
     python tests/suite.py [pytest args...]
 
 jaxlib's CPU executable serialization, which the persistent compilation cache calls after each compile,
-has killed an xdist worker now and then (`Fatal Python error: Aborted`, once `Segmentation fault`, inside
-`compilation_cache.put_executable_and_time`, at `executable.serialize()`; seen in seven of eleven runs of
-the suite from a clean clone, in four different tests; the rerun in a fresh process passed every time).
+has killed an xdist worker now and then (`Fatal Python error: Aborted` or `Segmentation fault`, inside
+`compilation_cache.put_executable_and_time`, at `executable.serialize()`; seen in ten of fourteen runs of
+the suite, in four different tests; the rerun in a fresh process passed every time). It is not the number
+of entries written: with `JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1` the crashed worker wrote 72 entries
+instead of ~2,300 and crashed in the same test, both cold and warm; that test alone, or its file alone,
+passed each time it was tried.
 A crash is not a test result, so the tests that were running in a crashed worker run again, in a fresh
 process, and their second result counts.
 A test that *fails* is never rerun: any failure that is not a crash keeps the suite red.
