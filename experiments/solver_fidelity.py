@@ -26,7 +26,6 @@ Writes ``summary.json`` (every number above), ``one_step_errors.npz`` (the per-s
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
