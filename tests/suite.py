@@ -4,7 +4,7 @@
 
 jaxlib's CPU executable serialization, which the persistent compilation cache calls after each compile,
 has killed an xdist worker now and then (`Fatal Python error: Aborted` or `Segmentation fault`, inside
-`compilation_cache.put_executable_and_time`, at `executable.serialize()`; seen in seventeen of twenty-one runs of
+`compilation_cache.put_executable_and_time`, at `executable.serialize()`; seen in eighteen of twenty-two runs of
 the suite, in four different tests; the rerun in a fresh process passed every time). It is not the number
 of entries written: with `JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1` the crashed worker wrote 72 entries
 instead of ~2,300 and crashed in the same test, both cold and warm. Nor is it xdist or another thread: one
