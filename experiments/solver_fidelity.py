@@ -1,7 +1,7 @@
 """How much the opt-in ``--ls-iterations K`` changes an env's physics, against a converged solve.
 
     python -m experiments.solver_fidelity --env hopper --ls 1,2,4,6,10 [--envs 64] [--steps 200]
-        [--episodes 256] [--seed 0] [--out results/solver_fidelity/hopper]
+        [--episodes 256] [--seed 0] [--policy RUN] [--out results/solver_fidelity/hopper]
 
 MJX's constraint solver stops after ``iterations`` Newton/CG steps, each with up to ``ls_iterations``
 line-search steps. Hopper, Walker2d and HalfCheetah ship with 4 and 50; ``--ls-iterations 6`` made the
@@ -18,6 +18,12 @@ with 100 iterations of up to 100 line-search steps:
   reference's trajectory by more than 1 cm / 0.01 rad (chaos makes every setting depart eventually,
   the reference's own float noise included, so this is a time scale, not a pass mark);
 - **speed**: env-only steps/s of each setting through the trainer's batched step, in this process.
+
+Random flailing is not what a trained policy does: a hopping or running gait lands harder and keeps
+its contacts busier. With ``--policy RUN`` (a run folder of the same env) the run's deterministic actor
+chooses every action instead, in the visited states and in the episodes, each acting on what its own
+setting's physics shows it: the one-step errors are then taken on the trained gait's states, and an
+episode's return minus the reference's is what a cap costs that policy.
 
 Writes ``summary.json`` (every number above), ``one_step_errors.npz`` (the per-state errors) and
 ``one_step_errors.png`` (their distributions).
@@ -46,6 +52,8 @@ def _parse(argv):
     p.add_argument("--episode-steps", type=int, default=1000, help="the episodes' time limit")
     p.add_argument("--speed-envs", type=int, default=256, help="batch of the steps/s measurement (0: skip)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", default=None, help="a run folder of this env: its deterministic actor acts "
+                                                  "instead of uniform random actions")
     p.add_argument("--out", default=None, help="default: results/solver_fidelity/ENV")
     args = p.parse_args(argv)
     try:
@@ -61,8 +69,41 @@ def _parse(argv):
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if args.speed_envs < 0:
         p.error("--speed-envs must be >= 0")
+    if args.policy is not None:
+        args.policy_config = policy_config(p, args.policy, args.env)
     args.out = args.out or os.path.join("results", "solver_fidelity", args.env)
     return args
+
+
+def policy_config(p, folder, env):
+    """The config of run ``folder``, refused (before anything compiles) unless it is a run of ``env``
+    with a checkpoint."""
+    import json
+
+    from arjax.config import Config
+    path = os.path.join(folder, "config.json")
+    if not os.path.isfile(path):
+        p.error(f"--policy {folder!r}: no config.json, not a run folder")
+    with open(path) as f:
+        config = Config.from_dict(json.load(f)["config"])
+    if config.env != env:
+        p.error(f"--policy {folder!r} is a run of {config.env}, not of {env}")
+    if not os.path.isdir(os.path.join(folder, "checkpoints")):
+        p.error(f"--policy {folder!r} has no checkpoints/")
+    return config
+
+
+def load_policy(folder, config):
+    """act(obs) -> action: the deterministic actor of run ``folder``'s latest checkpoint, with its
+    observation normaliser (what ``arjax.evaluate`` runs on the grids)."""
+    import jax
+
+    from arjax.evaluate import load_policies, make_policy
+    stacked, trainer = load_policies([(folder, config)])
+    params = jax.tree.map(lambda x: x[0], stacked)
+    policy = make_policy(trainer.env, config)
+    key = jax.random.PRNGKey(0)  # the deterministic policy ignores it
+    return lambda obs: policy(params, obs.astype("float32"), key)
 
 
 def settings(name, ls_values):
@@ -81,17 +122,19 @@ def settings(name, ls_values):
     return out, envs
 
 
-def visited_states(env, key, n_envs, steps):
-    """(steps * n_envs) brax states and the random actions taken from them, under ``env``'s physics."""
+def visited_states(env, key, n_envs, steps, act=None):
+    """(steps * n_envs) brax states and the actions taken from them, under ``env``'s physics: uniform
+    random actions, or ``act(obs)``'s."""
     import jax
     k_reset, k_act = jax.random.split(key)
     state = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
     actions = jax.random.uniform(k_act, (steps, n_envs, env.action_size), minval=-1.0, maxval=1.0)
 
     def body(s, a):
-        return jax.vmap(env.step)(s, a), s
+        a = a if act is None else act(s.obs)
+        return jax.vmap(env.step)(s, a), (s, a)
 
-    _, states = jax.lax.scan(body, state, actions)
+    _, (states, actions) = jax.lax.scan(body, state, actions)
     flat = lambda x: x.reshape((steps * n_envs,) + x.shape[2:])
     return jax.tree.map(flat, states), flat(actions)
 
@@ -109,15 +152,16 @@ def one_step(env, states, actions, chunk):
     return jax.lax.map(step, (states, actions), batch_size=chunk)
 
 
-def episodes(env, key, n, length, actions):
-    """Return and length to the first termination, and the qpos trajectory, of ``n`` random-action episodes."""
+def episodes(env, key, n, length, actions, act=None):
+    """Return and length to the first termination, and the qpos trajectory, of ``n`` episodes: of the
+    given action sequences, or of ``act(obs)``'s actions."""
     import jax
     import jax.numpy as jnp
     state = jax.vmap(env.reset)(jax.random.split(key, n))
 
     def body(carry, a):
         s, alive, total, steps = carry
-        s = jax.vmap(env.step)(s, a)
+        s = jax.vmap(env.step)(s, a if act is None else act(s.obs))
         total = total + alive * s.reward
         steps = steps + alive
         alive = alive * (1.0 - s.done)
@@ -162,15 +206,17 @@ def run(args, command="", progress=print) -> dict:
     action_size = envs["default"].action_size
     key = jax.random.PRNGKey(args.seed)
     k_states, k_episodes, k_actions, k_speed = jax.random.split(key, 4)
-    states, actions = jax.jit(lambda k: visited_states(envs["default"], k, args.envs, args.steps))(k_states)
-    progress(f"[solver_fidelity {args.env}] {args.envs * args.steps:,} visited states ({time.time() - t0:.0f}s)")
+    act = load_policy(args.policy, args.policy_config) if args.policy else None
+    states, actions = jax.jit(lambda k: visited_states(envs["default"], k, args.envs, args.steps, act))(k_states)
+    progress(f"[solver_fidelity {args.env}] {args.envs * args.steps:,} visited states, "
+             f"{'the policy of ' + args.policy if act else 'random'} actions ({time.time() - t0:.0f}s)")
     ep_actions = jax.random.uniform(k_actions, (args.episode_steps, args.episodes, action_size),
                                     minval=-1.0, maxval=1.0)
     nxt, eps = {}, {}
     for label, e in envs.items():
         q, v = jax.jit(lambda s, a, e=e: one_step(e, s, a, args.envs))(states, actions)
         nxt[label] = (np.asarray(q, np.float64), np.asarray(v, np.float64))
-        total, steps, qpos = jax.jit(lambda k, a, e=e: episodes(e, k, args.episodes, args.episode_steps, a))(
+        total, steps, qpos = jax.jit(lambda k, a, e=e: episodes(e, k, args.episodes, args.episode_steps, a, act))(
             k_episodes, ep_actions)
         eps[label] = (np.asarray(total, np.float64), np.asarray(steps), np.asarray(qpos, np.float64))
         progress(f"[solver_fidelity {args.env}] {label} {caps[label]}: one step and {args.episodes} episodes "
@@ -183,6 +229,8 @@ def run(args, command="", progress=print) -> dict:
     summary = {"check": "solver_fidelity", "env": args.env, "device": jax.devices()[0].device_kind,
                "command": command,
                "seed": args.seed, "reference": REFERENCE, "one_step_states": int(change.size),
+               "actions": "policy" if act else "uniform random", "policy": args.policy,
+               "policy_ls_iterations": args.policy_config.ls_iterations if act else None,
                "states_with_velocity_change": int(moving.sum()), "departure_threshold": DEPARTURE,
                "episode_steps": args.episode_steps, "episodes": args.episodes, "settings": {}}
     errors = {}

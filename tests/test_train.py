@@ -203,3 +203,28 @@ def test_best_response_adversary_lowers_the_return(trained_pendulum, tmp_path):
                                      progress=lambda s: None)
     (entry,) = res["methods"].values()
     assert entry["vs_best_response"]["mean"] < entry["nominal"]["mean"], entry
+
+
+def test_solver_fidelity_runs_a_trained_policy(trained_pendulum, tmp_path, capsys):
+    """experiments.solver_fidelity --policy: the visited states' actions are the run's deterministic
+    actions on those very states, and its episodes are the trained policy's (it balances far longer
+    than the ~30 steps an uncontrolled pendulum lasts); a run of another env is refused before compiling."""
+    from experiments import solver_fidelity as sf
+    folder, config = trained_pendulum
+    with pytest.raises(SystemExit) as e:
+        sf.main(["--env", "hopper", "--policy", folder, "--out", str(tmp_path / "no")])
+    assert e.value.code == 2 and "is a run of inverted_pendulum" in capsys.readouterr().err
+
+    act = sf.load_policy(folder, config)
+    env = sf.settings("inverted_pendulum", [])[1]["default"]
+    states, actions = jax.jit(lambda k: sf.visited_states(env, k, 2, 5, act))(jax.random.PRNGKey(1))
+    np.testing.assert_allclose(actions, jax.jit(act)(states.obs), rtol=1e-5, atol=1e-6)
+
+    out = tmp_path / "sf"
+    assert sf.main(["--env", "inverted_pendulum", "--ls", "1", "--envs", "2", "--steps", "3", "--episodes", "4",
+                    "--episode-steps", "200", "--speed-envs", "0", "--policy", folder, "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["actions"] == "policy" and summary["policy"] == folder
+    ref = summary["settings"]["reference"]
+    assert ref["episode_return_minus_reference"]["mean"] == 0
+    assert ref["episode_length_mean"] >= 100, ref
