@@ -35,22 +35,56 @@ def _apart(a: dict, b: dict) -> bool:
     return a["ci_low"] > b["ci_high"] or b["ci_low"] > a["ci_high"]
 
 
-def paper_check(summary: dict) -> str:
+def pr_against_baseline(summary: dict):
+    """(PR above DDPG on the mass-grid mean?, intervals apart?, the paper's claim (above?), verdict), or
+    None where the summary lacks either arm's mass grid."""
     arms = summary["arms"]
     pr = next((a for label, a in arms.items() if label.startswith("PR") and "mass_mean" in a), None)
     ddpg = arms.get("DDPG")
     if pr is None or ddpg is None or "mass_mean" not in ddpg:
-        return ""
+        return None
     above = pr["mass_mean"]["mean"] > ddpg["mass_mean"]["mean"]
     separated = _apart(pr["mass_mean"], ddpg["mass_mean"])
     claim = PAPER_PR_ABOVE_BASELINE.get(summary["env"], True)
-    here = "above" if above else "below"
     if not separated:  # overlapping intervals neither confirm nor contradict a direction
         verdict = "is inconclusive against"
     else:
         verdict = "agrees with" if above == claim else "**disagrees** with"
-    return (f"PR's mass-grid mean is {here} DDPG's ({'intervals apart' if separated else 'intervals overlap'}): "
-            f"at this training budget, this {verdict} the paper, which reports PR {'above' if claim else 'below'} the baseline here.")
+    return above, separated, claim, verdict
+
+
+def paper_check(summary: dict) -> str:
+    found = pr_against_baseline(summary)
+    if found is None:
+        return ""
+    above, separated, claim, verdict = found
+    return (f"PR's mass-grid mean is {'above' if above else 'below'} DDPG's "
+            f"({'intervals apart' if separated else 'intervals overlap'}): at this training budget, this "
+            f"{verdict} the paper, which reports PR {'above' if claim else 'below'} the baseline here.")
+
+
+def domains_overview(summaries: list) -> list:
+    """Lines of RESULTS.md's first table: one row per domain of the paper's Fig. 2, with each
+    ``domains`` summary run for it (budget, device, the arms' mass-grid means, the paper check), and
+    "not run yet" for a domain with none, so that what is missing is as plain as what is there."""
+    from arjax.config import ENVS
+    rows = ["| domain | budget | device | DDPG | NR | PR | PR against DDPG (mass-grid mean) |",
+            "|---|---|---|---:|---:|---:|---|"]
+    for env in ENVS:
+        runs = [s for s in summaries if s.get("experiment", "").startswith("domains") and s["env"] == env]
+        if not runs:
+            rows.append(f"| {env} | not run yet | | | | | |")
+        for s in sorted(runs, key=lambda s: s["total_steps"]):
+            means = {label.split(" ", 1)[0]: a.get("mass_mean") for label, a in s["arms"].items()}
+            found = pr_against_baseline(s)
+            check = ""
+            if found is not None:
+                above, separated, claim, verdict = found
+                check = (f"{'above' if above else 'below'} (intervals {'apart' if separated else 'overlap'}): "
+                         f"{verdict.removeprefix('is ')} the paper's {'above' if claim else 'below'}")
+            rows.append(f"| {env} | {s['total_steps']:,} steps x {len(s['seeds'])} seeds | {s.get('device', '?')} | "
+                        + " | ".join(cell(means.get(m)) for m in ("DDPG", "NR", "PR")) + f" | {check} |")
+    return rows
 
 
 # The paper's Section 6.3 (Hopper), per method: (twin arm's suffix, what the paper saw of it against the
@@ -162,6 +196,12 @@ def build(results: str, out: str) -> str:
             "bootstrap interval over seeds, after averaging each seed's episodes.", ""]
     if not paths:
         head.append("No experiment has been run yet.")
+    else:
+        head += ["## The seven domains at a glance", "",
+                 "Mass-grid mean return per arm (DDPG with parameter noise, NR alpha 0.1 N 1 with OU noise, PR "
+                 "alpha 0.1 N 10 with parameter noise), from every `experiments.domains` summary below; a short "
+                 "budget ranks nothing about trained policies.", ""]
+        head += domains_overview([json.load(open(p)) for p in paths]) + [""]
     text = "\n".join(head) + "\n" + "\n".join(section(p, out) for p in paths)
     tmp = out + ".tmp"
     with open(tmp, "w") as f:

@@ -155,3 +155,18 @@ def test_paper_check_calls_overlapping_intervals_inconclusive():
     assert "**disagrees**" in paper_check(summary("inverted_pendulum", 300, 100))  # the paper: PR below here
     assert "is inconclusive against" in paper_check(summary("hopper", 105, 100))
     assert "is inconclusive against" in paper_check(summary("inverted_pendulum", 105, 100))
+
+
+def test_domains_overview_lists_every_domain_and_what_is_missing():
+    from arjax.config import ENVS
+    from experiments.report import domains_overview
+    stat = lambda m: {"mass_mean": {"mean": m, "ci_low": m - 10, "ci_high": m + 10}}
+    hopper = {"experiment": "domains/hopper", "env": "hopper", "total_steps": 2000000, "seeds": [0, 1, 2],
+              "device": "gpu", "arms": {"DDPG": stat(100), "NR a=0.1 N=1": stat(150), "PR a=0.1 N=10": stat(300)}}
+    ablation = {**hopper, "experiment": "hopper_ablation", "env": "walker2d"}  # not a domains summary
+    rows = domains_overview([hopper, ablation])
+    assert len(rows) == 2 + len(ENVS)
+    (row,) = [r for r in rows if r.startswith("| hopper |")]
+    assert "2,000,000 steps x 3 seeds" in row and "| 100 [90, 110] | 150 [140, 160] | 300 [290, 310] |" in row
+    assert "above (intervals apart): agrees with the paper's above" in row
+    assert sum("not run yet" in r for r in rows) == len(ENVS) - 1  # walker2d's only summary is the ablation's
