@@ -217,7 +217,8 @@ def test_solver_fidelity_runs_a_trained_policy(trained_pendulum, tmp_path, capsy
 
     act = sf.load_policy(folder, config)
     env = sf.settings("inverted_pendulum", [])[1]["default"]
-    states, actions = jax.jit(lambda k: sf.visited_states(env, k, 2, 5, act))(jax.random.PRNGKey(1))
+    # The shapes of the run below (2 envs x 3 steps): the same program, so its compile is cached.
+    states, actions = jax.jit(lambda k: sf.visited_states(env, k, 2, 3, act))(jax.random.PRNGKey(1))
     np.testing.assert_allclose(actions, jax.jit(act)(states.obs), rtol=1e-5, atol=1e-6)
 
     out = tmp_path / "sf"
