@@ -312,6 +312,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = _parse(argv)
     summary = run(args, " ".join(["python -m experiments.solver_fidelity"] + list(argv)))
+    print(f"actions: {'the deterministic actor of ' + args.policy if args.policy else 'uniform random'}")
     print(table(summary))
     return 0
 
