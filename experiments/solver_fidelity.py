@@ -76,20 +76,18 @@ def _parse(argv):
 
 
 def policy_config(p, folder, env):
-    """The config of run ``folder``, refused (before anything compiles) unless it is a run of ``env``
-    with a checkpoint."""
-    import json
-
-    from arjax.config import Config
-    path = os.path.join(folder, "config.json")
-    if not os.path.isfile(path):
-        p.error(f"--policy {folder!r}: no config.json, not a run folder")
-    with open(path) as f:
-        config = Config.from_dict(json.load(f)["config"])
+    """The config of run ``folder`` (read as the evaluator reads it), refused before anything compiles
+    unless it is a run of ``env`` with a complete checkpoint."""
+    from arjax import checkpoint
+    from arjax.evaluate import EvaluationError, load_runs
+    try:
+        ((_, config),), = load_runs([folder]).values()
+    except EvaluationError as e:
+        p.error(f"--policy: {e}")
     if config.env != env:
         p.error(f"--policy {folder!r} is a run of {config.env}, not of {env}")
-    if not os.path.isdir(os.path.join(folder, "checkpoints")):
-        p.error(f"--policy {folder!r} has no checkpoints/")
+    if checkpoint.latest_epoch(os.path.join(folder, "checkpoints")) is None:
+        p.error(f"--policy {folder!r} has no checkpoint")
     return config
 
 
@@ -312,7 +310,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = _parse(argv)
     summary = run(args, " ".join(["python -m experiments.solver_fidelity"] + list(argv)))
-    print(f"actions: {'the deterministic actor of ' + args.policy if args.policy else 'uniform random'}")
+    print(f"actions: {summary['actions']}" + (f" ({summary['policy']})" if summary["policy"] else ""))
     print(table(summary))
     return 0
 
