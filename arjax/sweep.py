@@ -63,6 +63,8 @@ def parse_args(argv):
     p.add_argument("--batch-size", type=int, default=None, help="replay batch per update (default: the preset's)")
     p.add_argument("--replay-capacity", type=int, default=None,
                    help="replay rows per member (default: the preset's); the memory plan counts them")
+    p.add_argument("--ls-iterations", type=int, default=None,
+                   help="opt-in: cap MJX's line-search iterations for every member (changes the physics)")
     p.add_argument("--actor-lrs", default=None,
                    help="actor (and adversary) learning rates, a grid axis inside the one program "
                         "(default: the preset's)")
@@ -124,6 +126,8 @@ def build_configs(args, platform: str):
         base = base.replace(batch_size=args.batch_size)
     if args.replay_capacity is not None:
         base = base.replace(replay_capacity=args.replay_capacity)
+    if args.ls_iterations is not None:
+        base = base.replace(ls_iterations=args.ls_iterations)
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs))
     ratios = [int(r) for r in parse_floats(args.ratios, "ratios")] if args.ratios else [base.ratio]

@@ -188,7 +188,8 @@ def test_build_configs_applies_overrides_and_refuses_bad_ones():
     from arjax.sweep import build_configs, parse_args
     configs, alphas, seeds, lrs = build_configs(parse_args(
         ["--out", "x", "--preset", "fast", "--alphas", "0.1", "--seeds", "3", "--ratios", "5,10",
-         "--rounds-per-step", "8", "--batch-size", "4096", "--replay-capacity", "2000000"]), "gpu")
+         "--rounds-per-step", "8", "--batch-size", "4096", "--replay-capacity", "2000000",
+         "--ls-iterations", "6"]), "gpu")
     assert sorted(configs) == [5, 10] and alphas == [0.1] and seeds == [0, 1, 2]
     assert lrs == [(3e-4, 3e-4, 3e-4)]  # the fast preset's
     _, _, _, lrs = build_configs(parse_args(["--out", "x", "--actor-lrs", "3e-4,1e-4", "--critic-lrs", "1e-3"]),
@@ -197,7 +198,9 @@ def test_build_configs_applies_overrides_and_refuses_bad_ones():
     with pytest.raises(ConfigError, match="critic-lrs"):
         build_configs(parse_args(["--out", "x", "--critic-lrs", "1e-3,-1"]), "gpu")
     assert all(c.rounds_per_step == 8 and c.batch_size == 4096 and c.replay_capacity == 2_000_000
-               for c in configs.values())
+               and c.ls_iterations == 6 for c in configs.values())
+    with pytest.raises(ConfigError, match="ls_iterations"):
+        build_configs(parse_args(["--out", "x", "--ls-iterations", "0"]), "gpu")
     with pytest.raises(ConfigError, match="replay_capacity"):
         build_configs(parse_args(["--out", "x", "--preset", "fast", "--replay-capacity", "100"]), "gpu")
     with pytest.raises(ConfigError, match="rounds_per_step"):
