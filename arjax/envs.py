@@ -236,9 +236,14 @@ def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
     return episode_return
 
 
-def make_batch_return(env: VecEnv, policy: Callable) -> Callable:
-    """``batch_return(params, keys, mass, noise_prob) -> returns (P, C)``: ``make_episode_return`` for P
-    stacked policies x C episodes each, with the same keys giving the same returns.
+def make_batch_return(env: VecEnv, policy: Callable, on_progress: Optional[Callable] = None,
+                      progress_points: int = 10) -> Callable:
+    """``batch_return(params, keys, mass, noise_prob, chunk=0) -> returns (P, C)``: ``make_episode_return``
+    for P stacked policies x C episodes each, with the same keys giving the same returns.
+
+    ``on_progress(chunk, steps_done)``, a host function, is called ``progress_points`` times per batch
+    from inside the compiled time scan (``jax.debug.callback``), so an evaluation that runs for an hour
+    can say how far it is; ``chunk`` is passed through to it. It reads two scalars and changes no return.
 
     ``params`` has a leading policy axis P; ``keys`` (P, C, 2), ``mass`` and ``noise_prob`` (P, C). The
     P*C envs step as one flat batch, like training's: vmapping a single episode over nested (policy,
@@ -248,7 +253,7 @@ def make_batch_return(env: VecEnv, policy: Callable) -> Callable:
     than fallen ones in contact.
     """
 
-    def batch_return(params, keys, mass, noise_prob):
+    def batch_return(params, keys, mass, noise_prob, chunk=0):
         n_policies, n_episodes = keys.shape[:2]
         flat = lambda x: x.reshape((n_policies * n_episodes,) + x.shape[2:])
         keys, mass, noise_prob = flat(keys), flat(mass).astype(jnp.float32), flat(noise_prob)
@@ -257,8 +262,14 @@ def make_batch_return(env: VecEnv, policy: Callable) -> Callable:
         step_keys = jax.vmap(lambda k: jax.random.split(k, env.episode_length))(k_run)  # (P*C, T, 2)
         act = jax.vmap(jax.vmap(policy, in_axes=(None, 0, 0)), in_axes=(0, 0, 0))
 
-        def body(carry, k):
+        report_every = max(1, env.episode_length // progress_points)
+
+        def body(carry, xs):
+            k, t = xs
             state, alive, total = carry
+            if on_progress is not None:
+                jax.lax.cond((t + 1) % report_every == 0, lambda: jax.debug.callback(on_progress, chunk, t + 1),
+                             lambda: None)
             k_policy, k_noise = jnp.moveaxis(jax.vmap(jax.random.split)(k), 1, 0)
             action = act(params, state.obs.reshape(n_policies, n_episodes, -1),
                          k_policy.reshape(n_policies, n_episodes, -1)).reshape(n_policies * n_episodes, -1)
@@ -272,7 +283,8 @@ def make_batch_return(env: VecEnv, policy: Callable) -> Callable:
 
         n = n_policies * n_episodes
         init = (first, jnp.ones(n, bool), jnp.zeros(n, jnp.float32))
-        (_, _, total), _ = jax.lax.scan(body, init, jnp.swapaxes(step_keys, 0, 1))
+        xs = (jnp.swapaxes(step_keys, 0, 1), jnp.arange(env.episode_length))
+        (_, _, total), _ = jax.lax.scan(body, init, xs)
         return total.reshape(n_policies, n_episodes)
 
     return batch_return

@@ -55,7 +55,7 @@ class EvaluationError(ValueError):
     pass
 
 
-def make_grid_evaluator(env, policy):
+def make_grid_evaluator(env, policy, on_progress=None):
     """``evaluate(params, key, grids, episodes, max_parallel=None) -> [returns (P, M, N, E) per grid]``: one program.
 
     ``grids`` is a sequence of (masses (M,), probs (N,)) pairs and ``episodes`` the matching tuple of
@@ -65,13 +65,14 @@ def make_grid_evaluator(env, policy):
     returns the same whether run alone or beside others. ``params`` is any pytree with a leading policy
     axis P; ``policy(params_one, obs, key) -> action``. With ``max_parallel`` set and P x (all grids'
     points x episodes) above it, the items run as a ``lax.map`` over chunks: still one compiled call,
-    with a bounded memory peak.
+    with a bounded memory peak. ``on_progress(chunk, steps_done)`` is called from inside the call, ten
+    times per chunk (see ``make_batch_return``).
     """
     import jax
     import jax.numpy as jnp
 
     from arjax.envs import make_batch_return
-    batch_return = make_batch_return(env, policy)
+    batch_return = make_batch_return(env, policy, on_progress)
 
     def grid_items(key, masses, probs, episodes):
         n_m, n_p = masses.shape[0], probs.shape[0]
@@ -81,7 +82,7 @@ def make_grid_evaluator(env, policy):
     def run_items(params, keys, mass, prob, max_parallel):
         n_policies, items = jax.tree.leaves(params)[0].shape[0], keys.shape[0]
         on_policies = lambda x: jnp.broadcast_to(x, (n_policies,) + x.shape)
-        run = lambda k, m, q: batch_return(params, on_policies(k), on_policies(m), on_policies(q))
+        run = lambda k, m, q, chunk=0: batch_return(params, on_policies(k), on_policies(m), on_policies(q), chunk)
         if max_parallel is None or n_policies * items <= max_parallel:
             return run(keys, mass, prob)
         per_chunk = max(1, max_parallel // n_policies)
@@ -89,7 +90,7 @@ def make_grid_evaluator(env, policy):
         pad = n_chunks * per_chunk - items
         chunked = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape(n_chunks, per_chunk, *x.shape[1:])
                    for x in (keys, mass, prob)]
-        out = jax.lax.map(lambda c: run(*c), tuple(chunked))  # chunks x P x per_chunk
+        out = jax.lax.map(lambda c: run(*c), (*chunked, jnp.arange(n_chunks)))  # chunks x P x per_chunk
         return jnp.moveaxis(out, 1, 0).reshape(n_policies, -1)[:, :items]
 
     def evaluate(params, key, grids, episodes, max_parallel=None):
@@ -213,15 +214,18 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
         stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *[params for _, params, _ in loaded])
         n_policies = sum(len(methods[label]) for label in group)
         n_episodes = n_policies * sum(len(m) * len(q) * e for m, q, e in specs.values())
-        chunks = f", as {-(-n_episodes // max_parallel)} lax.map chunks of <= {max_parallel}" \
-            if max_parallel and n_episodes > max_parallel else ""
+        n_chunks = -(-n_episodes // max_parallel) if max_parallel and n_episodes > max_parallel else 1
+        chunks = f", as {n_chunks} lax.map chunks of <= {max_parallel}" if n_chunks > 1 else ""
         progress(f"evaluating {', '.join(group)} ({n_policies} policies) on {', '.join(names)}: {n_episodes} "
-                 f"episodes of {c.episode_length} steps in one compiled call{chunks}")
-        evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, c)), static_argnums=(3, 4))
+                 f"episodes of {c.episode_length} steps ({n_episodes * c.episode_length:,} env steps) in one "
+                 f"compiled call{chunks}")
+        reporter = progress_reporter(progress, n_chunks, c.episode_length)
+        evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, c), reporter), static_argnums=(3, 4))
         t0 = time.time()
         out_grids = evaluate(stacked, jax.random.PRNGKey(seed), tuple((m, q) for m, q, _ in specs.values()),
                              tuple(e for _, _, e in specs.values()), max_parallel or None)
         out_grids = [np.asarray(r) for r in out_grids]
+        jax.effects_barrier()  # the last progress lines print before "done"
         dt = time.time() - t0
         steps_all += n_episodes * c.episode_length
         progress(f"  done in {dt:.1f}s (compile included), {n_episodes * c.episode_length / dt:,.0f} env steps/s")
@@ -251,6 +255,28 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
         plot_grid(results, os.path.join(out, f"eval_{name}.png"))
         written[name] = results
     return written
+
+
+def progress_reporter(progress, n_chunks: int, episode_length: int, every: float = 0.1):
+    """A host function ``report(chunk, steps_done)`` for ``make_grid_evaluator`` that prints a line each
+    time another ``every`` of the call's episode steps is done, with the time left extrapolated from the
+    rate since the first report (which comes after the compile, so the estimate leaves it out)."""
+    total = n_chunks * episode_length
+    seen = {"next": every, "first": None}  # this one call's state, kept by the closure
+
+    def report(chunk, steps_done):
+        done = (int(chunk) * episode_length + int(steps_done)) / total
+        now = time.time()
+        if seen["first"] is None:
+            seen["first"] = (now, done)
+        if done + 1e-9 < seen["next"]:
+            return
+        seen["next"] = (int(done / every + 1e-9) + 1) * every
+        t_first, done_first = seen["first"]
+        left = f", about {(now - t_first) / (done - done_first) * (1 - done):.0f}s left" if done > done_first else ""
+        progress(f"  {done:.0%} of the episode steps{left}")
+
+    return report
 
 
 def _same_shape_groups(methods):

@@ -69,9 +69,26 @@ def test_chunked_grid_equals_one_vmap():
     evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=(3, 4))
     grids, key = ((jnp.array([0.5, 1.0, 2.0]), jnp.array([0.0, 0.3])),), jax.random.PRNGKey(5)
     (whole,) = evaluate(POLICIES, key, grids, (2,), None)
-    (chunked,) = evaluate(POLICIES, key, grids, (2,), 10)  # 12 items of 2 policies: 5 per chunk
+    calls = []
+    reporting = jax.jit(make_grid_evaluator(env, linear_policy, lambda c, t: calls.append((int(c), int(t)))),
+                        static_argnums=(3, 4))
+    (chunked,) = reporting(POLICIES, key, grids, (2,), 10)  # 12 items of 2 policies: 5 per chunk, 3 chunks
+    jax.effects_barrier()
     assert chunked.shape == whole.shape == (2, 3, 2, 2)
     np.testing.assert_allclose(np.asarray(chunked), np.asarray(whole), rtol=1e-5, atol=1e-5)
+    # The progress callback ran from inside the call: every 3rd of the 30 steps, in each of the 3 chunks.
+    assert sorted(calls) == [(c, t) for c in range(3) for t in range(3, 31, 3)]
+
+
+def test_progress_reporter_prints_each_tenth_with_time_left():
+    from arjax.evaluate import progress_reporter
+    lines = []
+    report = progress_reporter(lines.append, n_chunks=2, episode_length=50)
+    for chunk in range(2):
+        for t in range(5, 51, 5):  # 20 reports, each 1/20 of the call
+            report(np.int32(chunk), np.int32(t))
+    assert [line.split("%")[0].strip() for line in lines] == [str(p) for p in range(10, 101, 10)]
+    assert all(line.endswith("s left") for line in lines)  # the first report (5%) set the clock
 
 
 def test_several_grids_in_one_call_equal_each_alone():
@@ -126,8 +143,11 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     for seed in (0, 1):
         folders.append(str(tmp_path / f"s{seed}"))
         run(c.replace(seed=seed), folders[-1], progress=lambda s: None)
+    lines = []
     both = evaluate_runs(folders, "custom,noise", str(tmp_path / "out"), episodes=2, masses=(0.5, 1.5),
-                         progress=lambda s: None)  # two grids in one call
+                         progress=lines.append)  # two grids in one call
+    assert any(line.startswith("  100% of the episode steps") for line in lines)  # reported while it ran
+    assert lines.index(next(x for x in lines if "100%" in x)) < lines.index(next(x for x in lines if "done in" in x))
     results = both["custom"]
     validate_results(results)
     validate_results(both["noise"])
