@@ -55,6 +55,7 @@ class VecEnv(NamedTuple):
     step: Callable  # (EnvState, action (n, k), key) -> (EnvState, StepResult)
     reset_single: Callable  # (key, mass) -> brax State, for evaluation rollouts
     step_single: Callable  # (brax State, action, mass) -> brax State
+    map_envs: Callable  # (fn of one env, *batched args) -> batched result: vmap, chunked on CPU (cpu_env_batch_limit)
 
 
 def _patch_swimmer_fluid():
@@ -137,6 +138,34 @@ def _as_float32(state):
                          done=jnp.asarray(state.done, jnp.float32))
 
 
+LAPACK_MIN_PARALLEL_WORK = 200_000  # jaxlib's kMinWorkPerTask for its CPU LAPACK batches, in flops
+
+
+def cpu_env_batch_limit(nv: int) -> Optional[int]:
+    """The most envs whose batched nv x nv Cholesky (MJX's mass matrix and Newton solver) jaxlib's CPU
+    LAPACK runs inline; None for no limit. At ``LAPACK_MIN_PARALLEL_WORK`` flops (nv^3/3 per matrix) or
+    more, the call splits its batch over XLA's CPU thread pool and blocks one of that pool's threads until
+    the pieces finish; two such calls at once on a pool of two threads wait on each other for ever (seen on
+    2 cores: 1,440 Walker2d envs hung in ``lapack_spotrf``, 512 ran). Below it nothing waits."""
+    cost = nv ** 3 // 3
+    return max(1, (LAPACK_MIN_PARALLEL_WORK - 1) // cost) if cost else None
+
+
+def map_envs(fn: Callable, limit: Optional[int], *args):
+    """``jax.vmap(fn)(*args)`` over the leading (env) axis; on a CPU backend with more envs than ``limit``
+    the envs run as a ``lax.map`` over even chunks of at most ``limit`` (see ``cpu_env_batch_limit``). Each
+    env's arithmetic is the same either way."""
+    n = jax.tree.leaves(args)[0].shape[0]
+    if limit is None or n <= limit or jax.default_backend() != "cpu":
+        return jax.vmap(fn)(*args)
+    n_chunks = -(-n // limit)
+    size = -(-n // n_chunks)
+    pad = n_chunks * size - n
+    chunk = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape((n_chunks, size) + x.shape[1:])
+    out = jax.lax.map(lambda a: jax.vmap(fn)(*a), jax.tree.map(chunk, args))
+    return jax.tree.map(lambda x: x.reshape((n_chunks * size,) + x.shape[2:])[:n], out)
+
+
 def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
                  ls_iterations: Optional[int] = None,
                  mass_range: Optional[Tuple[float, float]] = None,
@@ -165,6 +194,8 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
     def step_single(state, action, mass):
         return _as_float32(with_sys(scale_mass(base_sys, mass, mask), env.step, state, action))
 
+    limit = cpu_env_batch_limit(int(base_sys.nv))
+    batched = lambda fn, *args: map_envs(fn, limit, *args)
     shape = jax.eval_shape(reset_single, jax.random.PRNGKey(0), jnp.float32(1.0))
     obs_size = int(shape.obs.shape[-1])
     action_size = int(env.action_size)
@@ -172,13 +203,13 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
     def reset(key, mass):
         mass = jnp.asarray(mass, jnp.float32)
         keys = jax.random.split(key, mass.shape[0])
-        first = jax.vmap(reset_single)(keys, mass)
+        first = batched(reset_single, keys, mass)
         n = mass.shape[0]
         return EnvState(brax_state=first, first_state=first, steps=jnp.zeros(n, jnp.int32), mass=mass,
                         episode_return=jnp.zeros(n, jnp.float32))
 
     def step(state: EnvState, action, key):
-        nxt = jax.vmap(step_single)(state.brax_state, action, state.mass)
+        nxt = batched(step_single, state.brax_state, action, state.mass)
         steps = state.steps + 1
         terminal = nxt.done > 0.5
         truncated = jnp.logical_and(steps >= episode_length, jnp.logical_not(terminal))
@@ -203,7 +234,7 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
 
     return VecEnv(name=name, backend=backend or DEFAULT_BACKEND[name], obs_size=obs_size,
                   action_size=action_size, episode_length=episode_length, reset=reset, step=step,
-                  reset_single=reset_single, step_single=step_single)
+                  reset_single=reset_single, step_single=step_single, map_envs=batched)
 
 
 def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
@@ -258,7 +289,7 @@ def make_batch_return(env: VecEnv, policy: Callable, on_progress: Optional[Calla
         flat = lambda x: x.reshape((n_policies * n_episodes,) + x.shape[2:])
         keys, mass, noise_prob = flat(keys), flat(mass).astype(jnp.float32), flat(noise_prob)
         k_reset, k_run = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
-        first = jax.vmap(env.reset_single)(k_reset, mass)
+        first = env.map_envs(env.reset_single, k_reset, mass)
         step_keys = jax.vmap(lambda k: jax.random.split(k, env.episode_length))(k_run)  # (P*C, T, 2)
         act = jax.vmap(jax.vmap(policy, in_axes=(None, 0, 0)), in_axes=(0, 0, 0))
 
@@ -274,7 +305,7 @@ def make_batch_return(env: VecEnv, policy: Callable, on_progress: Optional[Calla
             action = act(params, state.obs.reshape(n_policies, n_episodes, -1),
                          k_policy.reshape(n_policies, n_episodes, -1)).reshape(n_policies * n_episodes, -1)
             action = jax.vmap(perturb_action)(k_noise, action, noise_prob)
-            nxt = jax.vmap(env.step_single)(state, action, mass)
+            nxt = env.map_envs(env.step_single, state, action, mass)
             total = total + jnp.where(alive, nxt.reward, 0.0)  # where, not *, so a NaN after done is dropped
             done = nxt.done > 0.5
             alive = jnp.logical_and(alive, jnp.logical_not(done))

@@ -136,3 +136,32 @@ def test_per_body_scaling():
     np.testing.assert_allclose(every.link.inertia.i, uniform.link.inertia.i)
     with pytest.raises(ValueError, match="head"):
         body_mask(sys, ("head",))
+
+
+def test_cpu_env_batch_limit_keeps_lapack_batches_inline():
+    """jaxlib's CPU LAPACK splits a batch of nv x nv Cholesky factorisations over the thread pool once
+    batch * nv^3 / 3 reaches 200,000 flops; the limit is the largest batch below that."""
+    from arjax.envs import LAPACK_MIN_PARALLEL_WORK, cpu_env_batch_limit
+    for nv in (6, 9, 14, 23):  # hopper, walker2d/halfcheetah, ant, humanoid
+        cost, limit = nv ** 3 // 3, cpu_env_batch_limit(nv)
+        assert limit * cost < LAPACK_MIN_PARALLEL_WORK <= (limit + 1) * cost, nv
+    assert cpu_env_batch_limit(9) == 823  # 824 envs parallelised, seen with a breakpoint on a 2-core run
+    assert cpu_env_batch_limit(1) is None  # 1/3 flop rounds to 0: never split
+
+
+def test_map_envs_in_chunks_equals_one_vmap():
+    """Seven envs in chunks of at most three (3 chunks of 3, the last padded) step exactly as one vmap."""
+    from arjax.envs import map_envs
+    env = pendulum(50)
+    keys = jax.random.split(jax.random.PRNGKey(2), 7)
+    mass = jnp.linspace(0.5, 2.0, 7)
+    state = jax.vmap(env.reset_single)(keys, mass)
+    action = jax.random.uniform(jax.random.PRNGKey(3), (7, env.action_size), minval=-1, maxval=1)
+    whole = jax.jit(lambda s, a, m: jax.vmap(env.step_single)(s, a, m))(state, action, mass)
+    chunked_fn = jax.jit(lambda s, a, m: map_envs(env.step_single, 3, s, a, m))
+    chunked = chunked_fn(state, action, mass)
+    assert jax.tree.structure(chunked) == jax.tree.structure(whole)
+    for c, w in zip(jax.tree.leaves(chunked), jax.tree.leaves(whole)):
+        assert c.shape == w.shape
+        np.testing.assert_array_equal(np.asarray(c), np.asarray(w))
+    assert "while" in chunked_fn.lower(state, action, mass).as_text()  # it ran as a lax.map over chunks
