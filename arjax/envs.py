@@ -154,7 +154,8 @@ def cpu_env_batch_limit(nv: int) -> Optional[int]:
 def map_envs(fn: Callable, limit: Optional[int], *args):
     """``jax.vmap(fn)(*args)`` over the leading (env) axis; on a CPU backend with more envs than ``limit``
     the envs run as a ``lax.map`` over even chunks of at most ``limit`` (see ``cpu_env_batch_limit``). Each
-    env's arithmetic is the same either way."""
+    env's arithmetic is the same either way. A ``vmap`` around this (a sweep's members) multiplies the
+    batch the factorisation sees; CPU sweeps run few members of few envs, so that is left alone."""
     n = jax.tree.leaves(args)[0].shape[0]
     if limit is None or n <= limit or jax.default_backend() != "cpu":
         return jax.vmap(fn)(*args)

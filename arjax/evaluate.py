@@ -273,7 +273,8 @@ def progress_reporter(progress, n_chunks: int, episode_length: int, every: float
             return
         seen["next"] = (int(done / every + 1e-9) + 1) * every
         t_first, done_first = seen["first"]
-        left = f", about {(now - t_first) / (done - done_first) * (1 - done):.0f}s left" if done > done_first else ""
+        rate_known = done_first < done < 1 - 1e-9
+        left = f", about {(now - t_first) / (done - done_first) * (1 - done):.0f}s left" if rate_known else ""
         progress(f"  {done:.0%} of the episode steps{left}")
 
     return report

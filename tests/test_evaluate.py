@@ -88,7 +88,8 @@ def test_progress_reporter_prints_each_tenth_with_time_left():
         for t in range(5, 51, 5):  # 20 reports, each 1/20 of the call
             report(np.int32(chunk), np.int32(t))
     assert [line.split("%")[0].strip() for line in lines] == [str(p) for p in range(10, 101, 10)]
-    assert all(line.endswith("s left") for line in lines)  # the first report (5%) set the clock
+    assert all(line.endswith("s left") for line in lines[:-1])  # the first report (5%) set the clock
+    assert lines[-1] == "  100% of the episode steps"
 
 
 def test_several_grids_in_one_call_equal_each_alone():
