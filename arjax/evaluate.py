@@ -83,10 +83,9 @@ def make_grid_evaluator(env, policy, on_progress=None):
         n_policies, items = jax.tree.leaves(params)[0].shape[0], keys.shape[0]
         on_policies = lambda x: jnp.broadcast_to(x, (n_policies,) + x.shape)
         run = lambda k, m, q, chunk=0: batch_return(params, on_policies(k), on_policies(m), on_policies(q), chunk)
-        if max_parallel is None or n_policies * items <= max_parallel:
+        n_chunks, per_chunk = chunking(n_policies, items, max_parallel)
+        if n_chunks == 1:
             return run(keys, mass, prob)
-        per_chunk = max(1, max_parallel // n_policies)
-        n_chunks = -(-items // per_chunk)
         pad = n_chunks * per_chunk - items
         chunked = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape(n_chunks, per_chunk, *x.shape[1:])
                    for x in (keys, mass, prob)]
@@ -105,6 +104,14 @@ def make_grid_evaluator(env, policy, on_progress=None):
         return results
 
     return evaluate
+
+
+def chunking(n_policies: int, items: int, max_parallel: Optional[int]):
+    """(chunks, grid items per chunk) when at most ``max_parallel`` of P x items episodes may run at once."""
+    if max_parallel is None or n_policies * items <= max_parallel:
+        return 1, items
+    per_chunk = max(1, max_parallel // n_policies)
+    return -(-items // per_chunk), per_chunk
 
 
 def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, level: float = 0.95):
@@ -213,9 +220,10 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
                 raise EvaluationError(str(exc)) from exc
         stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *[params for _, params, _ in loaded])
         n_policies = sum(len(methods[label]) for label in group)
-        n_episodes = n_policies * sum(len(m) * len(q) * e for m, q, e in specs.values())
-        n_chunks = -(-n_episodes // max_parallel) if max_parallel and n_episodes > max_parallel else 1
-        chunks = f", as {n_chunks} lax.map chunks of <= {max_parallel}" if n_chunks > 1 else ""
+        items = sum(len(m) * len(q) * e for m, q, e in specs.values())
+        n_episodes = n_policies * items
+        n_chunks, per_chunk = chunking(n_policies, items, max_parallel or None)
+        chunks = f", as {n_chunks} lax.map chunks of {n_policies * per_chunk}" if n_chunks > 1 else ""
         progress(f"evaluating {', '.join(group)} ({n_policies} policies) on {', '.join(names)}: {n_episodes} "
                  f"episodes of {c.episode_length} steps ({n_episodes * c.episode_length:,} env steps) in one "
                  f"compiled call{chunks}")

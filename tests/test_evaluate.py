@@ -164,10 +164,15 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     per_seed = npz["returns_0"].mean(-1)
     np.testing.assert_allclose(on_disk["methods"][label]["per_seed_mean"], per_seed, rtol=1e-6)
     assert (tmp_path / "out" / "eval_custom.png").stat().st_size > 1000
+    lines = []
     pole = evaluate_runs(folders, "custom", str(tmp_path / "pole"), episodes=2, masses=(0.5, 2.0), probs=(0.0,),
-                         progress=lambda s: None, bodies=("pole",))["custom"]
+                         progress=lines.append, bodies=("pole",), max_parallel=3)["custom"]
     validate_results(pole)
     assert pole["bodies"] == ["pole"]
+    # 2 policies x 4 items with at most 3 episodes in flight: 4 chunks of one item, and the progress lines
+    # count those chunks (not ceil(8 / 3) = 3 of them), ending at exactly 100%.
+    assert "as 4 lax.map chunks of 2" in lines[0]
+    assert [x.split("%")[0].strip() for x in lines if "% of the episode" in x][-1] == "100"
     with pytest.raises(EvaluationError, match="head"):
         evaluate_runs(folders, "custom", str(tmp_path / "x"), episodes=1, masses=(1.0,), probs=(0.0,),
                       progress=lambda s: None, bodies=("head",))
