@@ -151,6 +151,18 @@ def cpu_env_batch_limit(nv: int) -> Optional[int]:
     return max(1, (LAPACK_MIN_PARALLEL_WORK - 1) // cost) if cost else None
 
 
+def map_chunks(fn: Callable, size: int, *args):
+    """``fn(chunk_index, *chunk)`` as a ``lax.map`` over the leading axis of ``args`` cut into chunks of
+    ``size`` rows (the last padded with copies of the final row). ``fn`` returns pytrees with the chunk's
+    rows on the leading axis; the result is their concatenation without the padding."""
+    n = jax.tree.leaves(args)[0].shape[0]
+    n_chunks = -(-n // size)
+    pad = n_chunks * size - n
+    chunk = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape((n_chunks, size) + x.shape[1:])
+    out = jax.lax.map(lambda a: fn(a[0], *a[1:]), (jnp.arange(n_chunks), *jax.tree.map(chunk, args)))
+    return jax.tree.map(lambda x: x.reshape((n_chunks * size,) + x.shape[2:])[:n], out)
+
+
 def map_envs(fn: Callable, limit: Optional[int], *args):
     """``jax.vmap(fn)(*args)`` over the leading (env) axis; on a CPU backend with more envs than ``limit``
     the envs run as a ``lax.map`` over even chunks of at most ``limit`` (see ``cpu_env_batch_limit``). Each
@@ -160,11 +172,8 @@ def map_envs(fn: Callable, limit: Optional[int], *args):
     if limit is None or n <= limit or jax.default_backend() != "cpu":
         return jax.vmap(fn)(*args)
     n_chunks = -(-n // limit)
-    size = -(-n // n_chunks)
-    pad = n_chunks * size - n
-    chunk = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape((n_chunks, size) + x.shape[1:])
-    out = jax.lax.map(lambda a: jax.vmap(fn)(*a), jax.tree.map(chunk, args))
-    return jax.tree.map(lambda x: x.reshape((n_chunks * size,) + x.shape[2:])[:n], out)
+    even_size = -(-n // n_chunks)
+    return map_chunks(lambda _, *chunk: jax.vmap(fn)(*chunk), even_size, *args)
 
 
 def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
@@ -268,12 +277,14 @@ def make_episode_return(env: VecEnv, policy: Callable) -> Callable:
     return episode_return
 
 
-def make_batch_return(env: VecEnv, policy: Callable, on_progress: Optional[Callable] = None,
-                      progress_points: int = 10) -> Callable:
+PROGRESS_POINTS = 10  # progress callbacks per episode batch (see make_batch_return)
+
+
+def make_batch_return(env: VecEnv, policy: Callable, on_progress: Optional[Callable] = None) -> Callable:
     """``batch_return(params, keys, mass, noise_prob, chunk=0) -> returns (P, C)``: ``make_episode_return``
     for P stacked policies x C episodes each, with the same keys giving the same returns.
 
-    ``on_progress(chunk, steps_done)``, a host function, is called ``progress_points`` times per batch
+    ``on_progress(chunk, steps_done)``, a host function, is called ``PROGRESS_POINTS`` times per batch
     from inside the compiled time scan (``jax.debug.callback``), so an evaluation that runs for an hour
     can say how far it is; ``chunk`` is passed through to it. It reads two scalars and changes no return.
 
@@ -294,7 +305,7 @@ def make_batch_return(env: VecEnv, policy: Callable, on_progress: Optional[Calla
         step_keys = jax.vmap(lambda k: jax.random.split(k, env.episode_length))(k_run)  # (P*C, T, 2)
         act = jax.vmap(jax.vmap(policy, in_axes=(None, 0, 0)), in_axes=(0, 0, 0))
 
-        report_every = max(1, env.episode_length // progress_points)
+        report_every = max(1, env.episode_length // PROGRESS_POINTS)
 
         def body(carry, xs):
             k, t = xs

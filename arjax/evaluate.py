@@ -71,7 +71,7 @@ def make_grid_evaluator(env, policy, on_progress=None):
     import jax
     import jax.numpy as jnp
 
-    from arjax.envs import make_batch_return
+    from arjax.envs import make_batch_return, map_chunks
     batch_return = make_batch_return(env, policy, on_progress)
 
     def grid_items(key, masses, probs, episodes):
@@ -86,11 +86,8 @@ def make_grid_evaluator(env, policy, on_progress=None):
         n_chunks, per_chunk = chunking(n_policies, items, max_parallel)
         if n_chunks == 1:
             return run(keys, mass, prob)
-        pad = n_chunks * per_chunk - items
-        chunked = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape(n_chunks, per_chunk, *x.shape[1:])
-                   for x in (keys, mass, prob)]
-        out = jax.lax.map(lambda c: run(*c), (*chunked, jnp.arange(n_chunks)))  # chunks x P x per_chunk
-        return jnp.moveaxis(out, 1, 0).reshape(n_policies, -1)[:, :items]
+        # map_chunks stacks items on the leading axis, so each chunk's (P, per_chunk) comes out transposed.
+        return map_chunks(lambda i, k, m, q: run(k, m, q, i).T, per_chunk, keys, mass, prob).T
 
     def evaluate(params, key, grids, episodes, max_parallel=None):
         grids = [(jnp.asarray(m, jnp.float32), jnp.asarray(q, jnp.float32)) for m, q in grids]
@@ -265,25 +262,25 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
     return written
 
 
-def progress_reporter(progress, n_chunks: int, episode_length: int, every: float = 0.1):
+def progress_reporter(progress, n_chunks: int, episode_length: int):
     """A host function ``report(chunk, steps_done)`` for ``make_grid_evaluator`` that prints a line each
-    time another ``every`` of the call's episode steps is done, with the time left extrapolated from the
+    time another tenth of the call's episode steps is done, with the time left extrapolated from the
     rate since the first report (which comes after the compile, so the estimate leaves it out)."""
     total = n_chunks * episode_length
-    seen = {"next": every, "first": None}  # this one call's state, kept by the closure
+    seen = {"tenths": 0, "first": None}  # this one call's state, kept by the closure
 
     def report(chunk, steps_done):
-        done = (int(chunk) * episode_length + int(steps_done)) / total
+        done = int(chunk) * episode_length + int(steps_done)  # episode steps, counted per episode
         now = time.time()
         if seen["first"] is None:
             seen["first"] = (now, done)
-        if done + 1e-9 < seen["next"]:
+        if 10 * done // total <= seen["tenths"]:
             return
-        seen["next"] = (int(done / every + 1e-9) + 1) * every
+        seen["tenths"] = 10 * done // total
         t_first, done_first = seen["first"]
-        rate_known = done_first < done < 1 - 1e-9
-        left = f", about {(now - t_first) / (done - done_first) * (1 - done):.0f}s left" if rate_known else ""
-        progress(f"  {done:.0%} of the episode steps{left}")
+        rate_known = done_first < done < total
+        left = f", about {(now - t_first) / (done - done_first) * (total - done):.0f}s left" if rate_known else ""
+        progress(f"  {done / total:.0%} of the episode steps{left}")
 
     return report
 
