@@ -1,7 +1,7 @@
 """Throughput table: the env-only MJX floor vs AR-DDPG training at the same num_envs, in one process.
 
     python -m arjax.bench --env hopper --num-envs 1024,4096 --methods pr,nr [--population 25]
-        [--eval-seeds 5] [--matmul-precision bfloat16]
+        [--eval-seeds 5 [--eval-progress]] [--matmul-precision bfloat16]
 
 Columns: env-only steps/s (random actions, a 100-step scan: the floor), training env-steps/s, their
 ratio, gradient (critic) updates/s, compile time of the first epoch, and peak device memory so far.
@@ -11,7 +11,8 @@ Every number is the median of ``--repeats`` timed calls after one warm-up/compil
 each) trained as one vmapped epoch, as the sweep does: aggregate env-steps/s against the floor at
 K x num_envs. ``--eval-seeds K`` times the paper's full evaluation (the mass and mass_noise grids,
 one compiled call) of K stacked policies, compile included, next to the floor at the same number of
-parallel episodes.
+parallel episodes; ``--eval-progress`` times it once more with the progress callback that
+``python -m arjax.evaluate`` reports through.
 """
 
 from __future__ import annotations
@@ -97,33 +98,42 @@ def population_training(config, env, members, repeats):
     return members * config.num_envs * config.steps_per_epoch / dt, compile_s
 
 
-def evaluation_timing(config, env, seeds, episodes=None, grids=("mass", "mass_noise")):
+def evaluation_timing(config, env, seeds, episodes=None, grids=("mass", "mass_noise"), with_progress=False):
     """Wall time of the paper's full evaluation (the ``mass`` and ``mass_noise`` grids in one compiled
     call, as ``python -m arjax.evaluate --grid mass,mass_noise`` runs it) for ``seeds`` stacked policies,
-    compile included.
+    compile included. ``with_progress`` adds the progress callback ``evaluate_runs`` uses (its lines are
+    collected, not printed), to time what reporting from inside the call costs.
 
     The policies are freshly initialised: the episode scan always runs to the time limit (rewards
     after a done are masked, not skipped), so the cost does not depend on how good the policies are."""
     import jax
     import jax.numpy as jnp
 
-    from arjax.evaluate import GRIDS, MAX_PARALLEL_EPISODES, make_grid_evaluator, make_policy
+    from arjax.evaluate import GRIDS, MAX_PARALLEL_EPISODES, chunking, make_grid_evaluator, make_policy, \
+        progress_reporter
     from arjax.train import make_trainer
     trainer = make_trainer(config, env)
     inits = [jax.jit(trainer.init)(jax.random.PRNGKey(s)) for s in range(seeds)]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[(ts.actor, ts.obs_stats) for ts in inits])
-    evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, config)), static_argnums=(3, 4))
     axes = tuple((GRIDS[g][0], GRIDS[g][1]) for g in grids)
     counts = tuple(episodes or GRIDS[g][2] for g in grids)
+    lines = []
+    if with_progress:
+        items = sum(len(m) * len(q) * e for (m, q), e in zip(axes, counts))
+        n_chunks, _ = chunking(seeds, items, MAX_PARALLEL_EPISODES)
+        reporter = progress_reporter(lines.append, n_chunks, config.episode_length)
+    evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, config), reporter if with_progress else None),
+                       static_argnums=(3, 4))
     args = (stacked, jax.random.PRNGKey(0), axes, counts, MAX_PARALLEL_EPISODES)
     t0 = time.time()
     compiled = evaluate.lower(*args).compile()
     compile_s = time.time() - t0
     print(f"  compiled the evaluation of {'+'.join(grids)} in {compile_s:.1f} s", flush=True)
     out = jax.block_until_ready(compiled(*args[:3]))
+    jax.effects_barrier()
     dt = time.time() - t0
     n = sum(r.size for r in out)
-    return {"grid": "+".join(grids), "seeds": seeds, "episodes": n, "seconds": dt, "compile_s": compile_s,
+    return {"grid": "+".join(grids), "progress": with_progress, "progress_lines": len(lines), "seeds": seeds, "episodes": n, "seconds": dt, "compile_s": compile_s,
             "env_steps_per_s": n * config.episode_length / (dt - compile_s),
             "parallel_episodes": min(n, MAX_PARALLEL_EPISODES)}
 
@@ -162,6 +172,8 @@ def main(argv=None):
     p.add_argument("--population", type=int, default=0, help="also time a vmapped population of this many members")
     p.add_argument("--population-envs", type=int, default=4096, help="num_envs of each population member")
     p.add_argument("--eval-seeds", type=int, default=0, help="also time the mass + mass_noise grids for this many seeds")
+    p.add_argument("--eval-progress", action="store_true",
+                   help="time the evaluation a second time with its progress callback, to show what it costs")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per grid point (default: the paper's)")
     p.add_argument("--matmul-precision", default=None, choices=["bfloat16", "tensorfloat32", "float32"],
                    help="jax_default_matmul_precision for the networks (a speed lever; default: XLA's)")
@@ -228,12 +240,13 @@ def main(argv=None):
         _dump(args.json, rows)
     if args.eval_seeds:
         cfg = base.replace(env=args.env)
-        r = evaluation_timing(cfg, env, args.eval_seeds, args.eval_episodes)
-        floor, _ = env_floor(env, r["parallel_episodes"], 100, args.repeats, jax.random.PRNGKey(0))
-        rows.append({"evaluation": r["grid"], **r, "floor_steps_per_s": floor})
-        print(f"  measured evaluation {r['grid']}: {r['seconds']:.1f} s, {r['env_steps_per_s']:,.0f} steps/s",
-              flush=True)
-        _dump(args.json, rows)
+        for with_progress in (False, True) if args.eval_progress else (False,):
+            r = evaluation_timing(cfg, env, args.eval_seeds, args.eval_episodes, with_progress=with_progress)
+            floor, _ = env_floor(env, r["parallel_episodes"], 100, args.repeats, jax.random.PRNGKey(0))
+            rows.append({"evaluation": r["grid"], **r, "floor_steps_per_s": floor})
+            print(f"  measured evaluation {r['grid']}{' with progress' if with_progress else ''}: "
+                  f"{r['seconds']:.1f} s, {r['env_steps_per_s']:,.0f} steps/s", flush=True)
+            _dump(args.json, rows)
     if args.tabular:
         dt, compile_s = tabular_timing()
         rows.append({"tabular": "pr_policy_iteration S=1000 A=20 iters=20", "seconds": dt, "compile_s": compile_s})
@@ -243,7 +256,8 @@ def main(argv=None):
             print(f"{r['tabular']}: {r['seconds']:.3f} s after a {r['compile_s']:.1f} s compile")
             continue
         if "evaluation" in r:
-            print(f"evaluation {r['grid']}: {r['seeds']} seeds, {r['episodes']} episodes in {r['seconds']:.1f} s "
+            tag = f" with progress ({r['progress_lines']} lines)" if r.get("progress") else ""
+            print(f"evaluation {r['grid']}{tag}: {r['seeds']} seeds, {r['episodes']} episodes in {r['seconds']:.1f} s "
                   f"({r['compile_s']:.1f} s of it compiling), {r['env_steps_per_s']:,.0f} env steps/s after compile; "
                   f"floor at "
                   f"{r['parallel_episodes']} envs {r['floor_steps_per_s']:,.0f}/s")
