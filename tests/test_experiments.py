@@ -40,6 +40,7 @@ def test_domains_arms_summary_and_report(tmp_path):
     assert sum("already finished" in line for line in lines) == 2
     text = report.build(str(tmp_path / "results"), str(tmp_path / "RESULTS.md"))
     assert "| PR a=0.1 N=10 |" in text and "eval_mass.png" in text
+    assert f"## domains/inverted_pendulum (inverted_pendulum), {summary['total_steps']:,} env steps, cpu\n" in text
     assert "the paper, which reports PR below the baseline here" in text  # the InvertedPendulum claim is checked
 
 
