@@ -167,7 +167,8 @@ def map_envs(fn: Callable, limit: Optional[int], *args):
     """``jax.vmap(fn)(*args)`` over the leading (env) axis; on a CPU backend with more envs than ``limit``
     the envs run as a ``lax.map`` over even chunks of at most ``limit`` (see ``cpu_env_batch_limit``). Each
     env's arithmetic is the same either way. A ``vmap`` around this (a sweep's members) multiplies the
-    batch the factorisation sees; CPU sweeps run few members of few envs, so that is left alone."""
+    batch the factorisation sees: such callers pass a limit divided among the copies (``make_vec_env``'s
+    ``parallel_copies``)."""
     n = jax.tree.leaves(args)[0].shape[0]
     if limit is None or n <= limit or jax.default_backend() != "cpu":
         return jax.vmap(fn)(*args)
@@ -179,10 +180,15 @@ def map_envs(fn: Callable, limit: Optional[int], *args):
 def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
                  ls_iterations: Optional[int] = None,
                  mass_range: Optional[Tuple[float, float]] = None,
-                 scaled_bodies: Optional[Sequence[str]] = None) -> VecEnv:
+                 scaled_bodies: Optional[Sequence[str]] = None, parallel_copies: int = 1) -> VecEnv:
     """Batched pure functions over one brax env. ``mass_range`` re-draws an env's mass from U(lo, hi)
     each time its episode ends (domain randomisation). ``scaled_bodies`` restricts the relative mass to
-    the named bodies (e.g. ``("torso",)``); by default every body is scaled."""
+    the named bodies (e.g. ``("torso",)``); by default every body is scaled. ``parallel_copies`` is how
+    many copies of ``reset``/``step`` a ``vmap`` around them runs at once (a sweep's members on one
+    device): on a CPU their chunks shrink so that all copies together stay under
+    ``cpu_env_batch_limit``. ``map_envs``, for one flat batch (the evaluation's), keeps the whole limit."""
+    if parallel_copies < 1:
+        raise ValueError(f"parallel_copies must be >= 1, got {parallel_copies}")
     env = make_brax_env(name, backend, ls_iterations)
     base_sys = env.sys
     mask = body_mask(base_sys, scaled_bodies)
@@ -205,7 +211,9 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
         return _as_float32(with_sys(scale_mass(base_sys, mass, mask), env.step, state, action))
 
     limit = cpu_env_batch_limit(int(base_sys.nv))
+    per_copy = None if limit is None else max(1, limit // parallel_copies)
     batched = lambda fn, *args: map_envs(fn, limit, *args)
+    batched_per_copy = lambda fn, *args: map_envs(fn, per_copy, *args)
     shape = jax.eval_shape(reset_single, jax.random.PRNGKey(0), jnp.float32(1.0))
     obs_size = int(shape.obs.shape[-1])
     action_size = int(env.action_size)
@@ -213,13 +221,13 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
     def reset(key, mass):
         mass = jnp.asarray(mass, jnp.float32)
         keys = jax.random.split(key, mass.shape[0])
-        first = batched(reset_single, keys, mass)
+        first = batched_per_copy(reset_single, keys, mass)
         n = mass.shape[0]
         return EnvState(brax_state=first, first_state=first, steps=jnp.zeros(n, jnp.int32), mass=mass,
                         episode_return=jnp.zeros(n, jnp.float32))
 
     def step(state: EnvState, action, key):
-        nxt = batched(step_single, state.brax_state, action, state.mass)
+        nxt = batched_per_copy(step_single, state.brax_state, action, state.mass)
         steps = state.steps + 1
         terminal = nxt.done > 0.5
         truncated = jnp.logical_and(steps >= episode_length, jnp.logical_not(terminal))

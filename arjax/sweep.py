@@ -200,6 +200,18 @@ def population_digest(config, members) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def population_trainer(config, members_per_device: int, ratio_varies: bool = False):
+    """The trainer for ``members_per_device`` members vmapped on one device. The vmap multiplies the env
+    batch that jaxlib's CPU LAPACK sees, so on a CPU backend the envs step in chunks sized for all the
+    members at once (``envs.cpu_env_batch_limit``); other backends step as before."""
+    from arjax.envs import make_vec_env
+    from arjax.train import make_trainer
+    c = config
+    env = make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range,
+                       parallel_copies=members_per_device)
+    return make_trainer(c, env, ratio_varies=ratio_varies)
+
+
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, trace_counter=None,
                      resume=False, max_epochs=None, devices=None, include_buffer=True, learning_rates=None,
                      ratios=None):
@@ -242,6 +254,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     per_chunk = plan_chunks(len(members), member_bytes, None if budget is None else budget * n_dev)
     per_chunk = -(-per_chunk // n_dev) * n_dev  # whole members per device
     n_chunks = -(-len(members) // per_chunk)
+    if per_chunk // n_dev > 1:
+        trainer = population_trainer(config, per_chunk // n_dev, several_ratios)
     progress(f"[sweep {tag}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds"
              + (f" x {len(grid)} learning-rate triples" if several_lrs else "")
              + (f" x {len(ratios)} ratios, one program scanning N={ratios[-1]}" if several_ratios else "") + "), "
