@@ -83,13 +83,13 @@ def training(config, env, repeats, donate=True):
     return config.num_envs * config.steps_per_epoch / dt, grads_per_epoch / dt, compile_s
 
 
-def population_training(config, env, members, repeats):
-    """Aggregate env-steps/s of ``members`` vmapped members, the sweep's program."""
+def population_training(config, members, repeats):
+    """Aggregate env-steps/s of ``members`` vmapped members, the sweep's program (its trainer too)."""
     import jax
     import jax.numpy as jnp
 
-    from arjax.train import make_trainer
-    trainer = make_trainer(config, env)
+    from arjax.sweep import population_trainer
+    trainer = population_trainer(config, members)
     alphas = jnp.asarray([POPULATION_ALPHAS[i % len(POPULATION_ALPHAS)] for i in range(members)], jnp.float32)
     keys = jax.random.split(jax.random.PRNGKey(config.seed), members)
     ts = jax.jit(jax.vmap(lambda k, a: trainer.prefill(trainer.init(k, a))))(keys, alphas)
@@ -229,7 +229,7 @@ def main(argv=None):
                                     replay_capacity=max(base.replay_capacity, 4 * n)))
         total = args.population * n
         floor, _ = env_floor(env, total, 100, args.repeats, jax.random.PRNGKey(0))
-        sps, compile_s = population_training(cfg, env, args.population, args.repeats)
+        sps, compile_s = population_training(cfg, args.population, args.repeats)
         peak = _peak_bytes()
         rows.append({"env": args.env, "num_envs": total, "method": f"{cfg.method}x{args.population}",
                      "floor_steps_per_s": floor, "train_steps_per_s": sps, "ratio": sps / floor, "grads_per_s": None,
