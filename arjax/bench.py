@@ -117,13 +117,12 @@ def evaluation_timing(config, env, seeds, episodes=None, grids=("mass", "mass_no
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[(ts.actor, ts.obs_stats) for ts in inits])
     axes = tuple((GRIDS[g][0], GRIDS[g][1]) for g in grids)
     counts = tuple(episodes or GRIDS[g][2] for g in grids)
-    lines = []
+    lines, reporter = [], None
     if with_progress:
         items = sum(len(m) * len(q) * e for (m, q), e in zip(axes, counts))
         n_chunks, _ = chunking(seeds, items, MAX_PARALLEL_EPISODES)
         reporter = progress_reporter(lines.append, n_chunks, config.episode_length)
-    evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, config), reporter if with_progress else None),
-                       static_argnums=(3, 4))
+    evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, config), reporter), static_argnums=(3, 4))
     args = (stacked, jax.random.PRNGKey(0), axes, counts, MAX_PARALLEL_EPISODES)
     t0 = time.time()
     compiled = evaluate.lower(*args).compile()
@@ -133,7 +132,8 @@ def evaluation_timing(config, env, seeds, episodes=None, grids=("mass", "mass_no
     jax.effects_barrier()
     dt = time.time() - t0
     n = sum(r.size for r in out)
-    return {"grid": "+".join(grids), "progress": with_progress, "progress_lines": len(lines), "seeds": seeds, "episodes": n, "seconds": dt, "compile_s": compile_s,
+    return {"grid": "+".join(grids), "progress": with_progress, "progress_lines": len(lines), "seeds": seeds,
+            "episodes": n, "seconds": dt, "compile_s": compile_s,
             "env_steps_per_s": n * config.episode_length / (dt - compile_s),
             "parallel_episodes": min(n, MAX_PARALLEL_EPISODES)}
 
