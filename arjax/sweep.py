@@ -358,9 +358,9 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 elif source == "separate":
                     returns = np.asarray(evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)))
                 sps = per_chunk * config.num_envs * config.steps_per_epoch / dt
-                env_steps = np.asarray(ts.env_steps)
+                env_steps, grad_steps = np.asarray(ts.env_steps), np.asarray(ts.grad_steps)
                 for i, entry in enumerate(part[:real]):
-                    row = {"epoch": e + 1, "env_steps": int(env_steps[i]),
+                    row = {"epoch": e + 1, "env_steps": int(env_steps[i]), "grad_steps": int(grad_steps[i]),
                            "wall_time": wall_before + time.time() - t_start,
                            "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
                     row.update({k: float(v[i]) for k, v in m.items()})

@@ -177,11 +177,16 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
                "preset_num_envs": base.num_envs, "grids": list(grids),
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
     for label, (a, alpha, runs) in members.items():
-        finals = []
+        finals, updates = [], []
         for f in runs:
-            rows = [r for r in read_metrics(os.path.join(f, "metrics.jsonl")) if "eval/return" in r]
-            finals.append(rows[-1]["eval/return"] if rows else float("nan"))
-        entry = {"changes": dict(a.changes), "alpha": alpha, "runs": runs, "final_train_eval": finals}
+            rows = read_metrics(os.path.join(f, "metrics.jsonl"))
+            evals = [r for r in rows if "eval/return" in r]
+            finals.append(evals[-1]["eval/return"] if evals else float("nan"))
+            updates.append(rows[-1].get("grad_steps") if rows else None)
+        # Critic updates per run: env steps alone do not compare budgets across presets (1024 envs x 8
+        # rounds against 8 envs x 4 rounds differ ~6x in updates per env step).
+        entry = {"changes": dict(a.changes), "alpha": alpha, "runs": runs, "final_train_eval": finals,
+                 "critic_updates": updates}
         entry.update(grid_statistics(results, label))
         summary["arms"][label] = entry
     write_json_atomic(os.path.join(out, "summary.json"), summary)

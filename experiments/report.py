@@ -63,6 +63,16 @@ def paper_check(summary: dict) -> str:
             f"{verdict} the paper, which reports PR {'above' if claim else 'below'} the baseline here.")
 
 
+def updates_note(summary: dict) -> str:
+    """", 7,808 critic updates" (or a range over the arms' runs); empty for summaries written before the
+    runs' metrics counted their updates."""
+    counts = [n for a in summary["arms"].values() for n in a.get("critic_updates", []) if n is not None]
+    if not counts:
+        return ""
+    lo, hi = min(counts), max(counts)
+    return f", {lo:,} critic updates" if lo == hi else f", {lo:,}-{hi:,} critic updates"
+
+
 def domains_overview(summaries: list) -> list:
     """Lines of RESULTS.md's first table: one row per domain of the paper's Fig. 2, with each
     ``domains`` summary run for it (budget, device, the arms' mass-grid means, the paper check), and
@@ -82,7 +92,8 @@ def domains_overview(summaries: list) -> list:
                 above, separated, claim, verdict = found
                 check = (f"{'above' if above else 'below'} (intervals {'apart' if separated else 'overlap'}): "
                          f"{verdict.removeprefix('is ')} the paper's {'above' if claim else 'below'}")
-            rows.append(f"| {env} | {s['total_steps']:,} steps x {len(s['seeds'])} seeds | {s.get('device', '?')} | "
+            rows.append(f"| {env} | {s['total_steps']:,} steps x {len(s['seeds'])} seeds{updates_note(s)} | "
+                        f"{s.get('device', '?')} | "
                         + " | ".join(cell(means.get(m)) for m in ("DDPG", "NR", "PR")) + f" | {check} |")
     return rows
 

@@ -2,6 +2,7 @@
 summary.json holds per-seed statistics that match the evaluation files, and RESULTS.md is built."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -31,6 +32,8 @@ def test_domains_arms_summary_and_report(tmp_path):
         assert entry["mass_worst"]["mean"] <= entry["mass_mean"]["mean"] + 1e-9
         assert entry["noise_mean"]["ci_low"] <= entry["noise_mean"]["mean"] <= entry["noise_mean"]["ci_high"]
         assert len(entry["final_train_eval"]) == 2
+        rows = [json.loads(x) for x in open(os.path.join(entry["runs"][0], "metrics.jsonl"))]
+        assert entry["critic_updates"][0] == rows[-1]["grad_steps"] > 0  # the members log their updates
     for name in ("summary.json", "eval_mass.png", "eval_noise.png", "eval_noise.npz"):
         assert (out / name).exists(), name
     # Re-running the command resumes: every member is finished, so nothing trains again.
@@ -41,6 +44,9 @@ def test_domains_arms_summary_and_report(tmp_path):
     text = report.build(str(tmp_path / "results"), str(tmp_path / "RESULTS.md"))
     assert "| PR a=0.1 N=10 |" in text and "eval_mass.png" in text
     assert f"## domains/inverted_pendulum (inverted_pendulum), {summary['total_steps']:,} env steps, cpu\n" in text
+    updates = sorted({n for e in summary["arms"].values() for n in e["critic_updates"]})
+    assert len(updates) == 2  # PR's N = 10 actor steps each update the critic too: more updates per round
+    assert f"{summary['total_steps']:,} steps x 2 seeds, {updates[0]:,}-{updates[-1]:,} critic updates |" in text
     assert "the paper, which reports PR below the baseline here" in text  # the InvertedPendulum claim is checked
 
 
