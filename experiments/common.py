@@ -183,8 +183,8 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
             evals = [r for r in rows if "eval/return" in r]
             finals.append(evals[-1]["eval/return"] if evals else float("nan"))
             updates.append(rows[-1].get("grad_steps") if rows else None)
-        # Critic updates per run: env steps alone do not compare budgets across presets (1024 envs x 8
-        # rounds against 8 envs x 4 rounds differ ~6x in updates per env step).
+        # Critic updates per run: env steps alone do not compare budgets across presets (the `fast`
+        # preset's 1024 envs x 8 rounds make 64x fewer update rounds per env step than 8 envs x 4 rounds).
         entry = {"changes": dict(a.changes), "alpha": alpha, "runs": runs, "final_train_eval": finals,
                  "critic_updates": updates}
         entry.update(grid_statistics(results, label))

@@ -64,8 +64,8 @@ def paper_check(summary: dict) -> str:
 
 
 def updates_note(summary: dict) -> str:
-    """", 7,808 critic updates" (or a range over the arms' runs); empty for summaries written before the
-    runs' metrics counted their updates."""
+    """", <n> critic updates" per run (or "<lo>-<hi>" over the arms' runs); empty for summaries written
+    before the runs' metrics counted their updates."""
     counts = [n for a in summary["arms"].values() for n in a.get("critic_updates", []) if n is not None]
     if not counts:
         return ""
