@@ -109,7 +109,7 @@ def evaluation_timing(config, env, seeds, episodes=None, grids=("mass", "mass_no
     import jax
     import jax.numpy as jnp
 
-    from arjax.evaluate import GRIDS, MAX_PARALLEL_EPISODES, chunking, make_grid_evaluator, make_policy, \
+    from arjax.evaluate import GRIDS, MAX_PARALLEL_EPISODES, call_size, make_grid_evaluator, make_policy, \
         progress_reporter
     from arjax.train import make_trainer
     trainer = make_trainer(config, env)
@@ -119,8 +119,7 @@ def evaluation_timing(config, env, seeds, episodes=None, grids=("mass", "mass_no
     counts = tuple(episodes or GRIDS[g][2] for g in grids)
     lines, reporter = [], None
     if with_progress:
-        items = sum(len(m) * len(q) * e for (m, q), e in zip(axes, counts))
-        n_chunks, _ = chunking(seeds, items, MAX_PARALLEL_EPISODES)
+        _, n_chunks, _ = call_size(seeds, [(m, q, e) for (m, q), e in zip(axes, counts)], MAX_PARALLEL_EPISODES)
         reporter = progress_reporter(lines.append, n_chunks, config.episode_length)
     evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, config), reporter), static_argnums=(3, 4))
     args = (stacked, jax.random.PRNGKey(0), axes, counts, MAX_PARALLEL_EPISODES)

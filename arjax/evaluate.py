@@ -111,6 +111,13 @@ def chunking(n_policies: int, items: int, max_parallel: Optional[int]):
     return -(-items // per_chunk), per_chunk
 
 
+def call_size(n_policies: int, specs, max_parallel: Optional[int]):
+    """(episodes, chunks, grid items per chunk) of one grid evaluator call over ``specs``, a (masses,
+    probs, episodes) triple per grid: what ``evaluate_runs`` announces and its progress lines count."""
+    items = sum(len(m) * len(q) * e for m, q, e in specs)
+    return (n_policies * items, *chunking(n_policies, items, max_parallel))
+
+
 def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, level: float = 0.95):
     """Mean over the leading (seed) axis and its percentile bootstrap interval."""
     rng = np.random.default_rng(key)
@@ -217,9 +224,7 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
                 raise EvaluationError(str(exc)) from exc
         stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *[params for _, params, _ in loaded])
         n_policies = sum(len(methods[label]) for label in group)
-        items = sum(len(m) * len(q) * e for m, q, e in specs.values())
-        n_episodes = n_policies * items
-        n_chunks, per_chunk = chunking(n_policies, items, max_parallel or None)
+        n_episodes, n_chunks, per_chunk = call_size(n_policies, specs.values(), max_parallel or None)
         chunks = f", as {n_chunks} lax.map chunks of {n_policies * per_chunk}" if n_chunks > 1 else ""
         progress(f"evaluating {', '.join(group)} ({n_policies} policies) on {', '.join(names)}: {n_episodes} "
                  f"episodes of {c.episode_length} steps ({n_episodes * c.episode_length:,} env steps) in one "

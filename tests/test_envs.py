@@ -167,12 +167,15 @@ def test_map_envs_in_chunks_equals_one_vmap():
     assert "while" in chunked_fn.lower(state, action, mass).as_text()  # it ran as a lax.map over chunks
 
 
-
-def largest_cholesky_batch(hlo_text: str) -> int:
-    """The most matrices any one CPU LAPACK Cholesky call of a lowered program factorises."""
+def largest_cholesky_batch(env, copies=2, n=500) -> int:
+    """The most matrices any one CPU LAPACK Cholesky call factorises in ``env.step`` vmapped over
+    ``copies`` copies of ``n`` envs (read from the lowered program)."""
     import math
     import re
-    shapes = re.findall(r"custom_call @lapack_spotrf_ffi\(.*?: \(tensor<([0-9x]+)xf32>\)", hlo_text)
+    keys = jax.random.split(jax.random.PRNGKey(0), copies)
+    states = jax.eval_shape(jax.vmap(env.reset), keys, jnp.ones((copies, n)))
+    lowered = jax.jit(jax.vmap(env.step)).lower(states, jnp.zeros((copies, n, env.action_size)), keys)
+    shapes = re.findall(r"custom_call @lapack_spotrf_ffi\(.*?: \(tensor<([0-9x]+)xf32>\)", lowered.as_text())
     return max(math.prod(int(d) for d in shape.split("x")[:-2]) for shape in shapes)
 
 
@@ -181,21 +184,14 @@ def test_parallel_copies_shrink_the_cpu_chunks_of_a_vmapped_step():
     copies of 500 Walker2d envs (1,000 matrices at once, over the 823 limit) step in chunks when the env
     is told of the copies."""
     from arjax.envs import cpu_env_batch_limit, make_vec_env
-    largest = {}
-    for copies in (1, 2):
-        env = make_vec_env("walker2d", "mjx", 50, parallel_copies=copies)
-        keys = jax.random.split(jax.random.PRNGKey(0), 2)
-        states = jax.eval_shape(jax.vmap(env.reset), keys, jnp.ones((2, 500)))
-        lowered = jax.jit(jax.vmap(env.step)).lower(states, jnp.zeros((2, 500, env.action_size)), keys)
-        largest[copies] = largest_cholesky_batch(lowered.as_text())
+    largest = {copies: largest_cholesky_batch(make_vec_env("walker2d", "mjx", 50, parallel_copies=copies))
+               for copies in (1, 2)}
     assert largest[1] == 1000  # one vmap of 500 is under the limit, but two copies of it are not
     assert largest[2] <= cpu_env_batch_limit(9)
     # The sweep's trainer for 2 members per device is told of them.
     from arjax.config import CPU
     from arjax.sweep import population_trainer
     env = population_trainer(CPU.replace(env="walker2d", episode_length=50), 2).env
-    states = jax.eval_shape(jax.vmap(env.reset), keys, jnp.ones((2, 500)))
-    lowered = jax.jit(jax.vmap(env.step)).lower(states, jnp.zeros((2, 500, env.action_size)), keys)
-    assert largest_cholesky_batch(lowered.as_text()) <= cpu_env_batch_limit(9)
+    assert largest_cholesky_batch(env) <= cpu_env_batch_limit(9)
     with pytest.raises(ValueError, match="parallel_copies"):
         make_vec_env("walker2d", "mjx", 50, parallel_copies=0)
