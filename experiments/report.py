@@ -181,6 +181,8 @@ def section(path: str, root: str) -> str:
              f"{s.get('preset_num_envs', '?')} envs, device {s.get('device', 'unknown')}; grids "
              f"{', '.join(f'{g} ({n} episodes per point)' for g, n in s['episodes'].items())}. "
              f"Source: `{os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or '.')}`.", ""]
+    if s.get("note"):  # how a summary came about where its command alone does not say (a partial run)
+        lines += [s["note"], ""]
     present = [(k, name) for k, name in COLUMNS if any(k in a for a in s["arms"].values())]
     lines.append("| arm | final training eval | " + " | ".join(name for _, name in present) + " |")
     lines.append("|---|---:|" + "---:|" * len(present))

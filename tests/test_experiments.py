@@ -177,3 +177,15 @@ def test_domains_overview_lists_every_domain_and_what_is_missing():
     assert "2,000,000 steps x 3 seeds" in row and "| 100 [90, 110] | 150 [140, 160] | 300 [290, 310] |" in row
     assert "above (intervals apart): agrees with the paper's above" in row
     assert sum("not run yet" in r for r in rows) == len(ENVS) - 1  # walker2d's only summary is the ablation's
+
+
+def test_report_section_prints_a_summary_note(tmp_path):
+    from experiments.report import section
+    stat = {"mean": 1.0, "ci_low": 0.5, "ci_high": 1.5}
+    summary = {"experiment": "domains/hopper", "command": "cmd", "env": "hopper", "seeds": [0], "total_steps": 10,
+               "episodes": {"mass": 2}, "arms": {"DDPG": {"final_train_eval": [1.0], "mass_mean": stat}}}
+    path = tmp_path / "summary.json"
+    path.write_text(json.dumps(summary))
+    assert "NR stopped early" not in section(str(path), str(tmp_path / "RESULTS.md"))
+    path.write_text(json.dumps({**summary, "note": "NR stopped early."}))
+    assert "\nNR stopped early.\n" in section(str(path), str(tmp_path / "RESULTS.md"))
