@@ -16,7 +16,7 @@ episodes, plus the axes), ``eval_<grid>.json`` (schema below) and ``eval_<grid>.
 JSON schema (``SCHEMA_VERSION`` 1)::
 
     {"schema": 1, "grid": str, "env": str, "masses": [M], "noise_probs": [N], "episodes": int,
-     "bodies": "all" | [body names whose mass is scaled],
+     "bodies": "all" | [body names whose mass is scaled], "seed": int,   # the episodes' key (absent before 2026-12-16)
      "methods": {label: {"runs": [folder], "seeds": [int],
                          "per_seed_mean": [[[float] * N] * M] per seed,        # seeds x M x N
                          "mean": [[float] * N] * M, "ci_low": ..., "ci_high": ...}},   # across seeds
@@ -250,6 +250,7 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
         g_masses, g_probs, g_episodes = specs[name]
         results = {"schema": SCHEMA_VERSION, "grid": name, "env": env_name, "masses": list(g_masses),
                    "noise_probs": list(g_probs), "episodes": g_episodes, "bodies": list(bodies) if bodies else "all",
+                   "seed": seed,
                    "methods": {}, "seconds": seconds, "env_steps_per_s": steps_all / seconds}
         for label, runs in methods.items():
             per_seed = returns[label][i].mean(axis=-1)  # seeds x M x N

@@ -147,7 +147,7 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
                    progress: Callable = print, command: str = "") -> dict:
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
-    from arjax.runner import read_metrics, write_json_atomic
+    from arjax.runner import write_json_atomic
     from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
 
     labels, members = {}, {}
@@ -177,21 +177,27 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
                "preset_num_envs": base.num_envs, "grids": list(grids),
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
     for label, (a, alpha, runs) in members.items():
-        finals, updates = [], []
-        for f in runs:
-            rows = read_metrics(os.path.join(f, "metrics.jsonl"))
-            evals = [r for r in rows if "eval/return" in r]
-            finals.append(evals[-1]["eval/return"] if evals else float("nan"))
-            updates.append(rows[-1].get("grad_steps") if rows else None)
-        # Critic updates per run: env steps alone do not compare budgets across presets (the `fast`
-        # preset's 1024 envs x 8 rounds make 64x fewer update rounds per env step than 8 envs x 4 rounds).
-        entry = {"changes": dict(a.changes), "alpha": alpha, "runs": runs, "final_train_eval": finals,
-                 "critic_updates": updates}
-        entry.update(grid_statistics(results, label))
-        summary["arms"][label] = entry
+        summary["arms"][label] = arm_entry(a, alpha, runs, results, label)
     write_json_atomic(os.path.join(out, "summary.json"), summary)
     progress(f"[{name}] wrote {os.path.join(out, 'summary.json')}")
     return summary
+
+
+def arm_entry(a: Arm, alpha: float, runs: Sequence[str], results: Dict[str, dict], label: str) -> dict:
+    """One arm's summary.json entry: its config changes, runs, training metrics and grid statistics."""
+    from arjax.runner import read_metrics
+    finals, updates = [], []
+    for f in runs:
+        rows = read_metrics(os.path.join(f, "metrics.jsonl"))
+        evals = [r for r in rows if "eval/return" in r]
+        finals.append(evals[-1]["eval/return"] if evals else float("nan"))
+        updates.append(rows[-1].get("grad_steps") if rows else None)
+    # Critic updates per run: env steps alone do not compare budgets across presets (the `fast`
+    # preset's 1024 envs x 8 rounds make 64x fewer update rounds per env step than 8 envs x 4 rounds).
+    entry = {"changes": dict(a.changes), "alpha": alpha, "runs": list(runs), "final_train_eval": finals,
+             "critic_updates": updates}
+    entry.update(grid_statistics(results, label))
+    return entry
 
 
 def grid_statistics(results: Dict[str, dict], label: str) -> dict:

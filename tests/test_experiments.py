@@ -50,6 +50,37 @@ def test_domains_arms_summary_and_report(tmp_path):
     assert "the paper, which reports PR below the baseline here" in text  # the InvertedPendulum claim is checked
 
 
+    # The same arms evaluated in separate calls and merged by experiments.assemble give the same summary:
+    # every episode's key depends on the seed and the grid point alone (common random numbers).
+    from arjax.evaluate import evaluate_runs
+    from experiments.assemble import assemble
+    parts = []
+    for label, entry in summary["arms"].items():
+        parts.append(str(tmp_path / "parts" / label.split()[0]))
+        evaluate_runs(entry["runs"], ("mass", "noise"), parts[-1], episodes=1, progress=lambda s: None)
+    arm_dirs = sorted({os.path.dirname(f) for e in summary["arms"].values() for f in e["runs"]})
+    merged_out = tmp_path / "merged"
+    merged = assemble("domains", parts[::-1], arm_dirs, str(merged_out), "cpu", "test", note="two calls")
+    assert list(merged["arms"]) == list(summary["arms"]) and merged["note"] == "two calls"
+    for label, entry in summary["arms"].items():
+        for key in ("nominal", "mass_mean", "mass_worst", "noise_mean", "noise_worst"):
+            # Separate calls batch fewer policies; XLA may round differently for another batch size.
+            np.testing.assert_allclose(merged["arms"][label][key]["per_seed"], entry[key]["per_seed"], rtol=1e-5)
+        for key in ("final_train_eval", "critic_updates", "runs", "alpha", "changes"):
+            assert merged["arms"][label][key] == entry[key], key
+    joint, split = np.load(out / "eval_mass.npz"), np.load(merged_out / "eval_mass.npz")
+    for j, label in enumerate(str(x) for x in split["labels"]):
+        i = [str(x) for x in joint["labels"]].index(label)
+        np.testing.assert_allclose(split[f"returns_{j}"], joint[f"returns_{i}"], rtol=1e-5)
+    assert (merged_out / "eval_noise.png").exists()
+    with pytest.raises(ConfigError, match="more than one part"):
+        assemble("domains", [parts[0], parts[0]], arm_dirs, str(tmp_path / "dup"), "cpu", "test")
+    evaluate_runs(summary["arms"]["DDPG"]["runs"], ("mass",), str(tmp_path / "two"), episodes=2,
+                  progress=lambda s: None)
+    with pytest.raises(ConfigError, match="differ in episodes"):
+        assemble("domains", [str(tmp_path / "two"), parts[1]], arm_dirs, str(tmp_path / "bad"), "cpu", "test")
+
+
 def test_experiment_commands_reject_bad_input_before_compiling(capsys):
     from experiments import baselines, deeper, domains, hopper_ablation
     assert domains.main(["--envs", "hopper,moon", "--out", "/nonexistent/x"]) == 2
@@ -61,6 +92,12 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
     assert "rounds_per_step" in capsys.readouterr().err
     assert domains.main(["--replay-capacity", "10", "--out", "/nonexistent/x"]) == 2
     assert "replay_capacity" in capsys.readouterr().err
+    from experiments import assemble
+    common = ["--training", "/nonexistent/t", "--out", "/nonexistent/x", "--device", "cpu", "--command", "c"]
+    assert assemble.main(["--experiment", "nowhere", "--evals", "/nonexistent/e"] + common) == 2
+    assert "nowhere" in capsys.readouterr().err
+    assert assemble.main(["--experiment", "domains", "--evals", "/nonexistent/e"] + common) == 2
+    assert "/nonexistent/e" in capsys.readouterr().err
 
 
 def test_experiment_base_config_takes_the_overrides():

@@ -1,0 +1,161 @@
+"""One experiment's results from arms trained and evaluated in separate calls.
+
+    python -m experiments.assemble --experiment domains --evals EVAL_DIR,... --training SWEEP_DIR,... \\
+        --out results/<figure>/<env> --device "NVIDIA H100 80GB HBM3" --command "..." [--note "..."]
+
+When device time splits an experiment, its arms are trained as separate ``arjax.sweep`` calls and
+evaluated as separate ``arjax.evaluate`` calls. This merges the ``eval_<grid>.{json,npz}`` of those calls
+into one set (and redraws ``eval_<grid>.png``), then writes ``summary.json`` exactly as
+``experiments.common.run_experiment`` does, so ``experiments.report`` reads it like any other.
+
+Merging is sound because ``arjax.evaluate`` draws every episode's key from its seed and the grid point
+alone (common random numbers): a policy evaluated apart meets the same episodes as it would have
+together. Only float rounding can differ, from the policy batch's size. So the parts must agree on the
+env, the grid points, the episodes, the scaled bodies and the seed, and no label may appear twice.
+
+``--training`` names sweep folders holding the members (``config.json`` and ``metrics.jsonl`` each, as
+``arjax.sweep`` lays them out); their configs name the arm, as ``arjax.evaluate`` names its methods,
+and each must be one of the experiment's arms, trained with the seeds that were evaluated. The summary's
+``command`` is ``--command`` followed by this call (without its ``--command`` and ``--note`` texts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import importlib
+import json
+import os
+import shlex
+import sys
+from typing import Dict, Sequence
+
+import numpy as np
+
+from arjax.config import ConfigError
+from experiments.common import arm_entry, main_guard
+
+MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
+
+
+def merge_grid(parts: Sequence[dict], npzs: Sequence[dict]) -> tuple:
+    """(results, npz arrays) of one grid from several evaluate calls' results and their npz arrays."""
+    first = parts[0]
+    for p in parts[1:]:
+        for k in MATCHING_FIELDS:
+            # ``seed`` is absent from files written before it was recorded; absent matches only absent.
+            if p.get(k) != first.get(k):
+                raise ConfigError(f"eval_{first['grid']}: the parts differ in {k} ({first.get(k)!r} vs "
+                                  f"{p.get(k)!r}); they cannot be merged")
+    merged = {k: v for k, v in first.items() if k not in ("methods", "seconds", "env_steps_per_s")}
+    merged["methods"], arrays, labels = {}, {}, []
+    for p, z in zip(parts, npzs):
+        for j, label in enumerate(str(x) for x in z["labels"]):
+            if label in merged["methods"]:
+                raise ConfigError(f"eval_{first['grid']}: method {label!r} is in more than one part")
+            merged["methods"][label] = p["methods"][label]
+            arrays[f"returns_{len(labels)}"] = z[f"returns_{j}"]
+            labels.append(label)
+    # Each call's time covers all its grids, so the parts' sums are the merged set's.
+    merged["seconds"] = float(sum(p["seconds"] for p in parts))
+    merged["env_steps_per_s"] = float(sum(p["seconds"] * p["env_steps_per_s"] for p in parts) / merged["seconds"])
+    arrays.update(masses=np.asarray(first["masses"]), noise_probs=np.asarray(first["noise_probs"]),
+                  labels=np.asarray(labels))
+    return merged, arrays
+
+
+def training_members(folders: Sequence[str]) -> Dict[str, list]:
+    """{label: [(member folder, config)]} over the member folders of the given sweep folders."""
+    from arjax.evaluate import EvaluationError, load_runs
+    members = sorted({os.path.dirname(p) for f in folders for p in glob.glob(os.path.join(f, "*", "config.json"))})
+    if not members:
+        raise ConfigError(f"no member folders (with config.json) under {', '.join(folders)}")
+    try:
+        return load_runs(members)
+    except EvaluationError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out: str, device: str,
+             command: str, note: str = "", progress=print) -> dict:
+    from arjax.plots import plot_grid
+    from arjax.runner import write_json_atomic
+    arms = {a.label: a for a in importlib.import_module(f"experiments.{experiment}").ARMS}
+    grids = sorted({os.path.basename(p)[len("eval_"):-len(".json")] for d in evals
+                    for p in glob.glob(os.path.join(d, "eval_*.json"))})
+    if not grids:
+        raise ConfigError(f"no eval_<grid>.json under {', '.join(evals)}")
+    results: Dict[str, dict] = {}
+    os.makedirs(out, exist_ok=True)
+    for grid in grids:
+        paths = [os.path.join(d, f"eval_{grid}.json") for d in evals]
+        missing = [p for p in paths if not os.path.isfile(p)]
+        if missing:
+            raise ConfigError(f"grid {grid!r} is missing from {', '.join(missing)}")
+        parts = [json.load(open(p)) for p in paths]
+        npzs = [dict(np.load(p[:-len(".json")] + ".npz")) for p in paths]
+        merged, arrays = merge_grid(parts, npzs)
+        np.savez(os.path.join(out, f"eval_{grid}.npz"), **arrays)
+        write_json_atomic(os.path.join(out, f"eval_{grid}.json"), merged)
+        plot_grid(merged, os.path.join(out, f"eval_{grid}.png"))
+        results[grid] = merged
+    members = training_members(training)
+    evaluated = results[grids[0]]["methods"]
+    unknown = sorted(set(evaluated) - set(arms))
+    if unknown:
+        raise ConfigError(f"methods {unknown} are not arms of experiments.{experiment} ({', '.join(arms)})")
+    untrained = sorted(set(evaluated) - set(members))
+    if untrained:
+        raise ConfigError(f"no training folders for {untrained} under {', '.join(training)}")
+    configs = [c for label in evaluated for _, c in members[label]]
+    steps, num_envs = {c.total_steps for c in configs}, {c.num_envs for c in configs}
+    if len(steps) > 1 or len(num_envs) > 1:
+        raise ConfigError(f"the arms differ in total_steps {sorted(steps)} or num_envs {sorted(num_envs)}")
+    summary = {"experiment": f"{experiment}/{results[grids[0]]['env']}", "command": command, "device": device,
+               "env": results[grids[0]]["env"], "seeds": sorted({c.seed for c in configs}),
+               "total_steps": steps.pop(), "preset_num_envs": num_envs.pop(), "grids": grids,
+               "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
+    if note:
+        summary["note"] = note
+    for label in [a for a in arms if a in evaluated]:  # in the experiment's order, as run_experiment writes
+        entry = evaluated[label]
+        runs = sorted(members[label], key=lambda fc: fc[1].seed)
+        if [c.seed for _, c in runs] != sorted(entry["seeds"]) or entry["seeds"] != sorted(entry["seeds"]):
+            raise ConfigError(f"{label}: trained seeds {[c.seed for _, c in runs]}, evaluated {entry['seeds']}")
+        a = arms[label]
+        summary["arms"][label] = arm_entry(a, a.alphas[0], [f for f, _ in runs], results, label)
+    write_json_atomic(os.path.join(out, "summary.json"), summary)
+    progress(f"[assemble] {', '.join(summary['arms'])} on {', '.join(grids)}: wrote {out}/summary.json")
+    return summary
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.assemble", description=__doc__.split("\n")[0])
+    p.add_argument("--experiment", required=True, help="the experiments module whose ARMS name the methods")
+    p.add_argument("--evals", required=True, help="comma-separated arjax.evaluate output folders")
+    p.add_argument("--training", required=True, help="comma-separated sweep folders holding the members")
+    p.add_argument("--out", required=True)
+    p.add_argument("--device", required=True, help="the card the parts ran on, as summary.json records it")
+    p.add_argument("--command", required=True, help="the training and evaluation commands, as run")
+    p.add_argument("--note", default="")
+    args = p.parse_args(argv)
+
+    def run():
+        try:
+            importlib.import_module(f"experiments.{args.experiment}").ARMS
+        except (ImportError, AttributeError) as exc:
+            raise ConfigError(f"experiment={args.experiment!r}: not an experiments module with ARMS") from exc
+        split = lambda text: [x for x in text.split(",") if x]  # noqa: E731
+        missing = [d for d in split(args.evals) + split(args.training) if not os.path.isdir(d)]
+        if missing:
+            raise ConfigError(f"folders {missing} do not exist")
+        this_call = " ".join(["python -m experiments.assemble"] + [
+            f"--{k} {shlex.quote(getattr(args, k))}" for k in ("experiment", "evals", "training", "out", "device")])
+        assemble(args.experiment, split(args.evals), split(args.training), args.out, args.device,
+                 f"{args.command}; {this_call}", args.note)
+        return 0
+    return main_guard(run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
