@@ -87,14 +87,16 @@ def domains_overview(summaries: list) -> list:
         for s in sorted(runs, key=lambda s: s["total_steps"]):
             means = {label.split(" ", 1)[0]: a.get("mass_mean") for label, a in s["arms"].items()}
             found = pr_against_baseline(s)
-            check = ""
+            missing = [m for m in ("DDPG", "PR") if m not in means]
+            check = f"no {' or '.join(missing)} arm at this budget" if missing else ""
             if found is not None:
                 above, separated, claim, verdict = found
                 check = (f"{'above' if above else 'below'} (intervals {'apart' if separated else 'overlap'}): "
                          f"{verdict.removeprefix('is ')} the paper's {'above' if claim else 'below'}")
             rows.append(f"| {env} | {s['total_steps']:,} steps x {len(s['seeds'])} seeds{updates_note(s)} | "
                         f"{s.get('device', '?')} | "
-                        + " | ".join(cell(means.get(m)) for m in ("DDPG", "NR", "PR")) + f" | {check} |")
+                        + " | ".join(cell(means[m]) if m in means else "not run" for m in ("DDPG", "NR", "PR"))
+                        + f" | {check} |")
     return rows
 
 

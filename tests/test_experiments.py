@@ -214,6 +214,10 @@ def test_domains_overview_lists_every_domain_and_what_is_missing():
     assert "2,000,000 steps x 3 seeds" in row and "| 100 [90, 110] | 150 [140, 160] | 300 [290, 310] |" in row
     assert "above (intervals apart): agrees with the paper's above" in row
     assert sum("not run yet" in r for r in rows) == len(ENVS) - 1  # walker2d's only summary is the ablation's
+    walker = {**hopper, "env": "walker2d", "experiment": "domains/walker2d",
+              "arms": {"DDPG": stat(100), "NR a=0.1 N=1": stat(150)}}  # stopped before its PR arm
+    (row,) = [r for r in domains_overview([walker]) if r.startswith("| walker2d |")]
+    assert row.endswith("| 100 [90, 110] | 150 [140, 160] | not run | no PR arm at this budget |")
 
 
 def test_report_section_prints_a_summary_note(tmp_path):
