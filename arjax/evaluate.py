@@ -16,7 +16,7 @@ episodes, plus the axes), ``eval_<grid>.json`` (schema below) and ``eval_<grid>.
 JSON schema (``SCHEMA_VERSION`` 1)::
 
     {"schema": 1, "grid": str, "env": str, "masses": [M], "noise_probs": [N], "episodes": int,
-     "bodies": "all" | [body names whose mass is scaled], "seed": int,   # the episodes' key (absent before 2026-12-16)
+     "bodies": "all" | [body names whose mass is scaled], "seed": int,   # the episodes' key (absent from older files)
      "methods": {label: {"runs": [folder], "seeds": [int],
                          "per_seed_mean": [[[float] * N] * M] per seed,        # seeds x M x N
                          "mean": [[float] * N] * M, "ci_low": ..., "ci_high": ...}},   # across seeds
@@ -128,6 +128,11 @@ def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, leve
     return per_seed.mean(axis=0), lo, hi
 
 
+def method_label(config) -> str:
+    """The name a method gets from its config when no label is given."""
+    return "DDPG" if config.method == "baseline" else f"{config.method.upper()} a={config.alpha} N={config.ratio}"
+
+
 def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
     """Group run folders into methods (same config but the seed). Returns {label: [(folder, config)]}.
     ``labels`` ({folder: label}) names a method after its first folder instead of its config."""
@@ -144,9 +149,7 @@ def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
         groups.setdefault(key, []).append((folder, config))
     labelled = {}
     for runs in groups.values():
-        c = runs[0][1]
-        label = "DDPG" if c.method == "baseline" else f"{c.method.upper()} a={c.alpha} N={c.ratio}"
-        label = (labels or {}).get(runs[0][0], label)
+        label = (labels or {}).get(runs[0][0], method_label(runs[0][1]))
         while label in labelled:
             label += "'"
         labelled[label] = runs

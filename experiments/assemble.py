@@ -15,7 +15,9 @@ env, the grid points, the episodes, the scaled bodies and the seed, and no label
 
 ``--training`` names sweep folders holding the members (``config.json`` and ``metrics.jsonl`` each, as
 ``arjax.sweep`` lays them out); their configs name the arm, as ``arjax.evaluate`` names its methods,
-and each must be one of the experiment's arms, trained with the seeds that were evaluated. The summary's
+and each must be one of the experiment's arms, trained with the seeds that were evaluated. So the
+experiment's arms must be one alpha each, named as ``arjax.evaluate`` names methods: ``domains``'s are;
+``baselines``'s three DDPG variants are not (all would be "DDPG"), and the check says so. The summary's
 ``command`` is ``--command`` followed by this call (without its ``--command`` and ``--note`` texts).
 """
 
@@ -80,7 +82,14 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
              command: str, note: str = "", progress=print) -> dict:
     from arjax.plots import plot_grid
     from arjax.runner import write_json_atomic
+    from arjax.config import CPU
+    from arjax.evaluate import method_label
     arms = {a.label: a for a in importlib.import_module(f"experiments.{experiment}").ARMS}
+    # The evaluate calls named their methods from the configs; the arms must carry those names.
+    renamed = [label for label, a in arms.items() if method_label(a.config(CPU.replace(alpha=a.alphas[0]))) != label]
+    if renamed:
+        raise ConfigError(f"experiments.{experiment}'s arms {renamed} are not named as arjax.evaluate names "
+                          "methods from their configs, so their evaluations cannot be told apart")
     grids = sorted({os.path.basename(p)[len("eval_"):-len(".json")] for d in evals
                     for p in glob.glob(os.path.join(d, "eval_*.json"))})
     if not grids:

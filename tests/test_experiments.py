@@ -49,7 +49,6 @@ def test_domains_arms_summary_and_report(tmp_path):
     assert f"{summary['total_steps']:,} steps x 2 seeds, {updates[0]:,}-{updates[-1]:,} critic updates |" in text
     assert "the paper, which reports PR below the baseline here" in text  # the InvertedPendulum claim is checked
 
-
     # The same arms evaluated in separate calls and merged by experiments.assemble give the same summary:
     # every episode's key depends on the seed and the grid point alone (common random numbers).
     from arjax.evaluate import evaluate_runs
@@ -79,6 +78,8 @@ def test_domains_arms_summary_and_report(tmp_path):
                   progress=lambda s: None)
     with pytest.raises(ConfigError, match="differ in episodes"):
         assemble("domains", [str(tmp_path / "two"), parts[1]], arm_dirs, str(tmp_path / "bad"), "cpu", "test")
+    with pytest.raises(ConfigError, match="not named as arjax.evaluate names"):
+        assemble("baselines", parts, arm_dirs, str(tmp_path / "bad"), "cpu", "test")
 
 
 def test_experiment_commands_reject_bad_input_before_compiling(capsys):
