@@ -74,8 +74,10 @@ def test_domains_arms_summary_and_report(tmp_path):
     assert (merged_out / "eval_noise.png").exists()
     with pytest.raises(ConfigError, match="more than one part"):
         assemble("domains", [parts[0], parts[0]], arm_dirs, str(tmp_path / "dup"), "cpu", "test")
-    evaluate_runs(summary["arms"]["DDPG"]["runs"], ("mass",), str(tmp_path / "two"), episodes=2,
-                  progress=lambda s: None)
+    import shutil
+    shutil.copytree(parts[0], tmp_path / "two")
+    two = json.loads((tmp_path / "two" / "eval_mass.json").read_text())
+    (tmp_path / "two" / "eval_mass.json").write_text(json.dumps({**two, "episodes": 2}))
     with pytest.raises(ConfigError, match="differ in episodes"):
         assemble("domains", [str(tmp_path / "two"), parts[1]], arm_dirs, str(tmp_path / "bad"), "cpu", "test")
     with pytest.raises(ConfigError, match="not named as arjax.evaluate names"):
