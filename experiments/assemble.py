@@ -81,33 +81,39 @@ def training_members(folders: Sequence[str]) -> Dict[str, list]:
 def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out: str, device: str,
              command: str, note: str = "", progress=print) -> dict:
     from arjax.plots import plot_grid
-    from arjax.runner import write_json_atomic
     from arjax.config import CPU
     from arjax.evaluate import method_label
-    arms = {a.label: a for a in importlib.import_module(f"experiments.{experiment}").ARMS}
+    from arjax.runner import write_json_atomic
+    try:
+        arms = {a.label: a for a in importlib.import_module(f"experiments.{experiment}").ARMS}
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"experiment={experiment!r}: not an experiments module with ARMS") from exc
     # The evaluate calls named their methods from the configs; the arms must carry those names.
     renamed = [label for label, a in arms.items() if method_label(a.config(CPU.replace(alpha=a.alphas[0]))) != label]
     if renamed:
         raise ConfigError(f"experiments.{experiment}'s arms {renamed} are not named as arjax.evaluate names "
                           "methods from their configs, so their evaluations cannot be told apart")
+    missing = [d for d in list(evals) + list(training) if not os.path.isdir(d)]
+    if missing:
+        raise ConfigError(f"folders {missing} do not exist")
     grids = sorted({os.path.basename(p)[len("eval_"):-len(".json")] for d in evals
                     for p in glob.glob(os.path.join(d, "eval_*.json"))})
     if not grids:
         raise ConfigError(f"no eval_<grid>.json under {', '.join(evals)}")
+    # Everything is read and checked before anything is written: a refused call leaves --out as it was.
     results: Dict[str, dict] = {}
-    os.makedirs(out, exist_ok=True)
+    arrays: Dict[str, dict] = {}
     for grid in grids:
         paths = [os.path.join(d, f"eval_{grid}.json") for d in evals]
         missing = [p for p in paths if not os.path.isfile(p)]
         if missing:
             raise ConfigError(f"grid {grid!r} is missing from {', '.join(missing)}")
-        parts = [json.load(open(p)) for p in paths]
+        parts = []
+        for path in paths:
+            with open(path) as f:
+                parts.append(json.load(f))
         npzs = [dict(np.load(p[:-len(".json")] + ".npz")) for p in paths]
-        merged, arrays = merge_grid(parts, npzs)
-        np.savez(os.path.join(out, f"eval_{grid}.npz"), **arrays)
-        write_json_atomic(os.path.join(out, f"eval_{grid}.json"), merged)
-        plot_grid(merged, os.path.join(out, f"eval_{grid}.png"))
-        results[grid] = merged
+        results[grid], arrays[grid] = merge_grid(parts, npzs)
     members = training_members(training)
     evaluated = results[grids[0]]["methods"]
     unknown = sorted(set(evaluated) - set(arms))
@@ -133,6 +139,11 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
             raise ConfigError(f"{label}: trained seeds {[c.seed for _, c in runs]}, evaluated {entry['seeds']}")
         a = arms[label]
         summary["arms"][label] = arm_entry(a, a.alphas[0], [f for f, _ in runs], results, label)
+    os.makedirs(out, exist_ok=True)
+    for grid, merged in results.items():
+        np.savez(os.path.join(out, f"eval_{grid}.npz"), **arrays[grid])
+        write_json_atomic(os.path.join(out, f"eval_{grid}.json"), merged)
+        plot_grid(merged, os.path.join(out, f"eval_{grid}.png"))
     write_json_atomic(os.path.join(out, "summary.json"), summary)
     progress(f"[assemble] {', '.join(summary['arms'])} on {', '.join(grids)}: wrote {out}/summary.json")
     return summary
@@ -150,14 +161,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     def run():
-        try:
-            importlib.import_module(f"experiments.{args.experiment}").ARMS
-        except (ImportError, AttributeError) as exc:
-            raise ConfigError(f"experiment={args.experiment!r}: not an experiments module with ARMS") from exc
         split = lambda text: [x for x in text.split(",") if x]  # noqa: E731
-        missing = [d for d in split(args.evals) + split(args.training) if not os.path.isdir(d)]
-        if missing:
-            raise ConfigError(f"folders {missing} do not exist")
         this_call = " ".join(["python -m experiments.assemble"] + [
             f"--{k} {shlex.quote(getattr(args, k))}" for k in ("experiment", "evals", "training", "out", "device")])
         assemble(args.experiment, split(args.evals), split(args.training), args.out, args.device,

@@ -80,6 +80,7 @@ def test_domains_arms_summary_and_report(tmp_path):
     (tmp_path / "two" / "eval_mass.json").write_text(json.dumps({**two, "episodes": 2}))
     with pytest.raises(ConfigError, match="differ in episodes"):
         assemble("domains", [str(tmp_path / "two"), parts[1]], arm_dirs, str(tmp_path / "bad"), "cpu", "test")
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "dup").exists()  # refused before any write
     with pytest.raises(ConfigError, match="not named as arjax.evaluate names"):
         assemble("baselines", parts, arm_dirs, str(tmp_path / "bad"), "cpu", "test")
 
