@@ -100,6 +100,14 @@ class Config:
         return max(1, -(-max(self.total_steps - self.prefill_steps * self.num_envs, 0) // per_epoch))
 
     @property
+    def critic_updates(self) -> int:
+        """Critic updates a run makes (the metrics' ``grad_steps`` at its end): one per update of the actor or
+        adversary, so N + 1 per round for AR-DDPG, 1 for DDPG. Printed before training because it, more than
+        the env steps, says whether a budget can learn (1M steps of the fast preset are 8,000 DDPG updates)."""
+        per_round = 1 if self.method == "baseline" else self.ratio + 1
+        return self.epochs * self.steps_per_epoch * self.rounds_per_step * per_round
+
+    @property
     def prefill_steps(self) -> int:
         """Vectorised steps of random acting that fill the buffer before learning."""
         needed = max(self.learning_starts, self.batch_size)

@@ -209,7 +209,8 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
         open(metrics_path, "w").close()
     jax.block_until_ready(ts)
     progress(f"[{config.env} {config.method} alpha={config.alpha} N={config.ratio} {config.exploration}] "
-             f"{config.num_envs} envs, {config.epochs} epochs of {config.steps_per_epoch} steps; "
+             f"{config.num_envs} envs, {config.epochs} epochs of {config.steps_per_epoch} steps, "
+             f"{config.critic_updates:,} critic updates; "
              f"setup {time.time() - t_start:.1f}s on {jax.default_backend()}"
              + (f", sharded over {mesh.devices.size} devices" if mesh is not None else ""))
 

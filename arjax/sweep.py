@@ -259,6 +259,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     progress(f"[sweep {tag}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds"
              + (f" x {len(grid)} learning-rate triples" if several_lrs else "")
              + (f" x {len(ratios)} ratios, one program scanning N={ratios[-1]}" if several_ratios else "") + "), "
+             f"{config.epochs} epochs, "
+             f"{'/'.join(f'{config.replace(ratio=r).critic_updates:,}' for r in ratios)} critic updates and "
              f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}"
              + (f", split over {n_dev} devices" if n_dev > 1 else ""))
 

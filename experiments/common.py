@@ -159,7 +159,8 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
         prepare_sweep_folder(arm_dir, {c.ratio: c for _, c in group}, alphas, seeds, resume=True)
         progress(f"[{name}] arm{'s' if len(group) > 1 else ''} {', '.join(a.label for a, _ in group)}: alphas "
                  f"{alphas} x {len(seeds)} seeds{f' x N in {ratios}' if len(group) > 1 else ''}, "
-                 f"{config.total_steps:,} env steps each")
+                 f"{config.total_steps:,} env steps and "
+                 f"{'/'.join(f'{c.critic_updates:,}' for _, c in group)} critic updates each")
         by_ratio = members_by_ratio(train_population(config, alphas, list(seeds), arm_dir, progress=progress,
                                                      resume=True, ratios=ratios))
         for a, c in group:

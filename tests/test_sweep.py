@@ -102,6 +102,7 @@ def test_ratios_are_a_grid_axis_of_the_same_program(tmp_path, flipped):
         assert cfg.ratio == n
         member, _ = assert_member_matches_its_run_alone(folder, cfg)
         steps[n] = int(member.grad_steps)
+        assert steps[n] == cfg.critic_updates  # the count printed before training is the one made
     # every round is N + 1 critic updates; the N = 1 member's skipped updates left its count alone
     assert steps[3] * 2 == steps[1] * 4 > 0, steps
 
