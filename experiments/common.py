@@ -72,7 +72,26 @@ def common_parser(prog: str, description: str, default_out: str) -> argparse.Arg
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per grid point (default: the paper's)")
     p.add_argument("--out", default=default_out, help="small outputs: summary.json, eval_*.json/npz/png")
     p.add_argument("--runs", default=None, help="run folders with checkpoints (default: runs/<out's name>)")
+    p.add_argument("--arms", default=None,
+                   help="comma-separated arm labels or their run-folder names (e.g. PR_a=0.1_N=10) to train and "
+                        "evaluate in this call (default: all); python -m experiments.assemble merges such calls")
     return p
+
+
+def select_arms(arms: Sequence[Arm], text: Optional[str]) -> List[Arm]:
+    """``--arms``: the listed arms in the experiment's order, so that arms can run in calls of their own
+    (a call that trains every arm before evaluating any loses all the grids when it is cut short)."""
+    if text is None:
+        return list(arms)
+    by_name = {**{a.label: a for a in arms}, **{slug(a.label): a for a in arms}}
+    wanted = [w.strip() for w in text.split(",") if w.strip()]
+    bad = [w for w in wanted if w not in by_name]
+    if not wanted or bad:
+        unknown = f" ({', '.join(map(repr, bad))} unknown)" if bad else ""
+        raise ConfigError(f"arms={text!r}{unknown}: each arm must be one of {', '.join(repr(a.label) for a in arms)} "
+                          f"or its run-folder name ({', '.join(slug(a.label) for a in arms)})")
+    chosen = {by_name[w].label for w in wanted}
+    return [a for a in arms if a.label in chosen]
 
 
 def command_line(module: str, argv: Optional[Sequence[str]]) -> str:
@@ -118,6 +137,7 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
     """``run_experiment`` for every env of ``--envs``, into ``<out>/<env>/``; every env's arm configs are
     validated before the first compile."""
     bases = {env: base_config(args, env) for env in parse_envs(args.envs)}
+    arms = select_arms(arms, args.arms)
     for a in arms:
         for base in bases.values():
             a.config(base)

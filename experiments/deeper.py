@@ -15,7 +15,7 @@ import sys
 
 from arjax.config import ConfigError
 from experiments.common import (arm, base_config, command_line, common_parser, main_guard, run_experiment,
-                                runs_folder)
+                                runs_folder, select_arms)
 
 SETTINGS = {"pr": {"exploration": "param", "ratio": 10}, "nr": {"exploration": "ou", "ratio": 10}}
 
@@ -43,7 +43,8 @@ def main(argv=None) -> int:
             raise ConfigError(f"methods={args.methods!r}: each method must be pr or nr")
         base = base_config(args, args.env)
         runs = runs_folder(args)
-        run_experiment("deeper", base, arms(methods), list(range(args.seeds)), runs, args.out, ("mass", "noise"),
+        chosen = select_arms(arms(methods), args.arms)
+        run_experiment("deeper", base, chosen, list(range(args.seeds)), runs, args.out, ("mass", "noise"),
                        args.eval_episodes, command=command_line("experiments.deeper", argv))
         return 0
 

@@ -15,7 +15,7 @@ import os
 import sys
 
 from experiments.common import (arm, base_config, command_line, common_parser, main_guard, run_experiment,
-                                runs_folder)
+                                runs_folder, select_arms)
 
 ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
 
@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     def go():
         from arjax.plots import plot_alpha_ablation
         base = base_config(args, args.env)
-        chosen = arms(args.full)
+        chosen = select_arms(arms(args.full), args.arms)
         runs = runs_folder(args)
         summary = run_experiment("hopper_ablation", base, chosen, list(range(args.seeds)), runs, args.out,
                                  ("mass",), args.eval_episodes,

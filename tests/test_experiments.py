@@ -55,10 +55,14 @@ def test_domains_arms_summary_and_report(tmp_path):
     # every episode's key depends on the seed and the grid point alone (common random numbers).
     from arjax.evaluate import evaluate_runs
     from experiments.assemble import assemble
-    parts = []
-    for label, entry in summary["arms"].items():
-        parts.append(str(tmp_path / "parts" / label.split()[0]))
-        evaluate_runs(entry["runs"], ("mass", "noise"), parts[-1], episodes=1, progress=lambda s: None)
+    from experiments.common import select_arms
+    parts = [str(tmp_path / "parts" / label.split()[0]) for label in summary["arms"]]
+    # One part is the experiment re-run for its DDPG arm alone (--arms; trained already, so it only
+    # evaluates), the other arjax.evaluate on the PR members.
+    run_experiment("domains/inverted_pendulum", tiny(), select_arms(arms, "DDPG"), [0, 1], str(runs), parts[0],
+                   ("mass", "noise"), episodes=1, progress=lambda s: None, command="test")
+    evaluate_runs(summary["arms"]["PR a=0.1 N=10"]["runs"], ("mass", "noise"), parts[1], episodes=1,
+                  progress=lambda s: None)
     arm_dirs = sorted({os.path.dirname(f) for e in summary["arms"].values() for f in e["runs"]})
     merged_out = tmp_path / "merged"
     merged = assemble("domains", parts[::-1], arm_dirs, str(merged_out), "cpu", "test", note="two calls")
@@ -98,12 +102,28 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
     assert "rounds_per_step" in capsys.readouterr().err
     assert domains.main(["--replay-capacity", "10", "--out", "/nonexistent/x"]) == 2
     assert "replay_capacity" in capsys.readouterr().err
+    assert domains.main(["--arms", "PR_a=0.1_N=10,PR", "--out", "/nonexistent/x"]) == 2
+    assert "'PR'" in capsys.readouterr().err
+    assert hopper_ablation.main(["--arms", ",", "--out", "/nonexistent/x"]) == 2
+    assert "each arm must be one of" in capsys.readouterr().err
     from experiments import assemble
     common = ["--training", "/nonexistent/t", "--out", "/nonexistent/x", "--device", "cpu", "--command", "c"]
     assert assemble.main(["--experiment", "nowhere", "--evals", "/nonexistent/e"] + common) == 2
     assert "nowhere" in capsys.readouterr().err
     assert assemble.main(["--experiment", "domains", "--evals", "/nonexistent/e"] + common) == 2
     assert "/nonexistent/e" in capsys.readouterr().err
+
+
+def test_arms_are_chosen_by_label_or_folder_name_in_the_experiment_order():
+    from experiments import domains
+    from experiments.common import select_arms
+    labels = lambda text: [a.label for a in select_arms(domains.ARMS, text)]
+    assert labels(None) == [a.label for a in domains.ARMS]
+    assert labels("PR_a=0.1_N=10,DDPG") == ["DDPG", "PR a=0.1 N=10"]
+    assert labels("NR a=0.1 N=1, NR_a=0.1_N=1") == ["NR a=0.1 N=1"]
+    for bad in ("", "pr", "DDPG,PR a=0.1"):
+        with pytest.raises(ConfigError, match="each arm must be one of"):
+            select_arms(domains.ARMS, bad)
 
 
 def test_experiment_base_config_takes_the_overrides():
