@@ -246,6 +246,22 @@ def test_domains_overview_lists_every_domain_and_what_is_missing():
     assert row.endswith("| 100 [90, 110] | 150 [140, 160] | not run | no PR arm at this budget |")
 
 
+def test_report_leaves_out_the_parts_an_assembled_summary_holds(tmp_path):
+    from experiments.report import build
+    stat = {"mean": 1.0, "ci_low": 0.5, "ci_high": 1.5, "per_seed": [1.0]}
+    entry = {"final_train_eval": [1.0], "mass_mean": stat, "nominal": stat, "mass_worst": stat}
+    summary = {"experiment": "domains/hopper", "command": "cmd", "env": "hopper", "seeds": [0], "total_steps": 10,
+               "episodes": {"mass": 2}, "device": "cpu", "arms": {"DDPG": entry, "PR a=0.1 N=10": entry}}
+    part = {**summary, "command": "part", "arms": {"DDPG": entry}}
+    for folder, s in ((tmp_path / "r" / "hopper", summary), (tmp_path / "r" / "hopper" / "evaluate" / "ddpg", part),
+                      (tmp_path / "r" / "hopper-other", part)):
+        folder.mkdir(parents=True)
+        (folder / "summary.json").write_text(json.dumps(s))
+    text = build(str(tmp_path / "r"), str(tmp_path / "RESULTS.md"))
+    assert text.count("## domains/hopper (hopper)") == 2  # the assembled one and the sibling, not the part
+    assert "Source: `" + str(tmp_path / "r" / "hopper" / "evaluate") not in text
+
+
 def test_report_section_prints_a_summary_note(tmp_path):
     from experiments.report import section
     stat = {"mean": 1.0, "ci_low": 0.5, "ci_high": 1.5}
