@@ -34,7 +34,8 @@ def test_domains_arms_summary_and_report(tmp_path):
         assert len(entry["final_train_eval"]) == 2
         rows = [json.loads(x) for x in open(os.path.join(entry["runs"][0], "metrics.jsonl"))]
         assert entry["critic_updates"][0] == rows[-1]["grad_steps"] > 0  # the members log their updates
-        member_config = Config.from_dict(json.loads(open(os.path.join(entry["runs"][0], "config.json")).read())["config"])
+        with open(os.path.join(entry["runs"][0], "config.json")) as f:
+            member_config = Config.from_dict(json.load(f)["config"])
         assert rows[-1]["grad_steps"] == member_config.critic_updates  # the count printed before training
     for name in ("summary.json", "eval_mass.png", "eval_noise.png", "eval_noise.npz"):
         assert (out / name).exists(), name
