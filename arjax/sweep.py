@@ -246,7 +246,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     members = [(a, s, tuple(lr), n) for n in ratios for lr in grid for a in alphas for s in seeds]
     key_of = lambda a, s, lr, n: (a, s) + ((lr,) if several_lrs else ()) + ((n,) if several_ratios else ())
     name_of = lambda a, s, lr, n: member_name(a, s, n, several_ratios, lr if several_lrs else None)
-    tag = "N=" + ",".join(map(str, ratios))
+    tag = "baseline" if config.method == "baseline" else "N=" + ",".join(map(str, ratios))  # DDPG has no N
     member_bytes = tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
     mesh = make_mesh(devices)
     n_dev = 1 if mesh is None else mesh.devices.size
