@@ -197,9 +197,6 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
     (more run as chunks of the same program). ``labels`` ({folder: label}) names the methods."""
     import jax
 
-    from arjax.plots import plot_grid
-    from arjax.runner import write_json_atomic
-
     names = grid_names(grid)
     specs = {}
     for name in names:
@@ -261,14 +258,24 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
             results["methods"][label] = {"runs": [f for f, _ in runs], "seeds": [cfg.seed for _, cfg in runs],
                                          "per_seed_mean": per_seed.tolist(), "mean": mean.tolist(),
                                          "ci_low": lo.tolist(), "ci_high": hi.tolist()}
-        tmp = os.path.join(out, f"eval_{name}.tmp.npz")
-        np.savez(tmp, masses=np.asarray(g_masses), noise_probs=np.asarray(g_probs), labels=np.asarray(list(methods)),
-                 **{f"returns_{j}": returns[label][i] for j, label in enumerate(methods)})
-        os.replace(tmp, os.path.join(out, f"eval_{name}.npz"))
-        write_json_atomic(os.path.join(out, f"eval_{name}.json"), results)
-        plot_grid(results, os.path.join(out, f"eval_{name}.png"))
+        write_grid(out, results, dict(masses=np.asarray(g_masses), noise_probs=np.asarray(g_probs),
+                                      labels=np.asarray(list(methods)),
+                                      **{f"returns_{j}": returns[label][i] for j, label in enumerate(methods)}))
         written[name] = results
     return written
+
+
+def write_grid(out: str, results: dict, arrays: dict) -> None:
+    """``eval_<grid>.{npz,json,png}`` of one grid's results (schema above) and its npz arrays, each file
+    replaced whole."""
+    from arjax.plots import plot_grid
+    from arjax.runner import write_json_atomic
+    name = results["grid"]
+    tmp = os.path.join(out, f"eval_{name}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, os.path.join(out, f"eval_{name}.npz"))
+    write_json_atomic(os.path.join(out, f"eval_{name}.json"), results)
+    plot_grid(results, os.path.join(out, f"eval_{name}.png"))
 
 
 def progress_reporter(progress, n_chunks: int, episode_length: int):

@@ -80,9 +80,8 @@ def training_members(folders: Sequence[str]) -> Dict[str, list]:
 
 def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out: str, device: str,
              command: str, note: str = "", progress=print) -> dict:
-    from arjax.plots import plot_grid
     from arjax.config import CPU
-    from arjax.evaluate import method_label
+    from arjax.evaluate import method_label, write_grid
     from arjax.runner import write_json_atomic
     try:
         arms = {a.label: a for a in importlib.import_module(f"experiments.{experiment}").ARMS}
@@ -112,7 +111,10 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         for path in paths:
             with open(path) as f:
                 parts.append(json.load(f))
-        npzs = [dict(np.load(p[:-len(".json")] + ".npz")) for p in paths]
+        npzs = []
+        for path in paths:
+            with np.load(path[:-len(".json")] + ".npz") as z:
+                npzs.append(dict(z))
         results[grid], arrays[grid] = merge_grid(parts, npzs)
     members = training_members(training)
     evaluated = results[grids[0]]["methods"]
@@ -141,9 +143,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         summary["arms"][label] = arm_entry(a, a.alphas[0], [f for f, _ in runs], results, label)
     os.makedirs(out, exist_ok=True)
     for grid, merged in results.items():
-        np.savez(os.path.join(out, f"eval_{grid}.npz"), **arrays[grid])
-        write_json_atomic(os.path.join(out, f"eval_{grid}.json"), merged)
-        plot_grid(merged, os.path.join(out, f"eval_{grid}.png"))
+        write_grid(out, merged, arrays[grid])
     write_json_atomic(os.path.join(out, "summary.json"), summary)
     progress(f"[assemble] {', '.join(summary['arms'])} on {', '.join(grids)}: wrote {out}/summary.json")
     return summary
