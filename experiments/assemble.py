@@ -107,13 +107,10 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         missing = [p for p in paths if not os.path.isfile(p)]
         if missing:
             raise ConfigError(f"grid {grid!r} is missing from {', '.join(missing)}")
-        parts = []
+        parts, npzs = [], []
         for path in paths:
-            with open(path) as f:
+            with open(path) as f, np.load(path[:-len(".json")] + ".npz") as z:
                 parts.append(json.load(f))
-        npzs = []
-        for path in paths:
-            with np.load(path[:-len(".json")] + ".npz") as z:
                 npzs.append(dict(z))
         results[grid], arrays[grid] = merge_grid(parts, npzs)
     members = training_members(training)
