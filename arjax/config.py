@@ -17,6 +17,8 @@ BACKENDS = ("mjx", "generalized", "positional", "spring")
 DEFAULT_BACKEND = {name: ("generalized" if name == "swimmer" else "mjx") for name in ENVS}
 METHODS = ("pr", "nr", "baseline")
 EXPLORATIONS = ("none", "ou", "param")
+# Domain-randomised DDPG, the rival the paper lacks, re-draws each env's relative mass from U(0.5, 2).
+DOMAIN_RANDOMISATION = (0.5, 2.0)
 
 
 class ConfigError(ValueError):

@@ -129,8 +129,20 @@ def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, leve
 
 
 def method_label(config) -> str:
-    """The name a method gets from its config when no label is given."""
-    return "DDPG" if config.method == "baseline" else f"{config.method.upper()} a={config.alpha} N={config.ratio}"
+    """The name a method gets from its config when no label is given. The training variants are named
+    too, as the experiments name their arms, so runs evaluated in separate calls can be told apart."""
+    from arjax.config import DOMAIN_RANDOMISATION
+    label = "DDPG" if config.method == "baseline" else f"{config.method.upper()} a={config.alpha} N={config.ratio}"
+    if config.mass_range is not None:
+        lo, hi = config.mass_range
+        label += " domain-randomised" + ("" if (lo, hi) == DOMAIN_RANDOMISATION else f" U({lo:g}, {hi:g})")
+    if config.train_action_noise_prob > 0:
+        label += f" random-action noise {config.train_action_noise_prob:g}"
+    if config.off_policy:
+        label += " off-policy"
+    if config.flipped:
+        label += " MaxMin"
+    return label
 
 
 def load_runs(folders: Sequence[str], labels: Optional[dict] = None):

@@ -16,8 +16,8 @@ env, the grid points, the episodes, the scaled bodies and the seed, and no label
 ``--training`` names sweep folders holding the members (``config.json`` and ``metrics.jsonl`` each, as
 ``arjax.sweep`` lays them out); their configs name the arm, as ``arjax.evaluate`` names its methods,
 and each must be one of the experiment's arms, trained with the seeds that were evaluated. So the
-experiment's arms must be one alpha each, named as ``arjax.evaluate`` names methods: ``domains``'s are;
-``baselines``'s three DDPG variants are not (all would be "DDPG"), and the check says so. The summary's
+experiment's arms must be one alpha each, named as ``arjax.evaluate`` names methods: ``domains``'s,
+``baselines``'s and ``deeper``'s are, and a test holds them to it. The summary's
 ``command`` is ``--command`` followed by this call (without its ``--command`` and ``--note`` texts).
 """
 

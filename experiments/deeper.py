@@ -31,6 +31,9 @@ def arms(methods):
     return out
 
 
+ARMS = tuple(arms(tuple(SETTINGS)))  # every arm; --methods picks among them
+
+
 def main(argv=None) -> int:
     p = common_parser("python -m experiments.deeper", __doc__.split("\n")[0], "results/deeper")
     p.add_argument("--env", default="hopper")

@@ -88,8 +88,28 @@ def test_domains_arms_summary_and_report(tmp_path):
     with pytest.raises(ConfigError, match="differ in episodes"):
         assemble("domains", [str(tmp_path / "two"), parts[1]], arm_dirs, str(tmp_path / "bad"), "cpu", "test")
     assert not (tmp_path / "bad").exists() and not (tmp_path / "dup").exists()  # refused before any write
-    with pytest.raises(ConfigError, match="not named as arjax.evaluate names"):
-        assemble("baselines", parts, arm_dirs, str(tmp_path / "bad"), "cpu", "test")
+    from experiments import domains as renamed
+    from experiments.common import arm
+    with pytest.MonkeyPatch.context() as patch:  # an arm labelled otherwise than its config is refused
+        patch.setattr(renamed, "ARMS", (arm("baseline", alphas=(0.0,), method="baseline", exploration="param"),))
+        with pytest.raises(ConfigError, match="not named as arjax.evaluate names"):
+            assemble("domains", parts, arm_dirs, str(tmp_path / "bad"), "cpu", "test")
+    # DDPG and PR are arms of experiments.baselines too, so the same parts assemble into its summary.
+    rivals = assemble("baselines", parts, arm_dirs, str(tmp_path / "rivals"), "cpu", "test")
+    assert list(rivals["arms"]) == list(summary["arms"])
+
+
+def test_evaluate_names_every_arm_as_its_experiment_does():
+    """arjax.evaluate labels runs from their configs alone; experiments.assemble matches those labels to
+    the arms, so every single-alpha arm's label must be the one its config gives, variants included."""
+    from arjax.evaluate import method_label
+    from experiments import baselines, deeper, domains
+    arms = list(domains.ARMS) + list(baselines.ARMS) + list(deeper.ARMS)
+    labels = {a.label: method_label(a.config(CPU.replace(alpha=a.alphas[0]))) for a in arms}
+    assert labels == {a.label: a.label for a in arms}
+    assert len({a.label for a in arms}) == len(set(labels.values())) == 10  # DDPG and PR a=0.1 N=10 recur
+    odd = CPU.replace(method="baseline", alpha=0.0, mass_range=(0.8, 1.25))
+    assert method_label(odd) == "DDPG domain-randomised U(0.8, 1.25)"
 
 
 def test_experiment_commands_reject_bad_input_before_compiling(capsys):
