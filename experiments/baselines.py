@@ -16,7 +16,8 @@ from experiments.common import arm, common_parser, main_guard, run_per_env
 
 ARMS = (
     arm("DDPG", alphas=(0.0,), method="baseline", exploration="param"),
-    arm("DDPG domain-randomised", alphas=(0.0,), method="baseline", exploration="param", mass_range=DOMAIN_RANDOMISATION),
+    arm("DDPG domain-randomised", alphas=(0.0,), method="baseline", exploration="param",
+        mass_range=DOMAIN_RANDOMISATION),
     arm("DDPG random-action noise 0.1", alphas=(0.0,), method="baseline", exploration="param",
         train_action_noise_prob=0.1),
     arm("PR a=0.1 N=10", method="pr", exploration="param", ratio=10),
