@@ -35,7 +35,7 @@ from typing import Dict, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import arm_entry, main_guard
+from experiments.common import arm_entry, description, main_guard
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
 
@@ -147,7 +147,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.assemble", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m experiments.assemble", description=description(__doc__))
     p.add_argument("--experiment", required=True, help="the experiments module whose ARMS name the methods")
     p.add_argument("--evals", required=True, help="comma-separated arjax.evaluate output folders")
     p.add_argument("--training", required=True, help="comma-separated sweep folders holding the members")

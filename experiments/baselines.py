@@ -25,7 +25,7 @@ ARMS = (
 
 
 def main(argv=None) -> int:
-    p = common_parser("python -m experiments.baselines", __doc__.split("\n")[0], "results/baselines")
+    p = common_parser("python -m experiments.baselines", __doc__, "results/baselines")
     p.add_argument("--envs", default="hopper")
     args = p.parse_args(argv)
     return main_guard(lambda: run_per_env("baselines", args, ARMS, argv))

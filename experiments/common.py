@@ -57,8 +57,14 @@ def slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9.=-]+", "_", label).strip("_")
 
 
-def common_parser(prog: str, description: str, default_out: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description=description)
+def description(doc: str) -> str:
+    """A module docstring's first paragraph on one line: ``--help``'s description (its first line alone
+    can stop mid-sentence)."""
+    return " ".join(doc.strip().split("\n\n")[0].split())
+
+
+def common_parser(prog: str, doc: str, default_out: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=description(doc))
     p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. n-1 per arm (vmapped with the alphas)")
     p.add_argument("--steps", type=float, default=5e6, help="env steps per member")
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS),

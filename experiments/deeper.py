@@ -35,7 +35,7 @@ ARMS = tuple(arms(tuple(SETTINGS)))  # every arm; --methods picks among them
 
 
 def main(argv=None) -> int:
-    p = common_parser("python -m experiments.deeper", __doc__.split("\n")[0], "results/deeper")
+    p = common_parser("python -m experiments.deeper", __doc__, "results/deeper")
     p.add_argument("--env", default="hopper")
     p.add_argument("--methods", default="pr,nr")
     args = p.parse_args(argv)

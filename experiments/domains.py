@@ -22,7 +22,7 @@ ARMS = (
 
 
 def main(argv=None) -> int:
-    p = common_parser("python -m experiments.domains", __doc__.split("\n")[0], "results/domains")
+    p = common_parser("python -m experiments.domains", __doc__, "results/domains")
     p.add_argument("--envs", default=",".join(ENVS), help="comma-separated, default all seven")
     args = p.parse_args(argv)
     return main_guard(lambda: run_per_env("domains", args, ARMS, argv))

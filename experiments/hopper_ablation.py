@@ -40,7 +40,7 @@ def ablation_table(summary: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    p = common_parser("python -m experiments.hopper_ablation", __doc__.split("\n")[0], "results/hopper_ablation")
+    p = common_parser("python -m experiments.hopper_ablation", __doc__, "results/hopper_ablation")
     p.add_argument("--full", action="store_true", help="N in {2,5,10,20} x exploration in {none,ou,param}, 5 seeds")
     p.add_argument("--env", default="hopper")
     args = p.parse_args(argv)

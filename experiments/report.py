@@ -18,6 +18,8 @@ import json
 import os
 import sys
 
+from experiments.common import description
+
 COLUMNS = (("nominal", "nominal (m=1)"), ("mass_mean", "mass-grid mean"), ("mass_worst", "mass-grid worst"),
            ("noise_mean", "noise-grid mean"), ("noise_worst", "noise-grid worst"))
 FIGURES = ("alpha_ablation.png", "eval_mass.png", "eval_noise.png", "eval_mass_noise.png")
@@ -233,7 +235,7 @@ def build(results: str, out: str) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m experiments.report", description=description(__doc__))
     p.add_argument("--results", default="results")
     p.add_argument("--out", default="RESULTS.md")
     args = p.parse_args(argv)

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from arjax import tabular
+from experiments.common import description
 
 ALPHAS = (0.0, 0.05, 0.1, 0.2, 0.3)
 HEIGHT, WIDTH, GAMMA = 4, 8, 0.95
@@ -64,7 +65,7 @@ def greedy_path(P, agent, start, goal, steps=40):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=description(__doc__))
     p.add_argument("--out", default="results/tabular_cliff")
     p.add_argument("--slip", type=float, default=0.0)
     args = p.parse_args(argv)

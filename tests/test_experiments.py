@@ -135,6 +135,18 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
     assert "/nonexistent/e" in capsys.readouterr().err
 
 
+def test_every_command_describes_itself_in_whole_sentences(capsys):
+    # --help's description is the docstring's first paragraph, not its first line, which can stop mid-sentence
+    from experiments import assemble, baselines, deeper, domains, hopper_ablation, report
+    for module in (assemble, baselines, deeper, domains, hopper_ablation, report):
+        with pytest.raises(SystemExit):
+            module.main(["--help"])
+        # compared without whitespace: argparse re-wraps the text, also after a hyphen
+        text = "".join(capsys.readouterr().out.split())
+        first_paragraph = "".join(module.__doc__.strip().split("\n\n")[0].split())
+        assert first_paragraph.endswith(".") and first_paragraph in text, module.__name__
+
+
 def test_arms_are_chosen_by_label_or_folder_name_in_the_experiment_order():
     from experiments import domains
     from experiments.common import select_arms
