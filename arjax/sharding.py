@@ -27,14 +27,6 @@ def make_mesh(n_devices: Optional[int] = None) -> Optional[Mesh]:
     return Mesh(np.asarray(devices), (AXIS,)) if len(devices) > 1 else None
 
 
-def check_divisible(mesh: Mesh, **sizes: int) -> None:
-    """Raise ValueError naming the first size that the device count does not divide."""
-    n = mesh.devices.size
-    for name, size in sizes.items():
-        if size % n:
-            raise ValueError(f"{name}={size} must be a multiple of the {n} devices to shard over them")
-
-
 def train_state_shardings(ts, mesh: Mesh):
     """Shardings for a TrainState: env state, OU state and replay rows split, the rest replicated."""
     split = NamedSharding(mesh, PartitionSpec(AXIS))

@@ -254,11 +254,6 @@ def robust_value_of_agent(P, r, gamma, agent, alpha, kind="pr", actions=None) ->
         return np.asarray(v)
 
 
-def value_iteration(P, r, gamma, tol=1e-10) -> np.ndarray:
-    """Standard (non-robust) optimal value: the alpha = 0 reference."""
-    return pr_value_iteration(P, r, gamma, 0.0, tol)
-
-
 # ------------------------------------------------------------------ test problems
 def random_mdp(key, n_states, n_actions, reward_scale=1.0):
     """Dense random transitions (Dirichlet(1) rows) and U(0, reward_scale) rewards, float64."""
