@@ -137,8 +137,9 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
 
 def test_every_command_describes_itself_in_whole_sentences(capsys):
     # --help's description is the docstring's first paragraph, not its first line, which can stop mid-sentence
-    from experiments import assemble, baselines, deeper, domains, hopper_ablation, report
-    for module in (assemble, baselines, deeper, domains, hopper_ablation, report):
+    from experiments import (assemble, baselines, deeper, domains, hopper_ablation, report, solver_fidelity,
+                             tabular_cliff)
+    for module in (assemble, baselines, deeper, domains, hopper_ablation, report, solver_fidelity, tabular_cliff):
         with pytest.raises(SystemExit):
             module.main(["--help"])
         # compared without whitespace: argparse re-wraps the text, also after a hyphen
