@@ -181,7 +181,7 @@ def section(path: str, root: str) -> str:
     rel = os.path.relpath(folder, os.path.dirname(os.path.abspath(root)) or ".")
     # The budget and the card are in the heading: one domain can have a CPU section and a GPU one.
     lines = [f"## {s['experiment']} ({s['env']}), {s['total_steps']:,} env steps, {s.get('device', 'unknown')}", "",
-             f"`{s['command']}`: {len(s['seeds'])} seeds, {s['total_steps']:,} env steps per run, "
+             f"`{s['command']}`: {len(s['seeds'])} seeds, {s['total_steps']:,} env steps per run{updates_note(s)}, "
              f"{s.get('preset_num_envs', '?')} envs, device {s.get('device', 'unknown')}; grids "
              f"{', '.join(f'{g} ({n} episodes per point)' for g, n in s['episodes'].items())}. "
              f"Source: `{os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or '.')}`.", ""]
