@@ -49,9 +49,9 @@ def test_domains_arms_summary_and_report(tmp_path):
     assert f"## domains/inverted_pendulum (inverted_pendulum), {summary['total_steps']:,} env steps, cpu\n" in text
     updates = sorted({n for e in summary["arms"].values() for n in e["critic_updates"]})
     assert len(updates) == 2  # PR's N = 10 actor steps each update the critic too: more updates per round
-    assert f"{summary['total_steps']:,} steps x 2 seeds, {updates[0]:,}-{updates[-1]:,} critic updates |" in text
-    # The section says it too: an arm's env-step budget alone hides PR's extra updates.
     span = f"{updates[0]:,}-{updates[-1]:,} critic updates"
+    assert f"{summary['total_steps']:,} steps x 2 seeds, {span} |" in text
+    # The section says it too: an arm's env-step budget alone hides PR's extra updates.
     assert f"{summary['total_steps']:,} env steps per run, {span}, 4 envs" in text
     assert "the paper, which reports PR below the baseline here" in text  # the InvertedPendulum claim is checked
 
