@@ -18,14 +18,14 @@ def pendulum(episode_length=5):
 
 def test_truncation_keeps_final_observation_and_is_not_terminal():
     env = pendulum(5)
-    state = env.reset(jax.random.PRNGKey(0), jnp.ones(3))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0), jnp.ones(3))  # MJX run eagerly takes minutes on a CPU
     zeros = jnp.zeros((3, env.action_size))
-    step = jax.jit(env.step)
+    step, step_single = jax.jit(env.step), jax.jit(env.step_single)
     # Reference: step the unbatched env by hand (no reset logic).
     ref = jax.tree.map(lambda x: x[0], state.brax_state)
     for t in range(5):
         state, res = step(state, zeros, jax.random.PRNGKey(t))
-        ref = env.step_single(ref, zeros[0], 1.0)
+        ref = step_single(ref, zeros[0], 1.0)
     assert bool(jnp.all(res.truncated)) and not bool(jnp.any(res.terminal)) and bool(jnp.all(res.done))
     np.testing.assert_allclose(res.next_obs[0], ref.obs, rtol=1e-5, atol=1e-6)  # the true final s'
     # The state now holds the reset observation, which differs from the final one.
@@ -37,7 +37,7 @@ def test_truncation_keeps_final_observation_and_is_not_terminal():
 
 def test_termination_is_terminal_and_resets():
     env = pendulum(1000)
-    state = env.reset(jax.random.PRNGKey(0), jnp.ones(2))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0), jnp.ones(2))
     push = jnp.ones((2, env.action_size))  # full force one way: the pole falls
     step = jax.jit(env.step)
     terminal_seen = False
@@ -103,7 +103,7 @@ def test_episode_return_masks_after_done():
     r_push = float(jax.jit(ret)(1.0, jax.random.PRNGKey(0), 1.0, 0.0))
     assert 1 <= r_push < 100  # fell early; later steps masked even though the scan runs 1000 steps
     # Reference: count steps to the first done by hand.
-    s, n = env.reset_single(jax.random.split(jax.random.PRNGKey(0))[0], jnp.float32(1.0)), 0
+    s, n = jax.jit(env.reset_single)(jax.random.split(jax.random.PRNGKey(0))[0], jnp.float32(1.0)), 0
     step = jax.jit(env.step_single)
     while True:
         s = step(s, jnp.ones(env.action_size), 1.0)
@@ -116,7 +116,7 @@ def test_episode_return_masks_after_done():
 def test_swimmer_steps_with_the_fluid_workaround():
     env = make_vec_env("swimmer", "", 1000)
     assert env.backend == "generalized"
-    state = env.reset(jax.random.PRNGKey(0), jnp.array([1.0, 2.0]))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0), jnp.array([1.0, 2.0]))
     state, res = jax.jit(env.step)(state, jnp.ones((2, env.action_size)) * 0.5, jax.random.PRNGKey(1))
     assert np.all(np.isfinite(res.next_obs)) and np.all(np.isfinite(res.reward))
 
@@ -155,7 +155,7 @@ def test_map_envs_in_chunks_equals_one_vmap():
     env = pendulum(50)
     keys = jax.random.split(jax.random.PRNGKey(2), 7)
     mass = jnp.linspace(0.5, 2.0, 7)
-    state = jax.vmap(env.reset_single)(keys, mass)
+    state = jax.jit(jax.vmap(env.reset_single))(keys, mass)
     action = jax.random.uniform(jax.random.PRNGKey(3), (7, env.action_size), minval=-1, maxval=1)
     whole = jax.jit(lambda s, a, m: jax.vmap(env.step_single)(s, a, m))(state, action, mass)
     chunked_fn = jax.jit(lambda s, a, m: map_envs(env.step_single, 3, s, a, m))
