@@ -1,5 +1,10 @@
 """CPU-only test settings, applied before JAX is imported anywhere: a persistent compilation cache in a
-temp dir (so re-runs skip XLA compiles) and float64 available for the NumPy-reference comparisons."""
+temp dir (so re-runs skip XLA compiles) and float64 available for the NumPy-reference comparisons.
+
+The suite's time is XLA compiles, and the physics step is the largest part of every program. The tests of
+the trainer, sweep, evaluation and checkpoint logic, which hold whatever the dynamics, run InvertedPendulum
+on brax's spring pipeline: its programs compile in about half MJX's time on a CPU (BENCHMARKS.md). The env
+tests, the learning test and the solver-fidelity tests keep MJX, the pipeline the project trains on."""
 
 import os
 import tempfile
@@ -18,6 +23,12 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 # starts beside its worker.
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 * 2**30))
 os.environ.setdefault("MUJOCO_GL", "disable")
+# The tests step tiny batches a few times, so LLVM's optimisation of each program costs more than it saves:
+# without it a short run took 54 s instead of 74 s. The one long training test (trained_pendulum) runs
+# slower (158 s -> 267 s alone), less than the rest gains (BENCHMARKS.md, the test suite section).
+CHEAP_CODEGEN = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if CHEAP_CODEGEN not in os.environ.get("XLA_FLAGS", ""):  # the xdist workers inherit the controller's
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + CHEAP_CODEGEN).strip()
 
 
 import pytest  # noqa: E402

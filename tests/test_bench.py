@@ -7,9 +7,10 @@ from arjax.envs import make_vec_env
 
 
 def test_evaluation_timing_with_and_without_the_progress_callback():
+    # spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
     config = validate(CPU.replace(env="inverted_pendulum", hidden=(8, 8), episode_length=20, num_envs=2,
-                                  batch_size=8, learning_starts=8, eval_envs=2, param_groups=2))
-    env = make_vec_env("inverted_pendulum", "mjx", 20)
+                                  batch_size=8, learning_starts=8, eval_envs=2, param_groups=2, backend="spring"))
+    env = make_vec_env("inverted_pendulum", config.backend, 20)
     plain = evaluation_timing(config, env, seeds=2, episodes=1, grids=("mass",))
     reported = evaluation_timing(config, env, seeds=2, episodes=1, grids=("mass",), with_progress=True)
     assert plain["episodes"] == reported["episodes"] == 2 * 21

@@ -16,7 +16,8 @@ from arjax.evaluate import (MASS_GRID, NOISE_GRID, EvaluationError, bootstrap_ci
 
 @functools.lru_cache(maxsize=None)
 def pendulum(episode_length=60):
-    return make_vec_env("inverted_pendulum", "mjx", episode_length)
+    # spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
+    return make_vec_env("inverted_pendulum", "spring", episode_length)
 
 
 def linear_policy(params, obs, key=None):
@@ -139,7 +140,7 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     from arjax.runner import run
     c = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
                              learning_starts=32, total_steps=60, episode_length=50, eval_envs=2, param_groups=2,
-                             replay_capacity=1000, ratio=1, checkpoint_every=0))
+                             replay_capacity=1000, ratio=1, checkpoint_every=0, backend="spring"))
     folders = []
     for seed in (0, 1):
         folders.append(str(tmp_path / f"s{seed}"))

@@ -11,9 +11,10 @@ from arjax.config import CPU, Config, ConfigError, validate
 
 
 def tiny(env="inverted_pendulum"):
+    # spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
     return validate(CPU.replace(env=env, num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
                                 learning_starts=32, total_steps=60, episode_length=40, eval_envs=2, param_groups=2,
-                                replay_capacity=1000, checkpoint_every=0))
+                                replay_capacity=1000, checkpoint_every=0, backend="spring"))
 
 
 def test_domains_arms_summary_and_report(tmp_path):

@@ -14,14 +14,16 @@ from arjax.networks import make_networks
 from arjax.train import make_trainer
 
 # 50-step episodes and 25-step epochs: a probe window closes every second epoch (16 prefill steps shift it).
+# spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
 PROBED = CPU.replace(env="inverted_pendulum", num_envs=4, eval_envs=2, eval_inline=True, episode_length=50,
                      steps_per_epoch=25, batch_size=32, learning_starts=64, hidden=(16, 16), param_groups=2,
-                     replay_capacity=4096, rounds_per_step=1, ratio=2, total_steps=4000, checkpoint_every=0)
+                     replay_capacity=4096, rounds_per_step=1, ratio=2, total_steps=4000, checkpoint_every=0,
+                     backend="spring")
 
 
 @functools.lru_cache(maxsize=None)
 def compiled(config):
-    trainer = make_trainer(validate(config), make_vec_env("inverted_pendulum", "mjx", config.episode_length))
+    trainer = make_trainer(validate(config), make_vec_env("inverted_pendulum", config.backend, config.episode_length))
     return trainer, jax.jit(lambda key: trainer.prefill(trainer.init(key))), jax.jit(trainer.epoch)
 
 

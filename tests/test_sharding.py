@@ -14,9 +14,11 @@ from arjax.runner import run
 from arjax.sweep import train_population
 from arjax.train import make_trainer
 out = sys.argv[1]
+# spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
 config = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
                               learning_starts=32, total_steps=72, episode_length=50, eval_envs=2, param_groups=2,
-                              replay_capacity=1000, ratio=2, checkpoint_every=0, exploration="ou"))
+                              replay_capacity=1000, ratio=2, checkpoint_every=0, exploration="ou",
+                              backend="spring"))
 trainer = make_trainer(config)
 
 def final(folder, cfg):
@@ -52,7 +54,8 @@ print("SHARDING OK")
 def test_sharded_runs_equal_one_device(tmp_path):
     # JAX leaves the host device count out of its cache key: a 2-device process gets its own cache folder,
     # so one-device runs never load what it compiled.
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
+    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu",
                JAX_COMPILATION_CACHE_DIR=os.environ["JAX_COMPILATION_CACHE_DIR"] + "-2devices")
     proc = subprocess.run([sys.executable, "-c", "import sys\n" + CHILD, str(tmp_path)], capture_output=True,
                           text=True, timeout=900, env=env)

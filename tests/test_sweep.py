@@ -14,9 +14,11 @@ from arjax.stopping import Stopped
 from arjax.sweep import plan_chunks, seed_mean_curve, summarise, train_population
 from arjax.train import make_trainer
 
+# spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
 TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
                             learning_starts=32, total_steps=72, episode_length=50, eval_envs=2, param_groups=2,
-                            replay_capacity=1000, ratio=2, checkpoint_every=0, exploration="ou"))
+                            replay_capacity=1000, ratio=2, checkpoint_every=0, exploration="ou",
+                            backend="spring"))
 
 
 def assert_member_matches_its_run_alone(folder, cfg):

@@ -14,14 +14,15 @@ from arjax.config import CPU, validate
 from arjax.envs import make_vec_env
 from arjax.train import make_trainer
 
+# spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
 TINY = CPU.replace(env="inverted_pendulum", num_envs=8, batch_size=32, hidden=(16, 16), steps_per_epoch=4,
                    learning_starts=64, param_groups=2, eval_envs=2, replay_capacity=4096, ratio=3,
-                   rounds_per_step=2, episode_length=200)
+                   rounds_per_step=2, episode_length=200, backend="spring")
 
 
 @functools.lru_cache(maxsize=None)
 def pendulum(episode_length=200):
-    return make_vec_env("inverted_pendulum", "mjx", episode_length)
+    return make_vec_env("inverted_pendulum", TINY.backend, episode_length)
 
 
 @functools.lru_cache(maxsize=None)
