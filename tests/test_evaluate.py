@@ -21,11 +21,14 @@ def pendulum(episode_length=60):
 
 
 def linear_policy(params, obs, key=None):
-    """A stabilising-ish linear feedback, so that returns depend on mass and noise."""
+    """A linear feedback: the evaluation's policy, with returns that depend on mass and noise."""
     return jnp.tanh(obs @ params)
 
 
-POLICIES = jnp.array([[0.0, 3.0, 0.5, 0.5], [0.5, 1.0, 0.2, 0.1]])  # two policies stacked (P=2)
+# Two policies stacked (P=2), both of which drop the pole within 60 steps at a time that depends on the
+# mass (seen on the spring pipeline: 36-48 and 26-41 steps at masses 1 and 2); a stabilising one scores
+# 60 at every mass, and two of those would score the same.
+POLICIES = jnp.array([[1.0, 0.0, 0.0, 0.0], [0.0, -3.0, 0.0, 0.0]])
 
 
 def test_single_call_equals_python_loop():
