@@ -24,8 +24,8 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 * 2**30))
 os.environ.setdefault("MUJOCO_GL", "disable")
 # The tests step tiny batches a few times, so LLVM's optimisation of each program costs more than it saves:
-# without it a short run took 54 s instead of 74 s. The one long training test (trained_pendulum) runs
-# slower (158 s -> 267 s alone), less than the rest gains (BENCHMARKS.md, the test suite section).
+# without it one short run took 54 s instead of 74 s, and the suite makes dozens. The one long training
+# test (trained_pendulum) runs slower: 158 s -> 267 s alone (BENCHMARKS.md, the test suite section).
 CHEAP_CODEGEN = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 if CHEAP_CODEGEN not in os.environ.get("XLA_FLAGS", ""):  # the xdist workers inherit the controller's
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + CHEAP_CODEGEN).strip()
