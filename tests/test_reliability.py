@@ -346,9 +346,11 @@ def test_checkpoint_of_another_config_or_version_is_refused(saved, monkeypatch):
 
 def test_resume_from_a_truncated_checkpoint_is_a_one_line_error(tmp_path, capsys):
     from arjax.runner import main
-    argv = ["--preset", "cpu", "--env", "inverted_pendulum", "--num-envs", "4", "--batch-size", "32", "--hidden",
-            "16,16", "--steps-per-epoch", "5", "--learning-starts", "32", "--steps", "52", "--episode-length", "50",
-            "--eval-envs", "2", "--param-groups", "2", "--replay-capacity", "1000", "--out", str(tmp_path / "run")]
+    # TINY's settings for one epoch: the programs of the SIGTERM test above, so their compiles are cached.
+    argv = ["--preset", "cpu", "--env", "inverted_pendulum", "--backend", "spring", "--num-envs", "4", "--batch-size",
+            "32", "--hidden", "16,16", "--steps-per-epoch", "5", "--learning-starts", "32", "--steps", "52",
+            "--episode-length", "50", "--eval-envs", "2", "--param-groups", "2", "--replay-capacity", "1000",
+            "--ratio", "2", "--exploration", "param", "--param-interval", "3", "--out", str(tmp_path / "run")]
     assert main(argv) == 0
     files = glob.glob(f"{tmp_path}/run/checkpoints/*/state/**/d/*", recursive=True)
     assert files
