@@ -175,12 +175,13 @@ def test_sweep_without_buffer_checkpoints_resumes_by_refilling(tmp_path):
     resume refills them, says so, and finishes."""
     out = str(tmp_path / "sweep")
     terminate = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s.startswith("epoch     1") else None
+    # Two members, as in the tests above: the same population programs, so their compiles are cached.
     with pytest.raises(Stopped):
-        train_population(TINY, [0.3], [0], out, progress=terminate, include_buffer=False)
+        train_population(TINY, [0.3], [0, 1], out, progress=terminate, include_buffer=False)
     population = tmp_path / "sweep" / "population" / "N2-chunk0"
     assert not list(population.glob("*/buffer")), list(population.rglob("*"))[:20]
     said = []
-    folders = train_population(TINY, [0.3], [0], out, progress=said.append, resume=True, include_buffer=False)
+    folders = train_population(TINY, [0.3], [0, 1], out, progress=said.append, resume=True, include_buffer=False)
     assert any("without replay buffers" in s for s in said), said
     rows = [json.loads(l) for l in open(f"{folders[(0.3, 0)][0]}/metrics.jsonl")]
     assert [r["epoch"] for r in rows] == [1, 2]
