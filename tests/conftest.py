@@ -24,9 +24,11 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 * 2**30))
 os.environ.setdefault("MUJOCO_GL", "disable")
 # The tests step tiny batches a few times, so LLVM's optimisation of each program costs more than it saves:
-# without it one short run took 54 s instead of 74 s, and the suite makes dozens. The one long training
-# test (trained_pendulum) runs slower: 158 s -> 267 s alone (BENCHMARKS.md, the test suite section).
-CHEAP_CODEGEN = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+# without it one short run took 54 s instead of 74 s, and the suite makes dozens. XLA's newer CPU fusion
+# emitters cost compile time too: without them that run's compiles took 15 s instead of 26 s, and the
+# learning fixture (trained_pendulum) 127 s instead of 153 s (BENCHMARKS.md, the test suite sections).
+CHEAP_CODEGEN = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                 "--xla_cpu_use_fusion_emitters=false")
 if CHEAP_CODEGEN not in os.environ.get("XLA_FLAGS", ""):  # the xdist workers inherit the controller's
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + CHEAP_CODEGEN).strip()
 
@@ -48,3 +50,17 @@ def trained_pendulum(tmp_path_factory):
     folder = str(tmp_path_factory.mktemp("pendulum") / "run")
     run(config, folder, progress=lambda s: None)
     return folder, config
+
+
+# Which tests share an xdist worker (tests/suite.py runs `--dist loadgroup`): each file is a group, as
+# `--dist loadfile` would make it, except files that compile the same tiny trainer programs. Those share a
+# worker, and so its compilation cache (each worker has its own, above).
+SHARED_WORKER = {"test_resume.py": "tiny_runner", "test_reliability.py": "tiny_runner"}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if not any(True for _ in item.iter_markers("xdist_group")):
+            name = os.path.basename(str(item.fspath))
+            item.add_marker(pytest.mark.xdist_group(SHARED_WORKER.get(name, name)))

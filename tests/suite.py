@@ -42,7 +42,7 @@ def _failures(junit_path: str):
 
 
 def main(args) -> int:
-    base = [sys.executable, "-m", "pytest", "-n", "2", "--dist", "loadfile"]
+    base = [sys.executable, "-m", "pytest", "-n", "2", "--dist", "loadgroup"]
     with tempfile.TemporaryDirectory() as tmp:
         junit = os.path.join(tmp, "first.xml")
         code = subprocess.call(base + ["--junitxml", junit] + args)
