@@ -61,6 +61,6 @@ SHARED_WORKER = {"test_resume.py": "tiny_runner", "test_reliability.py": "tiny_r
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items):
     for item in items:
-        if not any(True for _ in item.iter_markers("xdist_group")):
+        if item.get_closest_marker("xdist_group") is None:
             name = os.path.basename(str(item.fspath))
             item.add_marker(pytest.mark.xdist_group(SHARED_WORKER.get(name, name)))
