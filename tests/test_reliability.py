@@ -15,16 +15,11 @@ import numpy as np
 import pytest
 
 from arjax import checkpoint
-from arjax.config import CPU, validate
 from arjax.runner import read_metrics, run
 from arjax.stopping import Stopped
 from arjax.train import make_trainer
+from tiny_runner import TINY
 
-# spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
-TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
-                            learning_starts=32, total_steps=112, episode_length=50, eval_envs=2, param_groups=2,
-                            replay_capacity=1000, ratio=2, checkpoint_every=1, exploration="param",
-                            param_interval=3, eval_every=1, backend="spring"))
 
 # A child process that trains TINY into a folder, optionally SIGKILLing itself at one point:
 #   progress:K  right after epoch K's metrics line (before that epoch's checkpoint)
