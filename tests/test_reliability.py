@@ -18,7 +18,7 @@ from arjax import checkpoint
 from arjax.runner import read_metrics, run
 from arjax.stopping import Stopped
 from arjax.train import make_trainer
-from tiny_runner import TINY
+from tiny_runner import TINY, cli_flags
 
 
 # A child process that trains TINY into a folder, optionally SIGKILLing itself at one point:
@@ -339,13 +339,19 @@ def test_checkpoint_of_another_config_or_version_is_refused(saved, monkeypatch):
         checkpoint.restore(folder, abstract, TINY.digest())
 
 
+def test_cli_flags_rebuild_the_config():
+    # The truncated-checkpoint test below relies on it: its CLI run must be TINY's config, field for field.
+    from arjax.runner import build_parser, config_from_args
+    for config in (TINY.replace(total_steps=52), TINY.replace(flipped=True, mass_range=(0.5, 2.0), obs_norm=False)):
+        flags = cli_flags(config)
+        rebuilt, preset = config_from_args(build_parser().parse_args(flags), "cpu")
+        assert preset == "cpu" and rebuilt == config, flags
+
+
 def test_resume_from_a_truncated_checkpoint_is_a_one_line_error(tmp_path, capsys):
     from arjax.runner import main
     # TINY's settings for one epoch: the programs of the SIGTERM test above, so their compiles are cached.
-    argv = ["--preset", "cpu", "--env", "inverted_pendulum", "--backend", "spring", "--num-envs", "4", "--batch-size",
-            "32", "--hidden", "16,16", "--steps-per-epoch", "5", "--learning-starts", "32", "--steps", "52",
-            "--episode-length", "50", "--eval-envs", "2", "--param-groups", "2", "--replay-capacity", "1000",
-            "--ratio", "2", "--exploration", "param", "--param-interval", "3", "--out", str(tmp_path / "run")]
+    argv = cli_flags(TINY.replace(total_steps=52)) + ["--out", str(tmp_path / "run")]
     assert main(argv) == 0
     files = glob.glob(f"{tmp_path}/run/checkpoints/*/state/**/d/*", recursive=True)
     assert files
