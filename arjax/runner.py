@@ -76,18 +76,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shard envs and replay over this many devices (default: all visible)")
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="leave the replay buffer out of checkpoints (resume refills it)")
-    p.add_argument("--steps", dest="total_steps", type=_field_parser(
-        next(f for f in dataclasses.fields(Config) if f.name == "total_steps")), default=None,
-        help=HELP["total_steps"])
-    for f in dataclasses.fields(Config):
-        if f.name == "total_steps":
-            continue
-        flag = "--" + f.name.replace("_", "-")
+    # --steps first, where --help has always listed it
+    for f in sorted(dataclasses.fields(Config), key=lambda f: f.name != "total_steps"):
+        flag = config_flag(f.name)
         if f.type in ("bool", bool):
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=HELP.get(f.name))
         else:
             p.add_argument(flag, dest=f.name, type=_field_parser(f), default=None, help=HELP.get(f.name))
     return p
+
+
+def config_flag(field_name: str) -> str:
+    """The train CLI's flag for a Config field: ``--steps`` for total_steps (it accepts 5e6), else the
+    field's name with dashes."""
+    return "--steps" if field_name == "total_steps" else "--" + field_name.replace("_", "-")
 
 
 def config_from_args(args: argparse.Namespace, platform: str) -> tuple[Config, str]:

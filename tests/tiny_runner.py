@@ -5,6 +5,7 @@ compiles come from that worker's cache."""
 import dataclasses
 
 from arjax.config import CPU, Config, validate
+from arjax.runner import config_flag
 
 # spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
 TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
@@ -21,7 +22,7 @@ def cli_flags(config: Config) -> list:
         value = getattr(config, f.name)
         if value == getattr(CPU, f.name):
             continue
-        flag = "--steps" if f.name == "total_steps" else "--" + f.name.replace("_", "-")
+        flag = config_flag(f.name)
         if isinstance(value, bool):
             flags.append(flag if value else "--no-" + flag[2:])
         elif isinstance(value, tuple):
