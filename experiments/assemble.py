@@ -84,7 +84,8 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     from arjax.evaluate import method_label, write_grid
     from arjax.runner import write_json_atomic
     try:
-        arms = {a.label: a for a in importlib.import_module(f"experiments.{experiment}").ARMS}
+        module = importlib.import_module(f"experiments.{experiment}")
+        arms = {a.label: a for a in module.ARMS}
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"experiment={experiment!r}: not an experiments module with ARMS") from exc
     # The evaluate calls named their methods from the configs; the arms must carry those names.
@@ -125,8 +126,11 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     steps, num_envs = {c.total_steps for c in configs}, {c.num_envs for c in configs}
     if len(steps) > 1 or len(num_envs) > 1:
         raise ConfigError(f"the arms differ in total_steps {sorted(steps)} or num_envs {sorted(num_envs)}")
-    summary = {"experiment": f"{experiment}/{results[grids[0]]['env']}", "command": command, "device": device,
-               "env": results[grids[0]]["env"], "seeds": sorted({c.seed for c in configs}),
+    env = results[grids[0]]["env"]
+    # Named as the experiment's own command names its summary, which experiments.report matches on.
+    name = f"{experiment}/{env}" if getattr(module, "PER_ENV", False) else experiment
+    summary = {"experiment": name, "command": command, "device": device,
+               "env": env, "seeds": sorted({c.seed for c in configs}),
                "total_steps": steps.pop(), "preset_num_envs": num_envs.pop(), "grids": grids,
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
     if note:

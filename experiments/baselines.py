@@ -14,6 +14,9 @@ import sys
 from arjax.config import DOMAIN_RANDOMISATION
 from experiments.common import arm, common_parser, main_guard, run_per_env
 
+# Runs over --envs with one summary per env, named "<experiment>/<env>" (experiments.assemble names it so too).
+PER_ENV = True
+
 ARMS = (
     arm("DDPG", alphas=(0.0,), method="baseline", exploration="param"),
     arm("DDPG domain-randomised", alphas=(0.0,), method="baseline", exploration="param",

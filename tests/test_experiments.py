@@ -72,6 +72,7 @@ def test_domains_arms_summary_and_report(tmp_path):
     merged_out = tmp_path / "merged"
     merged = assemble("domains", parts[::-1], arm_dirs, str(merged_out), "cpu", "test", note="two calls")
     assert list(merged["arms"]) == list(summary["arms"]) and merged["note"] == "two calls"
+    assert merged["experiment"] == summary["experiment"] == "domains/inverted_pendulum"
     for label, entry in summary["arms"].items():
         for key in ("nominal", "mass_mean", "mass_worst", "noise_mean", "noise_worst"):
             # Separate calls batch fewer policies; XLA may round differently for another batch size.
@@ -100,7 +101,11 @@ def test_domains_arms_summary_and_report(tmp_path):
             assemble("domains", parts, arm_dirs, str(tmp_path / "bad"), "cpu", "test")
     # DDPG and PR are arms of experiments.baselines too, so the same parts assemble into its summary.
     rivals = assemble("baselines", parts, arm_dirs, str(tmp_path / "rivals"), "cpu", "test")
-    assert list(rivals["arms"]) == list(summary["arms"])
+    assert list(rivals["arms"]) == list(summary["arms"]) and rivals["experiment"] == "baselines/inverted_pendulum"
+    # PR a=0.1 N=10 is an arm of experiments.deeper too, whose command names its summary "deeper" alone
+    # (one env); experiments.report's deeper checks match on that name.
+    deeper = assemble("deeper", parts[1:], arm_dirs, str(tmp_path / "deeper"), "cpu", "test")
+    assert list(deeper["arms"]) == ["PR a=0.1 N=10"] and deeper["experiment"] == "deeper"
 
 
 def test_evaluate_names_every_arm_as_its_experiment_does():
