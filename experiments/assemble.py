@@ -35,7 +35,7 @@ from typing import Dict, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import arm_entry, description, main_guard
+from experiments.common import arm_entry, description, main_guard, summary_name
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
 
@@ -127,10 +127,8 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     if len(steps) > 1 or len(num_envs) > 1:
         raise ConfigError(f"the arms differ in total_steps {sorted(steps)} or num_envs {sorted(num_envs)}")
     env = results[grids[0]]["env"]
-    # Named as the experiment's own command names its summary, which experiments.report matches on.
-    name = f"{experiment}/{env}" if getattr(module, "PER_ENV", False) else experiment
-    summary = {"experiment": name, "command": command, "device": device,
-               "env": env, "seeds": sorted({c.seed for c in configs}),
+    summary = {"experiment": summary_name(experiment, env, getattr(module, "PER_ENV", False)),
+               "command": command, "device": device, "env": env, "seeds": sorted({c.seed for c in configs}),
                "total_steps": steps.pop(), "preset_num_envs": num_envs.pop(), "grids": grids,
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
     if note:

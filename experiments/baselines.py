@@ -14,7 +14,7 @@ import sys
 from arjax.config import DOMAIN_RANDOMISATION
 from experiments.common import arm, common_parser, main_guard, run_per_env
 
-# Runs over --envs with one summary per env, named "<experiment>/<env>" (experiments.assemble names it so too).
+# Runs over --envs (run_per_env): its summaries are named per env (experiments.common.summary_name).
 PER_ENV = True
 
 ARMS = (

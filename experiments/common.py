@@ -139,6 +139,12 @@ def runs_folder(args) -> str:
     return args.runs or os.path.join("runs", os.path.basename(os.path.normpath(args.out)))
 
 
+def summary_name(experiment: str, env: str, per_env: bool) -> str:
+    """The ``experiment`` a summary.json records, which experiments.report matches on: "<experiment>/<env>"
+    for an experiment run over --envs (``run_per_env``; its module says ``PER_ENV``), the bare name else."""
+    return f"{experiment}/{env}" if per_env else experiment
+
+
 def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str] = ("mass", "noise")) -> int:
     """``run_experiment`` for every env of ``--envs``, into ``<out>/<env>/``; every env's arm configs are
     validated before the first compile."""
@@ -148,8 +154,8 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
         for base in bases.values():
             a.config(base)
     for env, base in bases.items():
-        run_experiment(f"{name}/{env}", base, arms, list(range(args.seeds)), os.path.join(runs_folder(args), env),
-                       os.path.join(args.out, env), grids, args.eval_episodes,
+        run_experiment(summary_name(name, env, per_env=True), base, arms, list(range(args.seeds)),
+                       os.path.join(runs_folder(args), env), os.path.join(args.out, env), grids, args.eval_episodes,
                        command=command_line(f"experiments.{name}", argv))
     return 0
 
