@@ -62,7 +62,10 @@ def make_grid_evaluator(env, policy, on_progress=None):
     episode counts (static); several grids (the paper's ``mass`` and ``mass_noise``) run as one batch of
     one compiled call. Every policy is evaluated with the same keys (common random numbers), so
     differences between policies are not noise draws; a grid's keys come from ``key`` alone, so it
-    returns the same whether run alone or beside others. ``params`` is any pytree with a leading policy
+    gets the same keys whether run alone or beside others. The same call repeated is bit-identical, but
+    a policy's place in the batch can change its rounding, and contact-rich envs can grow that into a
+    different episode: on Ant on CPU, one set of policies moved within the batch changed 2-6% of its
+    episodes, by less than their seeds' spread. ``params`` is any pytree with a leading policy
     axis P; ``policy(params_one, obs, key) -> action``. With ``max_parallel`` set and P x (all grids'
     points x episodes) above it, the items run as a ``lax.map`` over chunks: still one compiled call,
     with a bounded memory peak. ``on_progress(chunk, steps_done)`` is called from inside the call, ten
