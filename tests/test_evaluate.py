@@ -109,6 +109,19 @@ def test_several_grids_in_one_call_equal_each_alone():
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-5)
 
 
+def test_repeated_call_is_bit_identical_and_reordered_policies_differ_only_by_rounding():
+    env = pendulum()
+    evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=3)
+    grid, key = ((jnp.array([0.6, 1.3]), jnp.array([0.0, 0.25])),), jax.random.PRNGKey(9)
+    (first,), (again,) = (evaluate(POLICIES, key, grid, (3,)) for _ in range(2))
+    np.testing.assert_array_equal(np.asarray(first), np.asarray(again))
+    # Reversed on the policy axis, each policy still meets the same keys: only its place in the batch
+    # moved, which may change rounding (make_grid_evaluator's docstring) but not the episode here.
+    (reordered,) = evaluate(POLICIES[::-1], key, grid, (3,))
+    np.testing.assert_allclose(np.asarray(reordered)[::-1], np.asarray(first), rtol=1e-5, atol=1e-5)
+    assert not np.allclose(np.asarray(reordered), np.asarray(first))  # the two policies do score differently
+
+
 def test_noise_probability_extremes():
     env = pendulum()
     evaluate = jax.jit(make_grid_evaluator(env, linear_policy), static_argnums=3)
