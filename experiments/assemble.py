@@ -10,10 +10,10 @@ into one set (and redraws ``eval_<grid>.png``), then writes ``summary.json`` exa
 
 Merging is sound because ``arjax.evaluate`` draws every episode's key from its seed and the grid point
 alone (common random numbers): a policy evaluated apart meets the same episodes as it would have
-together. Only float rounding can differ, from the policy's place in the batch; Ant's contacts grew that
-into 2-6% different episodes on CPU, less than the seeds' spread (see ``make_grid_evaluator``), so a
-merged table is sound for the means and intervals but not bit-identical to one call's. So the parts must agree on the
-env, the grid points, the episodes, the scaled bodies and the seed, and no label may appear twice.
+together. Only float rounding can differ, from the policy's place in the batch (``make_grid_evaluator``
+says how much), so a merged table is sound for the means and intervals but not bit-identical to one
+call's. So the parts must agree on the env, the grid points, the episodes, the scaled bodies and the
+seed, and no label may appear twice.
 
 ``--training`` names sweep folders holding the members (``config.json`` and ``metrics.jsonl`` each, as
 ``arjax.sweep`` lays them out); their configs name the arm, as ``arjax.evaluate`` names its methods,
