@@ -2,10 +2,12 @@
 
     python -m arjax.bench --env hopper --num-envs 1024,4096 --methods pr,nr [--population 25]
         [--eval-seeds 5 [--eval-progress]] [--matmul-precision bfloat16]
+    python -m arjax.bench --learning hopper --lever fast --lever "turbo backbone=ddpg" --seeds 3 --seconds 130
 
 Columns: env-only steps/s (random actions, a 100-step scan: the floor), training env-steps/s, their
 ratio, gradient (critic) updates/s, compile time of the first epoch, and peak device memory so far.
 Every number is the median of ``--repeats`` timed calls after one warm-up/compile call.
+``--learning ENV`` instead times learning against wall time (``arjax.learning_bench``).
 
 ``--population K`` adds a row for K members (alpha in {0.01, 0.05, 0.1, 0.15, 0.2}, cycled, one seed
 each) trained as one vmapped epoch, as the sweep does: aggregate env-steps/s against the floor at
@@ -178,7 +180,28 @@ def main(argv=None):
                    help="jax_default_matmul_precision for the networks (a speed lever; default: XLA's)")
     p.add_argument("--tabular", action="store_true", help="also time PR-PI for S=1000, A=20")
     p.add_argument("--json", default=None, help="write the rows to this file too")
+    g = p.add_argument_group("learning speed (--learning ENV; see arjax/learning_bench.py)")
+    g.add_argument("--learning", default=None, metavar="ENV",
+                   help="time the deterministic return against wall time instead of the throughput table")
+    g.add_argument("--lever", action="append", default=None,
+                   help="'PRESET field=value ...', repeatable: each trains as its own program (default: fast)")
+    g.add_argument("--seeds", type=int, default=3, help="seeds per lever, trained as one vmapped program")
+    g.add_argument("--alphas", default=None, help="alphas of every lever, members of the same program "
+                                                  "(default: each lever's own)")
+    g.add_argument("--seconds", type=float, default=130.0, help="wall-time budget per lever, compile included")
+    g.add_argument("--snapshot-every", type=float, default=5.0, help="seconds between policy snapshots")
+    g.add_argument("--learning-episodes", type=int, default=32, help="evaluation episodes per snapshot and member")
+    g.add_argument("--stable-from", type=float, default=2500.0,
+                   help="the return after which a seed's fall below its best is reported")
+    g.add_argument("--no-floor", action="store_true", help="skip the env-only floor at each lever's batch")
+    g.add_argument("--csv", default=None, help="learning curves in long format")
+    g.add_argument("--figure", default=None, help="return against wall time, one line per lever (PNG)")
+    g.add_argument("--learning-from", default=None, metavar="JSON,...",
+                   help="no training: the table, --figure and --csv of earlier --learning --json files together")
     args = p.parse_args(argv)
+    if args.learning is not None or args.learning_from:
+        from arjax.learning_bench import main as learning_main
+        return learning_main(args)
     sizes = [int(x) for x in args.num_envs.split(",") if x]
     methods = [m for m in args.methods.split(",") if m]
     base = PRESETS[args.preset]

@@ -117,3 +117,31 @@ def restore(directory: str, abstract_state, digest: str, epoch: Optional[int] = 
     else:
         buffer = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), abstract_state.buffer)
     return state._replace(buffer=buffer), int(epoch), bool(meta["has_buffer"])
+
+
+def restore_newest_intact(directory: str, abstract_state, digest: str, warn=print) -> Tuple[object, int, bool]:
+    """``restore`` of the newest checkpoint that verifies. A damaged newer one (unreadable, truncated, or
+    failing its checksum) is moved aside to ``<directory>-damaged/<epoch>``, and ``warn`` says so in one
+    line, once an older one has restored; if none does, nothing is moved and the newest one's error is
+    raised. A checkpoint of another config or version is not damage: it is refused as ``restore`` does."""
+    with _manager(directory) as mgr:
+        epochs = sorted(mgr.all_steps(), reverse=True)
+    if not epochs:
+        raise CheckpointError(f"no checkpoint in {directory}")
+    damaged = []
+    for epoch in epochs:
+        try:
+            result = restore(directory, abstract_state, digest, epoch)
+        except CheckpointError as exc:
+            if "was written by config" in str(exc):
+                raise
+            damaged.append((epoch, exc))
+            continue
+        aside = directory.rstrip("/") + "-damaged"
+        for bad, exc in damaged:
+            os.makedirs(aside, exist_ok=True)
+            os.replace(os.path.join(directory, str(bad)), os.path.join(aside, str(bad)))
+            warn(f"checkpoint of epoch {bad} is damaged ({str(exc).split(': ', 1)[-1][:120]}); moved it to "
+                 f"{aside}/{bad} and resumed from epoch {epoch}, the newest that verifies")
+        return result
+    raise damaged[0][1]

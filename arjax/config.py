@@ -16,9 +16,14 @@ BACKENDS = ("mjx", "generalized", "positional", "spring")
 # brax's swimmer is written against the generalized pipeline only; the others default to MJX.
 DEFAULT_BACKEND = {name: ("generalized" if name == "swimmer" else "mjx") for name in ENVS}
 METHODS = ("pr", "nr", "baseline")
+# The learner under either criterion: the paper's DDPG, or TD3 (Fujimoto et al. 2018), beyond the paper.
+BACKBONES = ("ddpg", "td3")
 EXPLORATIONS = ("none", "ou", "param")
 # Domain-randomised DDPG, the rival the paper lacks, re-draws each env's relative mass from U(0.5, 2).
 DOMAIN_RANDOMISATION = (0.5, 2.0)
+
+
+MAX_TOTAL_STEPS = 10**12
 
 
 class ConfigError(ValueError):
@@ -43,6 +48,12 @@ class Config:
     flipped: bool = False  # N adversary updates per actor update (the paper's MaxMin experiment)
     off_policy: bool = False  # act with the actor alone, learn the robust criterion (Section 6.3)
     freeze_actor: bool = False  # best-response evaluation: only the adversary and the critic learn
+    # --- the learner (arjax.train): "ddpg" is Algorithm 1; "td3" adds twin critics whose minimum bootstraps
+    # the criterion's target, smoothed target actions, and policy_delay critic updates per policy update
+    backbone: str = "ddpg"
+    policy_delay: int = 2  # td3 only
+    target_noise: float = 0.2  # td3 only: std of the Gaussian added to the target policies' actions
+    target_noise_clip: float = 0.5  # td3 only: that noise is clipped to +-this
     # --- exploration
     exploration: str = "param"
     ou_theta: float = 0.15
@@ -58,7 +69,8 @@ class Config:
     param_groups: int = 1  # independent perturbations, each shared by num_envs / param_groups envs
     noisy_adversary: bool = False  # under param noise, let the perturbed adversary act too
     # --- networks and optimisation
-    hidden: Tuple[int, ...] = (64, 64)
+    hidden: Tuple[int, ...] = (64, 64)  # the actor's and the adversary's (and the critic's, unless critic_hidden)
+    critic_hidden: Optional[Tuple[int, ...]] = None
     activation: str = "tanh"
     critic_layer_norm: bool = True
     actor_lr: float = 1e-4
@@ -97,6 +109,14 @@ class Config:
         return self.method != "baseline"
 
     @property
+    def critic_widths(self) -> Tuple[int, ...]:
+        return self.critic_hidden or self.hidden
+
+    @property
+    def critic_updates_per_policy_update(self) -> int:
+        return self.policy_delay if self.backbone == "td3" else 1
+
+    @property
     def epochs(self) -> int:
         per_epoch = self.num_envs * self.steps_per_epoch
         return max(1, -(-max(self.total_steps - self.prefill_steps * self.num_envs, 0) // per_epoch))
@@ -105,8 +125,9 @@ class Config:
     def critic_updates(self) -> int:
         """Critic updates a run makes (the metrics' ``grad_steps`` at its end): one per update of the actor or
         adversary, so N + 1 per round for AR-DDPG, 1 for DDPG. Printed before training because it, more than
-        the env steps, says whether a budget can learn (1M steps of the fast preset are 8,000 DDPG updates)."""
-        per_round = 1 if self.method == "baseline" else self.ratio + 1
+        the env steps, says whether a budget can learn (1M steps of the fast preset are 8,000 DDPG updates).
+        The td3 backbone makes ``policy_delay`` critic updates per policy update."""
+        per_round = (1 if self.method == "baseline" else self.ratio + 1) * self.critic_updates_per_policy_update
         return self.epochs * self.steps_per_epoch * self.rounds_per_step * per_round
 
     @property
@@ -128,7 +149,7 @@ class Config:
         if unknown:
             raise ConfigError(f"config: unknown field(s) {unknown}")
         data = dict(data)
-        for name in ("hidden", "mass_range"):
+        for name in ("hidden", "critic_hidden", "mass_range"):
             if data.get(name) is not None:
                 data[name] = tuple(data[name])
         return cls(**data)
@@ -137,8 +158,15 @@ class Config:
         """Stable hash of the fields that shape the train state (used to refuse foreign checkpoints)."""
         shape_fields = {k: v for k, v in self.to_dict().items()
                         if k not in ("total_steps", "eval_every", "checkpoint_every")
-                        and (k not in ("eval_envs", "eval_inline") or self.eval_inline)}
+                        and (k not in ("eval_envs", "eval_inline") or self.eval_inline)
+                        and not (k in _LEARNER_FIELDS and v == _LEARNER_FIELDS[k])}
         return hashlib.sha256(json.dumps(shape_fields, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# Fields added with the td3 backbone, left out of the digest at these defaults so that the runs and
+# checkpoints written before them keep their digests.
+_LEARNER_FIELDS = {"backbone": "ddpg", "policy_delay": 2, "target_noise": 0.2, "target_noise_clip": 0.5,
+                   "critic_hidden": None}
 
 
 def _require(cond: bool, field: str, allowed: str, value) -> None:
@@ -153,6 +181,11 @@ def validate(c: Config) -> Config:
     if c.env == "swimmer":
         _require(c.resolved_backend == "generalized", "backend",
                  "'generalized' for swimmer (brax's swimmer supports only that pipeline)", c.backend)
+    _require(c.backbone in BACKBONES, "backbone", f"one of {', '.join(BACKBONES)}", c.backbone)
+    _require(isinstance(c.policy_delay, int) and c.policy_delay >= 1, "policy_delay", "an integer >= 1",
+             c.policy_delay)
+    _require(c.target_noise >= 0, "target_noise", ">= 0", c.target_noise)
+    _require(c.target_noise_clip >= 0, "target_noise_clip", ">= 0", c.target_noise_clip)
     _require(c.method in METHODS, "method", f"one of {', '.join(METHODS)}", c.method)
     _require(c.exploration in EXPLORATIONS, "exploration", f"one of {', '.join(EXPLORATIONS)}", c.exploration)
     _require(isinstance(c.alpha, (int, float)) and 0.0 <= c.alpha <= 1.0, "alpha", "in [0, 1]", c.alpha)
@@ -178,6 +211,9 @@ def validate(c: Config) -> Config:
              f"a divisor of num_envs={c.num_envs}", c.param_groups)
     _require(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), "hidden", "a non-empty tuple of widths >= 1",
              c.hidden)
+    if c.critic_hidden is not None:
+        _require(len(c.critic_hidden) >= 1 and all(h >= 1 for h in c.critic_hidden), "critic_hidden",
+                 "a non-empty tuple of widths >= 1 (or None: the actor's)", c.critic_hidden)
     _require(c.activation in ("tanh", "relu", "elu", "silu"), "activation", "one of tanh, relu, elu, silu",
              c.activation)
     for name in ("actor_lr", "adversary_lr", "critic_lr"):
@@ -191,7 +227,8 @@ def validate(c: Config) -> Config:
              c.batch_size)
     _require(c.rounds_per_step >= 1, "rounds_per_step", ">= 1", c.rounds_per_step)
     _require(c.obs_clip > 0, "obs_clip", "> 0", c.obs_clip)
-    _require(c.total_steps >= 1, "total_steps", ">= 1", c.total_steps)
+    # A trillion env steps is months of training on one GPU; a larger value is a typo, not a plan.
+    _require(1 <= c.total_steps <= MAX_TOTAL_STEPS, "total_steps", f"in [1, {MAX_TOTAL_STEPS:.0e}]", c.total_steps)
     _require(c.steps_per_epoch >= 1, "steps_per_epoch", ">= 1", c.steps_per_epoch)
     _require(c.learning_starts >= 0, "learning_starts", ">= 0", c.learning_starts)
     _require(c.eval_every >= 0, "eval_every", ">= 0", c.eval_every)
@@ -201,7 +238,8 @@ def validate(c: Config) -> Config:
     return c
 
 
-# The published code's settings (DESIGN.md). It ran one environment; num_envs stays overridable.
+# The published code's settings (its DDPG defaults; the paper's Section 6 trains DDPG with them). It ran one
+# environment; num_envs stays overridable.
 PAPER = Config(num_envs=1, batch_size=64, hidden=(64, 64), activation="tanh", steps_per_epoch=1000,
                learning_starts=1000, rounds_per_step=1, eval_envs=10)
 

@@ -153,12 +153,17 @@ def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
     ``labels`` ({folder: label}) names a method after its first folder instead of its config."""
     from arjax.config import Config
     groups = {}
+    from arjax import export
     for folder in folders:
         path = os.path.join(folder, "config.json")
-        if not os.path.isfile(path):
-            raise EvaluationError(f"run folder {folder!r} has no config.json")
-        with open(path) as f:
-            config = Config.from_dict(json.load(f)["config"])
+        exported = os.path.join(folder, export.LATEST)
+        if os.path.isfile(path):
+            with open(path) as f:
+                config = Config.from_dict(json.load(f)["config"])
+        elif os.path.isfile(exported):  # a folder that holds only the exported policy
+            config = _exported(exported).config
+        else:
+            raise EvaluationError(f"run folder {folder!r} has no config.json nor {export.LATEST}")
         key = json.dumps({k: v for k, v in config.to_dict().items() if k not in ("seed", "total_steps")},
                          sort_keys=True, default=str)
         groups.setdefault(key, []).append((folder, config))
@@ -174,23 +179,53 @@ def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
     return labelled
 
 
-def load_policies(runs):
-    """Stack the actors and normalisers of one method's runs (latest checkpoint of each)."""
+def _exported(path):
+    from arjax import export
+    try:
+        return export.load_exported(path)
+    except export.ExportError as exc:
+        raise EvaluationError(str(exc)) from exc
+
+
+POLICIES = ("latest", "best")
+
+
+def load_policies(runs, which: str = "latest", progress=None):
+    """Stack the actors and normalisers of one method's runs. ``which``: "latest", the latest checkpoint's
+    policy, read from the exported policy.npz where it is of that epoch (or the folder has no checkpoints)
+    and else restored from the checkpoint; or "best", policy_best.npz, the best evaluation's during
+    training. ``progress`` is told, per folder, which epoch and source were used."""
     import jax
 
-    from arjax import checkpoint
+    from arjax import checkpoint, export
     from arjax.train import make_trainer
+    if which not in POLICIES:
+        raise EvaluationError(f"policy must be one of {', '.join(POLICIES)}, got {which!r}")
     params = []
     trainer = None
     for folder, config in runs:
         trainer = trainer or make_trainer(config)
         ckpt = os.path.join(folder, "checkpoints")
-        if checkpoint.latest_epoch(ckpt) is None:
-            raise EvaluationError(f"run folder {folder!r} has no checkpoint")
-        abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(config.seed))
-        state, _, _ = checkpoint.restore(ckpt, abstract, config.digest())
-        params.append((state.actor, state.obs_stats))
-    return jax.tree.map(lambda *xs: np.stack(xs), *params), trainer
+        latest = checkpoint.latest_epoch(ckpt)
+        path = os.path.join(folder, export.BEST if which == "best" else export.LATEST)
+        policy = _exported(path) if which == "best" or os.path.isfile(path) else None
+        if which == "latest" and policy is not None and latest is not None and policy.meta["epoch"] != latest:
+            policy = None  # the export lags a checkpoint (a kill between the two): the checkpoint is newer
+        if policy is not None:
+            if policy.meta["digest"] != config.digest():
+                raise EvaluationError(f"{path!r} holds a policy of another config than {folder!r}/config.json")
+            params.append((policy.actor, policy.obs_stats))
+            epoch, source = policy.meta["epoch"], os.path.basename(path)
+        elif latest is None:
+            raise EvaluationError(f"run folder {folder!r} has no checkpoint nor {export.LATEST}")
+        else:
+            abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(config.seed))
+            state, epoch, _ = checkpoint.restore(ckpt, abstract, config.digest())
+            params.append((state.actor, state.obs_stats))
+            source = "checkpoint"
+        if progress is not None:
+            progress(f"  {folder}: epoch {epoch} ({source})")
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *params), trainer
 
 
 def grid_names(grid) -> tuple:
@@ -203,13 +238,14 @@ def grid_names(grid) -> tuple:
 
 
 def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print, bodies=None,
-                  max_parallel=MAX_PARALLEL_EPISODES, labels=None):
+                  max_parallel=MAX_PARALLEL_EPISODES, labels=None, policy="latest"):
     """Evaluate run folders on one or more grids (``"mass,mass_noise"``) and write eval_<grid>.{npz,json,png}
     into ``out``; returns {grid: results}. ``masses``/``probs``/``episodes`` override every named grid's.
     Methods whose actors have the same shape are stacked on the policy axis, so all of them and all the
     grids run in one compiled call. ``bodies`` restricts the relative mass to the named bodies (e.g.
     ("torso",)); by default all bodies scale. At most ``max_parallel`` episodes are in flight at once
-    (more run as chunks of the same program). ``labels`` ({folder: label}) names the methods."""
+    (more run as chunks of the same program). ``labels`` ({folder: label}) names the methods. ``policy``:
+    "latest" or "best" (``load_policies``); each folder's epoch and source are printed."""
     import jax
 
     names = grid_names(grid)
@@ -226,7 +262,7 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
     returns = {}  # label -> [returns (seeds, M, N, E) per grid]
     t_all, steps_all, env_name = time.time(), 0, None
     for group in _same_shape_groups(methods):
-        loaded = [(label, *load_policies(methods[label])) for label in group]
+        loaded = [(label, *load_policies(methods[label], policy, progress)) for label in group]
         c = loaded[0][2].config
         env_name = c.env
         env = loaded[0][2].env
@@ -329,9 +365,9 @@ def _same_shape_groups(methods):
 
 def make_policy(env, config):
     """policy((actor, obs_stats), obs, key) -> the deterministic action of a trained run."""
-    from arjax.networks import make_networks
+    from arjax.networks import networks_of
     from arjax.train import deterministic_policy
-    nets = make_networks(env.obs_size, env.action_size, config.hidden, config.activation, config.critic_layer_norm)
+    nets = networks_of(config, env.obs_size, env.action_size)
     return deterministic_policy(nets.policy_apply, config)
 
 
@@ -341,8 +377,8 @@ def make_adversarial_policy(env, config):
     import jax.numpy as jnp
 
     from arjax import normalizer, robust
-    from arjax.networks import make_networks
-    nets = make_networks(env.obs_size, env.action_size, config.hidden, config.activation, config.critic_layer_norm)
+    from arjax.networks import networks_of
+    nets = networks_of(config, env.obs_size, env.action_size)
     kind = config.method
 
     def policy(params, obs, key):
@@ -480,6 +516,9 @@ def main(argv=None):
     p.add_argument("--masses", type=_floats, default=None, help="custom relative masses, e.g. 0.5,1,2")
     p.add_argument("--noise-probs", type=_floats, default=None, help="custom noise probabilities")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", default="latest", choices=POLICIES,
+                   help="latest: the latest checkpoint's policy; best: the best evaluation's during training "
+                        "(policy_best.npz)")
     p.add_argument("--bodies", default=None, help="scale only these bodies' mass, e.g. torso or torso,thigh")
     p.add_argument("--max-parallel", type=int, default=MAX_PARALLEL_EPISODES,
                    help="episodes in flight at once; a larger grid runs as lax.map chunks of one compiled call")
@@ -489,6 +528,7 @@ def main(argv=None):
                    help="with --against-adversary: also train a fresh adversary against the frozen actor for "
                         "this many env steps and evaluate against it")
     args = p.parse_args(argv)
+    from arjax.checkpoint import CheckpointError
     try:
         for folder in args.runs:
             if not os.path.isdir(folder):
@@ -501,13 +541,16 @@ def main(argv=None):
             raise EvaluationError(f"max_parallel must be >= 1, got {args.max_parallel}")
         bodies = tuple(b for b in args.bodies.split(",") if b) if args.bodies else None
         evaluate_runs(args.runs, grid_names(args.grid), args.out, args.episodes, args.masses, args.noise_probs, args.seed,
-                      bodies=bodies, max_parallel=args.max_parallel)
+                      bodies=bodies, max_parallel=args.max_parallel, policy=args.policy)
         if args.against_adversary:
             evaluate_against_adversary(args.runs, args.out, args.episodes or 100, args.seed,
                                        best_response_steps=args.best_response_steps)
     except EvaluationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except CheckpointError as exc:  # a truncated or altered checkpoint: one line, as train's resume says it
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -62,18 +62,28 @@ class Networks(NamedTuple):
 
 
 def make_networks(obs_size: int, action_size: int, hidden: Sequence[int], activation: str,
-                  critic_layer_norm: bool) -> Networks:
+                  critic_layer_norm: bool, critic_hidden: Sequence[int] | None = None,
+                  twin_critic: bool = False) -> Networks:
+    """``twin_critic``: two independent critics (TD3), their params stacked on a leading axis of 2 and
+    applied in one vmapped pass, so critic_apply returns (2, batch) instead of (batch,)."""
     act = ACTIVATIONS[activation]
     policy = Policy(action_size=action_size, hidden=tuple(hidden), activation=act)
-    critic = Critic(hidden=tuple(hidden), activation=act, layer_norm=critic_layer_norm)
+    critic = Critic(hidden=tuple(critic_hidden or hidden), activation=act, layer_norm=critic_layer_norm)
     dummy_obs = jnp.zeros((1, obs_size))
     dummy_act = jnp.zeros((1, action_size))
-    return Networks(
-        policy_init=lambda key: policy.init(key, dummy_obs),
-        policy_apply=policy.apply,
-        critic_init=lambda key: critic.init(key, dummy_obs, dummy_act),
-        critic_apply=critic.apply,
-    )
+    critic_init = lambda key: critic.init(key, dummy_obs, dummy_act)
+    critic_apply = critic.apply
+    if twin_critic:
+        critic_init = lambda key: jax.vmap(lambda k: critic.init(k, dummy_obs, dummy_act))(jax.random.split(key))
+        critic_apply = jax.vmap(critic.apply, in_axes=(0, None, None))
+    return Networks(policy_init=lambda key: policy.init(key, dummy_obs), policy_apply=policy.apply,
+                    critic_init=critic_init, critic_apply=critic_apply)
+
+
+def networks_of(config, obs_size: int, action_size: int) -> Networks:
+    """The networks a Config trains."""
+    return make_networks(obs_size, action_size, config.hidden, config.activation, config.critic_layer_norm,
+                         config.critic_hidden, config.backbone == "td3")
 
 
 def soft_update(target, online, tau):

@@ -1,4 +1,4 @@
-"""The action-robust criteria: the table of DESIGN.md, beside Algorithm 1 of the paper.
+"""The action-robust criteria of the paper (Sections 3-4, Algorithm 1 and Appendix D's actor gradients).
 
 |                      | PR-MDP (probabilistic)                       | NR-MDP (noisy)                          |
 |----------------------|----------------------------------------------|-----------------------------------------|
@@ -9,7 +9,10 @@
 
 "baseline" is DDPG: the adversary is never consulted. Every function is pure; ``q`` is a callable
 ``q(obs, action) -> (batch,)`` with the critic's parameters already bound, so gradients flow through
-whatever the caller differentiates. Objectives are evaluated at the *sampled* states s (the published
+whatever the caller differentiates. A twin critic (the td3 backbone) returns (2, batch): the target
+then bootstraps from the smaller of the twins' values of the joint target policy, V' = min_i V'_i, with
+V'_i the table's bracket under critic i (clipped double Q applied to the criterion's own value), the
+loss sums the twins' errors, and the objectives read the first twin only, as TD3's actor does. Objectives are evaluated at the *sampled* states s (the published
 code evaluated the policies at s', which is a bug).
 """
 
@@ -51,7 +54,8 @@ def _q_pair(q: QFn, obs, action_a, action_b):
     """Q(s, a) and Q(s, b) in one critic pass: stacking the two batches halves the kernel launches."""
     n = obs.shape[0]
     both = q(jnp.concatenate([obs, obs]), jnp.concatenate([action_a, action_b]))
-    return both[:n], both[n:]
+    axis = both.ndim - (obs.ndim - 1)  # the stacked axis: 0, or 1 behind a twin critic's axis
+    return jax.lax.slice_in_dim(both, 0, n, axis=axis), jax.lax.slice_in_dim(both, n, 2 * n, axis=axis)
 
 
 def next_value(kind: str, alpha, q_target: QFn, next_obs, next_actor_action, next_adversary_action=None):
@@ -67,15 +71,30 @@ def next_value(kind: str, alpha, q_target: QFn, next_obs, next_actor_action, nex
 
 
 def critic_target(kind: str, alpha, gamma, reward, discount, q_target: QFn, next_obs, next_actor_action,
-                  next_adversary_action=None):
+                  next_adversary_action=None, twin: bool = False):
     """y = r + gamma * discount * V'(s'). ``discount`` is 0 at termination and 1 otherwise (truncation
-    bootstraps). The target carries no gradient."""
+    bootstraps). The target carries no gradient. ``twin``: ``q_target`` returns (2, batch) and V' is the
+    twins' minimum."""
     v = next_value(kind, alpha, q_target, next_obs, next_actor_action, next_adversary_action)
+    if twin:
+        v = jnp.min(v, axis=0)
     return jax.lax.stop_gradient(reward + gamma * discount * v)
 
 
 def critic_loss(q: QFn, obs, action, target):
-    return jnp.mean(jnp.square(q(obs, action) - target))
+    """The mean squared error over the batch, summed over a twin critic's two heads (TD3's loss)."""
+    return jnp.sum(jnp.mean(jnp.square(q(obs, action) - target), axis=-1))
+
+
+def first_twin(q: QFn) -> QFn:
+    """Q_1 of a twin critic: what TD3's actor, and here also the adversary, follow."""
+    return lambda obs, action: q(obs, action)[0]
+
+
+def smoothed(key, action, noise, clip):
+    """TD3's target policy smoothing: clip(a + clip(noise * N(0, 1), -clip, clip), -1, 1)."""
+    eps = jnp.clip(noise * jax.random.normal(key, action.shape), -clip, clip)
+    return jnp.clip(action + eps, -1.0, 1.0)
 
 
 def actor_objective(kind: str, alpha, q: QFn, obs, actor_action, adversary_action=None):

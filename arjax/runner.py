@@ -3,7 +3,8 @@
 Per epoch the host calls one compiled epoch, then logs a progress line, appends to metrics.jsonl,
 evaluates, and checkpoints. Nothing per-step happens here.
 
-A run folder holds: config.json, metrics.jsonl (one line per epoch), checkpoints/ (orbax) and curve.png.
+A run folder holds: config.json, metrics.jsonl (one line per epoch), checkpoints/ (orbax), curve.png, and the
+exported policies policy.npz (latest checkpoint's) and policy_best.npz (best evaluation's; arjax.export).
 """
 
 from __future__ import annotations
@@ -39,7 +40,10 @@ HELP = {
     "num_envs": "parallel environments",
     "total_steps": "env steps summed over all envs (accepts 5e6)",
     "mass_range": "domain randomisation: 'lo,hi' re-draws each env's relative mass at reset",
-    "hidden": "hidden widths, comma separated, e.g. 256,256",
+    "hidden": "hidden widths of the actor and adversary (and critic), comma separated, e.g. 256,256",
+    "critic_hidden": "the critic's hidden widths, if not --hidden's",
+    "backbone": "ddpg (Algorithm 1) or td3: twin critics, smoothed targets, delayed policy updates",
+    "policy_delay": "td3: critic updates per policy update",
     "ls_iterations": "opt-in: override MJX line-search iterations (changes the physics)",
     "rounds_per_step": "update rounds (N major + 1 minor update) per vectorised env step",
     "eval_inline": "evaluate inside training: eval_envs probe envs ride in the training batch with a snapshot "
@@ -49,13 +53,15 @@ HELP = {
 
 def _field_parser(field: dataclasses.Field):
     hint = typing.get_type_hints(Config)[field.name]
-    if field.name == "hidden":
+    if field.name in ("hidden", "critic_hidden"):
         return lambda s: tuple(int(x) for x in s.split(",") if x)
     if field.name == "mass_range":
         return lambda s: tuple(float(x) for x in s.split(","))
     if hint in (int, Optional[int]):
         def as_int(s):
             v = float(s)
+            if not np.isfinite(v):
+                raise argparse.ArgumentTypeError(f"{s!r} is not a finite number")
             if v != int(v):
                 raise argparse.ArgumentTypeError(f"{s!r} is not an integer")
             return int(v)
@@ -143,7 +149,10 @@ def check_devices(config: Config, devices: Optional[int]) -> None:
 
 
 def prepare_run_folder(out: str, config: Config, resume: bool) -> None:
-    """Refuse to mix runs: an existing folder must hold the same config, and only with --resume."""
+    """Refuse to mix runs: an existing folder must hold the same config, and only with --resume. A path that
+    is a file, or that cannot be created, is refused in one line too."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ConfigError(f"out={out!r} is an existing file, not a folder: choose another --out")
     cfg_path = os.path.join(out, "config.json")
     if os.path.exists(cfg_path):
         with open(cfg_path) as f:
@@ -153,19 +162,37 @@ def prepare_run_folder(out: str, config: Config, resume: bool) -> None:
         if old.get("digest") != config.digest():
             raise ConfigError(f"out={out!r} holds a run of another config (digest {old.get('digest')}, "
                               f"this one {config.digest()}); --resume needs the same config")
-    os.makedirs(out, exist_ok=True)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"out={out!r} cannot be created ({exc.strerror}): choose another --out")
 
 
 def run(config: Config, out: str, resume: bool = False, include_buffer: bool = True, progress=print,
-        max_epochs: Optional[int] = None, devices: Optional[int] = None) -> dict:
+        max_epochs: Optional[int] = None, devices: Optional[int] = None, on_epoch=None) -> dict:
     """Train ``config`` into run folder ``out``; return the last epoch's metrics. With more than one
-    device (all visible ones, or the first ``devices``) the envs and the replay buffer are sharded."""
+    device (all visible ones, or the first ``devices``) the envs and the replay buffer are sharded. The
+    folder is locked for the whole run: a second process on it is refused (ConfigError). ``on_epoch(row)``
+    is called with each epoch's metrics row once it is written."""
+    from arjax.folder_lock import lock_folder, unlock_folder
+    validate(config)
+    prepare_run_folder(out, config, resume)  # the file and read-only cases before the lock file is made
+    lock = lock_folder(out)
+    try:
+        return _train_into(config, out, resume, include_buffer, progress, max_epochs, devices, on_epoch)
+    finally:
+        unlock_folder(lock)
+
+
+def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, progress,
+                max_epochs: Optional[int], devices: Optional[int], on_epoch) -> dict:
+    """``run``'s body, with the folder locked."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
 
     from arjax.sharding import make_mesh, train_state_shardings
 
-    from arjax import checkpoint
+    from arjax import checkpoint, export
     from arjax.plots import plot_curve
     from arjax.train import make_trainer
 
@@ -197,7 +224,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     start_epoch, wall_before = 0, 0.0
     if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
         abstract = jax.eval_shape(trainer.init, k_init)
-        ts, start_epoch, had_buffer = checkpoint.restore(ckpt_dir, abstract, config.digest())
+        ts, start_epoch, had_buffer = checkpoint.restore_newest_intact(ckpt_dir, abstract, config.digest(), progress)
         ts = place(ts)
         if not had_buffer:
             progress(f"resumed epoch {start_epoch} without a replay buffer: refilling it with "
@@ -219,6 +246,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     last = {}
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
     windows_seen = int(ts.probe.windows) if config.eval_inline else 0
+    best = export.best_return(out)
     with sigterm_requests_stop() as stop_requested:
         for e in range(start_epoch, n_epochs):
             ts, m, probe, dt = timed_epoch(epoch_fn, ts)
@@ -243,10 +271,18 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
                 f.write(json.dumps(row) + "\n")
                 f.flush()
             progress(_progress_line(row))
+            if on_epoch is not None:
+                on_epoch(row)
+            if source == "separate" and row["eval/return"] > best:  # probes evaluate a snapshot, not ts.actor
+                best = row["eval/return"]
+                export.export_policy(os.path.join(out, export.BEST), *jax.device_get((ts.actor, ts.obs_stats)),
+                                     config, e + 1, best)
             stopping = stop_requested() and e + 1 < n_epochs
             periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
             if periodic or e + 1 == n_epochs or stopping:
                 checkpoint.save(ckpt_dir, e + 1, jax.device_get(ts), config.digest(), include_buffer)
+                export.export_policy(os.path.join(out, export.LATEST), *jax.device_get((ts.actor, ts.obs_stats)),
+                                     config, e + 1, row.get("eval/return"))
             last = row
             if stopping:
                 raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, checkpointed in {ckpt_dir}")
@@ -324,7 +360,28 @@ def _progress_line(row: dict) -> str:
             f"train {tr:8.1f}{ev} | critic {row['training/critic_loss']:.3g} | t {row['wall_time']:.0f}s")
 
 
+def _stopped_early(signum, frame):
+    raise Stopped(EARLY_STOP)
+
+
+EARLY_STOP = "SIGTERM before the first epoch: stopped, nothing to resume yet"
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    import signal
+    # Until the training loop takes SIGTERM over (a stop at the end of the epoch in flight), a SIGTERM during
+    # imports, set-up or the first compile ends the run with a line saying so instead of silently.
+    previous = signal.signal(signal.SIGTERM, _stopped_early)
+    try:
+        return _main(argv)
+    except Stopped as exc:  # before the first epoch
+        print(str(exc), file=sys.stderr)
+        return STOPPED_EXIT_CODE
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Optional[Sequence[str]]) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -342,10 +399,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from arjax.checkpoint import CheckpointError
     try:
         run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint, devices=args.devices)
+    except ConfigError as exc:  # another process holds the folder, or started the same run first
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except Stopped as exc:
-        print(f"{exc}; continue with --resume", file=sys.stderr)
+        print(str(exc) if str(exc) == EARLY_STOP else f"{exc}; continue with --resume", file=sys.stderr)
         return STOPPED_EXIT_CODE
     return 0

@@ -39,12 +39,23 @@ from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
 
 
 def parse_floats(text: str, name: str) -> List[float]:
+    """A comma-separated list of distinct finite numbers; an empty element (``0.1,,0.2``) or a repeated
+    value is refused, since each value names a member and two members would share a folder."""
+    parts = [x.strip() for x in text.split(",")]
+    if parts == [""]:
+        raise ConfigError(f"{name}={text!r} is empty: {name} must list at least one value")
+    if "" in parts:
+        raise ConfigError(f"{name}={text!r} has an empty element: {name} must be a comma-separated list of numbers")
     try:
-        values = [float(x) for x in text.split(",") if x.strip()]
+        values = [float(x) for x in parts]
     except ValueError:
         raise ConfigError(f"{name}={text!r} is malformed: {name} must be a comma-separated list of numbers")
-    if not values:
-        raise ConfigError(f"{name}={text!r} is empty: {name} must list at least one value")
+    bad = [x for x, v in zip(parts, values) if not np.isfinite(v)]
+    if bad:
+        raise ConfigError(f"{name}={text!r} contains {bad[0]!r}: every value must be finite")
+    repeated = sorted({v for v in values if values.count(v) > 1})
+    if repeated:
+        raise ConfigError(f"{name}={text!r} repeats {repeated[0]:g}: every value must be distinct")
     return values
 
 
@@ -113,6 +124,8 @@ def build_configs(args, platform: str):
     if args.exploration is not None:
         base = base.replace(exploration=args.exploration)
     if args.steps is not None:
+        if not np.isfinite(args.steps) or args.steps != int(args.steps):
+            raise ConfigError(f"steps={args.steps!r} is out of range: steps must be a whole, finite number")
         base = base.replace(total_steps=int(args.steps))
     if args.eval_every is not None:
         base = base.replace(eval_every=args.eval_every)
@@ -184,10 +197,17 @@ def plan_chunks(n_members: int, member_bytes: int, budget: Optional[int]) -> int
     return -(-n_members // n_chunks)  # equal chunks
 
 
+def exact_number(x: float) -> str:
+    """``x`` printed short (``%g``) where that reads back as x, else in full: distinct values that ``%g``
+    prints alike (0.1 and 0.1000001) get distinct member folders."""
+    short = f"{x:g}"
+    return short if float(short) == x else repr(float(x))
+
+
 def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool, lrs=None) -> str:
     """``lrs`` (actor, adversary, critic) only where the sweep spans several learning rates."""
-    return (f"a{alpha:g}-s{seed}" + (f"-N{ratio}" if several_ratios else "")
-            + (f"-lr{lrs[0]:g}-{lrs[2]:g}" if lrs is not None else ""))
+    return (f"a{exact_number(alpha)}-s{seed}" + (f"-N{ratio}" if several_ratios else "")
+            + (f"-lr{exact_number(lrs[0])}-{exact_number(lrs[2])}" if lrs is not None else ""))
 
 
 def population_digest(config, members) -> str:
@@ -230,7 +250,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     import jax
     import jax.numpy as jnp
 
-    from arjax import checkpoint
+    from arjax import checkpoint, export
     from arjax.plots import plot_curve
     from arjax.runner import (evaluation_due, nonfinite_quantity, read_metrics, timed_epoch, truncate_metrics,
                               write_run_config)
@@ -350,6 +370,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             else:
                 progress(f"[sweep {tag}] chunk {chunk} resumed from epoch {first}")
         windows_seen = int(np.asarray(ts.probe.windows)[0]) if config.eval_inline else 0
+        best = {m: export.best_return(folders[key_of(*m)][0]) for m in part[:real]}
         with sigterm_requests_stop() as stop_requested:
             for e in range(first, n_epochs):
                 ts, m, probe, dt = timed_epoch(epoch_v, ts)
@@ -378,6 +399,16 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                                                  f"checkpoint in {pop_dir} is kept")
                     with open(os.path.join(folders[key_of(*entry)][0], "metrics.jsonl"), "a") as f:
                         f.write(json.dumps(row) + "\n")
+                if source == "separate":  # probes evaluate a snapshot, not the members' current actors
+                    improved = [i for i, m in enumerate(part[:real]) if returns[i].mean() > best[m]]
+                    if improved:
+                        actors = jax.device_get((ts.actor, ts.obs_stats))
+                    for i in improved:
+                        m = part[i]
+                        best[m] = float(returns[i].mean())
+                        folder, member_cfg = folders[key_of(*m)]
+                        export.export_policy(os.path.join(folder, export.BEST),
+                                             *jax.tree.map(lambda x: x[i], actors), member_cfg, e + 1, best[m])
                 line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
                 if returns is not None:
                     means = returns[:real].mean(axis=1)
@@ -398,6 +429,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             folder, member_cfg = folders[key_of(a, s, lr, n)]
             checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
                             include_buffer)
+            export.export_policy(os.path.join(folder, export.LATEST), member.actor, member.obs_stats, member_cfg,
+                                 config.epochs)
             plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
                        title=f"{config.env} {config.method} alpha={a} seed={s} N={n}"
                              + (f" lr={lr[0]:g}/{lr[2]:g}" if several_lrs else ""))
@@ -474,9 +507,23 @@ def members_by_ratio(folders):
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parse_args(argv)
+    from arjax.folder_lock import lock_folder, unlock_folder
     try:
         import jax
         configs, alphas, seeds, learning_rates = build_configs(args, jax.default_backend())
+        lock = lock_folder(args.out)  # before sweep.json is written: one sweep per folder at a time
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _sweep_into(args, configs, alphas, seeds, learning_rates)
+    finally:
+        unlock_folder(lock)
+
+
+def _sweep_into(args, configs, alphas, seeds, learning_rates) -> int:
+    """``main``'s body, with the sweep folder locked."""
+    try:
         prepare_sweep_folder(args.out, configs, alphas, seeds, args.resume,
                              learning_rates if len(learning_rates) > 1 else None)
     except ConfigError as exc:

@@ -30,7 +30,7 @@ import optax
 from arjax import exploration, normalizer, replay, robust
 from arjax.config import Config
 from arjax.envs import VecEnv, make_batch_return, make_vec_env, perturb_action
-from arjax.networks import make_networks, soft_update
+from arjax.networks import networks_of, soft_update
 
 
 class Transition(NamedTuple):
@@ -130,8 +130,10 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
     c = config
     kind = c.method  # the criterion of robust.py: pr | nr | baseline
     env = env or make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range)
-    nets = make_networks(env.obs_size, env.action_size, c.hidden, c.activation, c.critic_layer_norm)
+    nets = networks_of(c, env.obs_size, env.action_size)
     pi = nets.policy_apply
+    td3 = c.backbone == "td3"
+    delay = c.critic_updates_per_policy_update
     # Adam without its step size, which `descend` applies from the TrainState: optax.adam(lr) is exactly
     # scale_by_adam followed by a scale of -lr.
     actor_tx = adversary_tx = optax.scale_by_adam()
@@ -147,6 +149,10 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
 
     def q_of(params):
         return lambda obs, act: nets.critic_apply(params, obs, act)
+
+    def policy_q(params):
+        """The critic a policy objective reads: the first twin under td3."""
+        return robust.first_twin(q_of(params)) if td3 else q_of(params)
 
     # ------------------------------------------------------------------ init
     def init(key, alpha=c.alpha, learning_rates=None, ratio=c.ratio) -> TrainState:
@@ -181,15 +187,21 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             ratio=jnp.asarray(ratio, jnp.int32))
 
     # ------------------------------------------------------------------ updates
-    def critic_targets(ts: TrainState, batch: Transition):
+    def critic_targets(ts: TrainState, batch: Transition, key=None):
         """The critic's regression targets y for a batch with any leading axes. Only the target networks,
         the normaliser and alpha enter, and none changes inside an update round, so a round computes the
-        targets of all its N + 1 batches in one pass ahead of its chain of sequential updates."""
+        targets of all its batches in one pass ahead of its chain of sequential updates. Under td3 ``key``
+        draws the target policies' smoothing noise."""
         next_obs = norm(ts, batch.next_obs)
         next_a = pi(ts.actor_target, next_obs)
         next_abar = pi(ts.adversary_target, next_obs) if c.uses_adversary else None
+        if td3:
+            k_a, k_abar = jax.random.split(key)
+            next_a = robust.smoothed(k_a, next_a, c.target_noise, c.target_noise_clip)
+            if c.uses_adversary:
+                next_abar = robust.smoothed(k_abar, next_abar, c.target_noise, c.target_noise_clip)
         return robust.critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
-                                    next_obs, next_a, next_abar)
+                                    next_obs, next_a, next_abar, twin=td3)
 
     def critic_update(ts: TrainState, batch: Transition, y):
         obs = norm(ts, batch.obs)
@@ -202,7 +214,7 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         abar = pi(ts.adversary, obs) if kind == "nr" else None
 
         def loss_fn(p):
-            return -robust.actor_objective(kind, ts.alpha, q_of(ts.critic), obs, pi(p, obs), abar)
+            return -robust.actor_objective(kind, ts.alpha, policy_q(ts.critic), obs, pi(p, obs), abar)
 
         loss, grads = jax.value_and_grad(loss_fn)(ts.actor)
         actor, opt = descend(actor_tx, ts.actor, grads, ts.actor_opt, ts.learning_rates.actor)
@@ -213,13 +225,15 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         a = pi(ts.actor, obs) if kind == "nr" else None
 
         def loss_fn(p):
-            return robust.adversary_objective(kind, ts.alpha, q_of(ts.critic), obs, pi(p, obs), a)
+            return robust.adversary_objective(kind, ts.alpha, policy_q(ts.critic), obs, pi(p, obs), a)
 
         loss, grads = jax.value_and_grad(loss_fn)(ts.adversary)
         adversary, opt = descend(adversary_tx, ts.adversary, grads, ts.adversary_opt, ts.learning_rates.adversary)
         return ts._replace(adversary=adversary, adversary_opt=opt), loss
 
     def policy_step(update_fn):
+        """Algorithm 1's pair: the policy update, then the critic update; both read the critic as it was
+        before the pair."""
         def step(ts, batch_and_targets):
             batch, y = batch_and_targets
             ts, policy_loss = update_fn(ts, batch)
@@ -227,19 +241,37 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             return ts, (policy_loss, q_loss)
         return step
 
+    def delayed_policy_step(update_fn):
+        """TD3's order: ``policy_delay`` critic updates on their own batches (a leading axis of that size),
+        then the policy update on the last of them, reading the updated critic."""
+        def step(ts, batches_and_targets):
+            ts, q_losses = jax.lax.scan(lambda t, by: critic_update(t, *by), ts, batches_and_targets)
+            ts, policy_loss = update_fn(ts, jax.tree.map(lambda x: x[-1], batches_and_targets[0]))
+            return ts, (policy_loss, jnp.mean(q_losses))
+        return step
+
+    if td3:
+        policy_step = delayed_policy_step
+
     # A frozen actor (best-response evaluation) keeps its critic updates but never moves the actor.
     frozen_actor = lambda ts, batch: (ts, jnp.zeros(()))
     actor_step = policy_step(frozen_actor if c.freeze_actor else actor_update)
     adversary_step = policy_step(adversary_update)
 
+    def step_batches(buffer, key):
+        """The batch of one policy step, or under td3 its ``policy_delay`` critic batches stacked."""
+        if not td3:
+            return replay.sample(buffer, key, c.batch_size)
+        return jax.vmap(lambda k: replay.sample(buffer, k, c.batch_size))(jax.random.split(key, delay))
+
     def round_batches(buffer, key):
         """Every batch of one update round, sampled with the keys its updates used to draw one at a time:
-        the baseline's one batch, else the N major batches and the minor one stacked as (N + 1, batch)."""
+        the baseline's one step, else the N major steps' and the minor one's stacked as (N + 1, ...)."""
         if kind == "baseline":
-            return replay.sample(buffer, key, c.batch_size)
+            return step_batches(buffer, key)
         k_major, k_minor = jax.random.split(key)
         keys = jnp.concatenate([jax.random.split(k_major, c.ratio), k_minor[None]])
-        return jax.vmap(lambda k: replay.sample(buffer, k, c.batch_size))(keys)
+        return jax.vmap(lambda k: step_batches(buffer, k))(keys)
 
     def skipped_beyond_ratio(step):
         """The i-th major update, kept only where i < the state's N; a skipped one's losses read 0."""
@@ -252,13 +284,15 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
                     jax.tree.map(lambda l: jnp.where(keep, l, 0.0), losses))
         return masked
 
-    def update_round(ts: TrainState, batches):
+    def update_round(ts: TrainState, batches_and_key):
+        """``batches_and_key``: the round's batches and (td3 only) the key of its target smoothing."""
+        batches, k_smooth = batches_and_key
         if kind == "baseline":
-            ts, (actor_loss, q_loss) = actor_step(ts, (batches, critic_targets(ts, batches)))
+            ts, (actor_loss, q_loss) = actor_step(ts, (batches, critic_targets(ts, batches, k_smooth)))
             metrics = {"actor_loss": actor_loss, "adversary_loss": jnp.zeros(()), "critic_loss": q_loss}
         else:
             major, minor = (adversary_step, actor_step) if c.flipped else (actor_step, adversary_step)
-            y = critic_targets(ts, batches)  # (N + 1, batch): one pass instead of N + 1 in the chain
+            y = critic_targets(ts, batches, k_smooth)  # every batch of the round in one pass, ahead of the chain
             majors = jax.tree.map(lambda x: x[:c.ratio], (batches, y))
             if ratio_varies:
                 n = ts.ratio
@@ -373,8 +407,10 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
                    "nonfinite_obs": jnp.sum(~jnp.isfinite(res.next_obs))}
         if learn:
             updates_before = ts.grad_steps
-            batches = jax.vmap(lambda k: round_batches(ts.buffer, k))(jax.random.split(k_upd, c.rounds_per_step))
-            ts, upd = jax.lax.scan(update_round, ts, batches)
+            round_keys = jax.random.split(k_upd, c.rounds_per_step)
+            batches = jax.vmap(lambda k: round_batches(ts.buffer, k))(round_keys)
+            smooth_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(round_keys)
+            ts, upd = jax.lax.scan(update_round, ts, (batches, smooth_keys))
             metrics.update({k: jnp.mean(v) for k, v in upd.items()})
             if c.exploration == "param":
                 k_adapt, k_draw = jax.random.split(k_noise)

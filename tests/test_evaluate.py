@@ -188,7 +188,7 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     assert pole["bodies"] == ["pole"]
     # 2 policies x 4 items with at most 3 episodes in flight: 4 chunks of one item, and the progress lines
     # count those chunks (not ceil(8 / 3) = 3 of them), ending at exactly 100%.
-    assert "as 4 lax.map chunks of 2" in lines[0]
+    assert "as 4 lax.map chunks of 2" in next(x for x in lines if "lax.map chunks" in x)
     assert [x.split("%")[0].strip() for x in lines if "% of the episode" in x][-1] == "100"
     with pytest.raises(EvaluationError, match="head"):
         evaluate_runs(folders, "custom", str(tmp_path / "x"), episodes=1, masses=(1.0,), probs=(0.0,),

@@ -207,6 +207,12 @@ def _foreign_run(tmp_path):
     return str(folder)
 
 
+def _a_file(tmp_path):
+    path = tmp_path / "a-file"
+    path.write_text("not a run folder")
+    return str(path)
+
+
 def _foreign_sweep(tmp_path):
     folder = tmp_path / "othersweep"
     folder.mkdir()
@@ -230,6 +236,13 @@ BAD_INPUTS = [
     (TRAIN, ["--batch-size", "5000", "--replay-capacity", "1000"], "batch_size"),
     (TRAIN, ["--steps", "0"], "total_steps"),
     (TRAIN, ["--steps", "lots"], "steps"),
+    (TRAIN, ["--steps", "inf"], "steps"),
+    (TRAIN, ["--steps", "nan"], "steps"),
+    (TRAIN, ["--steps", "1e30"], "total_steps"),
+    (TRAIN, ["--backbone", "sac"], "backbone"),
+    (TRAIN, ["--policy-delay", "0"], "policy_delay"),
+    (TRAIN, ["--critic-hidden", "0,5"], "critic_hidden"),
+    (TRAIN, ["--out", _a_file], "out"),
     (TRAIN, ["--gamma", "1.5"], "gamma"),
     (TRAIN, ["--tau", "0"], "tau"),
     (TRAIN, ["--mass-range", "0,2"], "mass_range"),
@@ -239,6 +252,12 @@ BAD_INPUTS = [
     (TRAIN, ["--out", _foreign_run, "--resume"], "out"),
     (SWEEP, ["--alphas", "0.1,abc"], "alphas"),
     (SWEEP, ["--alphas", ""], "alphas"),
+    (SWEEP, ["--alphas", "0.1,,0.2"], "alphas"),
+    (SWEEP, ["--alphas", "0.1,0.1"], "alphas"),
+    (SWEEP, ["--alphas", "0.1,inf"], "alphas"),
+    (SWEEP, ["--steps", "inf"], "steps"),
+    (SWEEP, ["--steps", "1e30"], "total_steps"),
+    (SWEEP, ["--out", _a_file], "out"),
     (SWEEP, ["--alphas", "0.1,1.5"], "alpha"),
     (SWEEP, ["--seeds", "0"], "seeds"),
     (SWEEP, ["--ratios", "0"], "ratio"),
@@ -364,3 +383,84 @@ def test_resume_from_a_truncated_checkpoint_is_a_one_line_error(tmp_path, capsys
     assert rc == 1
     lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and "corrupt or truncated" in lines[0], err
+
+
+# --- one writer per folder ----------------------------------------------------------------------------------
+
+HOLDER = r"""
+import sys, time
+from arjax.folder_lock import lock_folder
+lock_folder(sys.argv[1])
+print("held", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_second_process_on_a_folder_is_refused_in_one_line_naming_the_first(tmp_path, capsys, compile_events):
+    """A real second process holds the folder's lock; train and sweep on it are refused before any compile,
+    naming its PID; once it is SIGKILLed the lock dies with it and the folder can be taken."""
+    from arjax import runner, sweep
+    from arjax.folder_lock import lock_folder, unlock_folder
+    folder = str(tmp_path / "busy")
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, folder], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        for main, extra in ((runner.main, cli_flags(TINY)), (sweep.main, ["--preset", "cpu", "--alphas", "0.1"])):
+            assert main(extra + ["--out", folder, "--resume"]) == 2
+            lines = [ln for ln in capsys.readouterr().err.splitlines() if ln]
+            assert len(lines) == 1 and f"in use by process {holder.pid}" in lines[0], lines
+        assert compile_events == []
+        assert os.listdir(folder) == [".lock"]  # nothing written by the refused runs
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    unlock_folder(lock_folder(folder))  # no stale lock after a SIGKILL
+
+
+def test_distinct_alphas_get_distinct_member_folders():
+    from arjax.sweep import member_name
+    names = {member_name(a, 0, 10, False) for a in (0.1, 0.1000001, 0.10000000000000002, 1e-7, 0.2)}
+    assert len(names) == 5
+    assert member_name(0.1, 3, 10, False) == "a0.1-s3"  # %g names where they read back exactly, as before
+
+
+# --- recovery -----------------------------------------------------------------------------------------------
+
+def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(tmp_path):
+    """The latest checkpoint truncated, the one before intact: --resume says so in one line, moves the bad one
+    aside (not deleted) and resumes from the older one, ending bit-identical to the unbroken run."""
+    import shutil
+    whole, broken = str(tmp_path / "whole"), str(tmp_path / "broken")
+    run(TINY, whole, progress=lambda s: None)
+    shutil.copytree(whole, broken)
+    last = checkpoint.latest_epoch(f"{broken}/checkpoints")
+    files = glob.glob(f"{broken}/checkpoints/{last}/state/**/d/*", recursive=True)
+    assert files and checkpoint.latest_epoch(f"{broken}/checkpoints") == TINY.epochs
+    for f in files:
+        with open(f, "r+b") as h:
+            h.truncate(1)
+    said = []
+    run(TINY, broken, resume=True, progress=said.append)
+    warned = [s for s in said if "damaged" in s]
+    assert len(warned) == 1 and f"epoch {last}" in warned[0] and f"from epoch {last - 1}" in warned[0], said
+    assert os.path.isdir(f"{broken}/checkpoints-damaged/{last}")
+    got, want = _final_state(broken), _final_state(whole)
+    assert got[1] == want[1] == TINY.epochs
+    for a, b in zip(jax.tree.leaves(got[0]), jax.tree.leaves(want[0])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_sigterm_before_the_first_epoch_is_one_line_and_exit_143(tmp_path, capsys, monkeypatch):
+    from arjax import runner
+
+    def terminated_during_setup(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)  # the handler interrupts this
+        raise AssertionError("SIGTERM did not stop the set-up")
+
+    monkeypatch.setattr(runner, "run", terminated_during_setup)
+    handler = signal.getsignal(signal.SIGTERM)
+    assert runner.main(cli_flags(TINY) + ["--out", str(tmp_path / "r")]) == 143
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln]
+    assert lines == [runner.EARLY_STOP]
+    assert signal.getsignal(signal.SIGTERM) == handler

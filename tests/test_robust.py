@@ -1,4 +1,4 @@
-"""robust.py against hand-written float64 NumPy references (DESIGN.md's table, Proposition 5's gradients)."""
+"""robust.py against hand-written float64 NumPy references (the paper's criteria, Proposition 5's gradients)."""
 
 import jax
 import jax.numpy as jnp

@@ -208,8 +208,8 @@ def test_best_response_adversary_lowers_the_return(trained_pendulum, tmp_path):
 
 def test_solver_fidelity_runs_a_trained_policy(trained_pendulum, tmp_path, capsys):
     """experiments.solver_fidelity --policy: the visited states' actions are the run's deterministic
-    actions on those very states, and its episodes are the trained policy's (it balances far longer
-    than the ~30 steps an uncontrolled pendulum lasts); a run of another env is refused before compiling."""
+    actions on those very states, and its episodes are the policy's, checked against an independent
+    rollout rather than a learning threshold; a run of another env is refused before compiling."""
     from experiments import solver_fidelity as sf
     folder, config = trained_pendulum
     with pytest.raises(SystemExit) as e:
@@ -229,4 +229,17 @@ def test_solver_fidelity_runs_a_trained_policy(trained_pendulum, tmp_path, capsy
     assert summary["actions"] == "policy" and summary["policy"] == folder
     ref = summary["settings"]["reference"]
     assert ref["episode_return_minus_reference"]["mean"] == 0
-    assert ref["episode_length_mean"] >= 100, ref
+    # The episodes are the policy's: their lengths equal those of a step-by-step Python rollout of the same
+    # actor from the same initial states (seed 0's episode key), whatever the fixture learned on this CPU.
+    reference_env = sf.settings("inverted_pendulum", [])[1]["reference"]
+    reset, step, act_one = jax.jit(reference_env.reset), jax.jit(reference_env.step), jax.jit(act)
+    k_episodes = jax.random.split(jax.random.PRNGKey(0), 4)[1]
+    lengths = []
+    for k in jax.random.split(k_episodes, 4):
+        state, n = reset(k), 0
+        while n < 200:
+            state, n = step(state, act_one(state.obs)), n + 1
+            if float(state.done) > 0.5:
+                break
+        lengths.append(n)
+    assert ref["episode_length_mean"] == pytest.approx(np.mean(lengths)), (ref, lengths)

@@ -1,0 +1,340 @@
+"""Learning per second: how fast a config's deterministic return rises against wall time, compile included.
+
+    python -m arjax.bench --learning hopper --lever fast --lever turbo --lever "turbo backbone=ddpg" \
+        --seeds 3 --seconds 130 [--alphas 0,0.1] [--json out.json --csv out.csv --figure out.png]
+
+Each ``--lever`` is a preset name followed by ``field=value`` overrides of its Config (the flags of
+``python -m arjax.train`` without dashes). A lever's seeds (and alphas) train as one vmapped program
+for ``--seconds`` of wall time (one epoch at least) counted from before its env is built: env build, init, prefill and
+compile are inside the budget, the process start and JAX's own start-up are not (printed apart).
+
+Why snapshots rather than evaluations during training: a deterministic 1000-step evaluation is a
+sequential scan of ~10 s on a GPU, which would eat the budget it measures. Instead the actor and its
+normaliser (a few hundred KiB) are copied on the device every ``--snapshot-every`` seconds, at no cost
+worth counting, and once the clock has stopped every snapshot of every member is evaluated in one
+batched call: the return at time t is exactly that of the policy that existed at time t. Evaluation
+runs the default physics at nominal mass, whatever the lever trains with (``ls_iterations`` say).
+Every snapshot meets the same episode starts (common random numbers), so curves differ by the policy.
+
+``--learning-from a.json,b.json`` prints the table of earlier runs together (and ``--figure``, ``--csv``),
+so levers timed in separate jobs on the same card can be shown side by side.
+
+Reported per lever and alpha: the time to a mean (over seeds) return of each threshold, the final and
+best mean return, the worst fall of any seed below its best after it first passed ``--stable-from``
+(as a fraction of that best), critic updates/s per member, env steps/s in all, and the env-only floor
+at the same batch (every member's envs) measured in the same process after the clock stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import textwrap
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, List, NamedTuple, Optional, Sequence
+
+import numpy as np
+
+THRESHOLDS = (1000.0, 2000.0, 3000.0)
+
+
+class Snapshot(NamedTuple):
+    wall: float  # seconds since the lever's start
+    env_steps: int  # per member
+    grad_steps: int  # critic updates per member
+    actor: Any  # stacked over members
+    obs_stats: Any
+
+
+def parse_lever(spec: str):
+    """'turbo backbone=ddpg hidden=256,256' -> a validated Config (ConfigError on a bad name or value)."""
+    import argparse
+    import dataclasses
+
+    from arjax.config import PRESETS, Config, ConfigError, validate
+    from arjax.runner import _field_parser
+    words = spec.split()
+    if not words or words[0] not in PRESETS:
+        raise ConfigError(f"lever={spec!r} must start with a preset, one of {', '.join(sorted(PRESETS))}")
+    fields = {f.name: f for f in dataclasses.fields(Config)}
+    changes = {}
+    for word in words[1:]:
+        name, _, text = word.partition("=")
+        name = name.replace("-", "_")
+        name = "total_steps" if name == "steps" else name
+        if name not in fields or not text:
+            raise ConfigError(f"lever={spec!r}: {word!r} must be field=value with a Config field")
+        if fields[name].type in ("bool", bool):
+            if text not in ("true", "false"):
+                raise ConfigError(f"lever={spec!r}: {name} must be true or false")
+            changes[name] = text == "true"
+        else:
+            try:
+                changes[name] = _field_parser(fields[name])(text)
+            except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
+                raise ConfigError(f"lever={spec!r}: {name}={text!r} is malformed ({exc})")
+    return validate(PRESETS[words[0]].replace(**changes))
+
+
+def time_to(walls: Sequence[float], values: Sequence[float], threshold: float) -> Optional[float]:
+    """The first wall time at which ``values`` reaches ``threshold``, or None."""
+    for w, v in zip(walls, values):
+        if v >= threshold:
+            return float(w)
+    return None
+
+
+def worst_fall(curve: Sequence[float], start: float) -> Optional[float]:
+    """The largest drop below the running best, as a fraction of that best, after the curve first reaches
+    ``start``; None if it never does."""
+    best, worst, armed = -np.inf, 0.0, False
+    for v in curve:
+        armed = armed or v >= start
+        best = max(best, v)
+        if armed and best > 0:
+            worst = max(worst, (best - v) / best)
+    return float(worst) if armed else None
+
+
+def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence[int], seconds: float,
+                 snapshot_every: float, eval_episodes: int, progress=print) -> dict:
+    """Train every (alpha, seed) member of ``config`` on ``env_name`` as one vmapped program for ``seconds``,
+    then evaluate its snapshots. Returns the lever's record (curves, phases, throughput)."""
+    import jax
+    import jax.numpy as jnp
+
+    from arjax.envs import make_batch_return, make_vec_env
+    from arjax.sweep import population_trainer
+    from arjax.train import deterministic_policy
+    from arjax.networks import networks_of
+
+    c = config.replace(env=env_name, backend="")
+    members = [(float(a), int(s)) for a in alphas for s in seeds]
+    n = len(members)
+    phases = {}
+    t0 = time.time()
+    trainer = population_trainer(c, n)
+    phases["env_build_s"] = time.time() - t0
+
+    keys = jnp.stack([jax.random.split(jax.random.PRNGKey(s))[0] for _, s in members])
+    alpha_arr = jnp.asarray([a for a, _ in members], jnp.float32)
+    start = jax.jit(jax.vmap(lambda k, a: trainer.prefill(trainer.init(k, a))))
+    epoch = jax.jit(jax.vmap(trainer.epoch), donate_argnums=0)
+    abstract = jax.eval_shape(start, keys, alpha_arr)
+
+    def compile_epoch():
+        t = time.time()
+        compiled = epoch.lower(abstract).compile()
+        return compiled, time.time() - t
+
+    # The epoch compiles on a second thread while init and prefill compile and run on this one: XLA
+    # compiles without holding the GIL, so the two overlap.
+    with ThreadPoolExecutor(1) as pool:
+        pending = pool.submit(compile_epoch)
+        t = time.time()
+        ts = jax.block_until_ready(start(keys, alpha_arr))
+        phases["init_prefill_s"] = time.time() - t
+        epoch_compiled, phases["epoch_compile_s"] = pending.result()
+    phases["ready_s"] = time.time() - t0
+    progress(f"  ready after {phases['ready_s']:.1f} s (env {phases['env_build_s']:.1f} s, init+prefill "
+             f"{phases['init_prefill_s']:.1f} s, epoch compile {phases['epoch_compile_s']:.1f} s beside it)")
+
+    def snapshot(ts, wall):
+        copy = lambda tree: jax.tree.map(jnp.copy, tree)
+        return Snapshot(wall=wall, env_steps=int(ts.env_steps[0]), grad_steps=int(ts.grad_steps[0]),
+                        actor=copy(ts.actor), obs_stats=copy(ts.obs_stats))
+
+    snaps = [snapshot(ts, time.time() - t0)]
+    env_steps0, grad_steps0, t_train0 = int(ts.env_steps[0]), int(ts.grad_steps[0]), time.time()
+    epochs = 0
+    while epochs == 0 or time.time() - t0 < seconds:  # one epoch at least, so throughput is measured
+        ts, metrics = epoch_compiled(ts)
+        jax.device_get(metrics["training/episodes"])  # the host sync that ends the epoch
+        epochs += 1
+        wall = time.time() - t0
+        if wall - snaps[-1].wall >= snapshot_every or wall >= seconds:
+            snaps.append(snapshot(ts, wall))
+            progress(f"  t {wall:6.1f} s | {snaps[-1].env_steps:>11,d} env steps | "
+                     f"{snaps[-1].grad_steps:>9,d} critic updates per member")
+    train_s = time.time() - t_train0
+    env_steps1, grad_steps1 = int(ts.env_steps[0]), int(ts.grad_steps[0])
+    del ts
+
+    # Evaluation, after the clock: every snapshot of every member in one flat batch, default physics.
+    t = time.time()
+    eval_env = make_vec_env(env_name, c.resolved_backend, c.episode_length)
+    policy = deterministic_policy(networks_of(c, eval_env.obs_size, eval_env.action_size).policy_apply, c)
+    batch_return = jax.jit(make_batch_return(eval_env, policy))
+    stack = lambda *xs: jnp.concatenate(xs)
+    params = (jax.tree.map(stack, *[s.actor for s in snaps]), jax.tree.map(stack, *[s.obs_stats for s in snaps]))
+    n_pol = len(snaps) * n
+    episode_keys = jax.random.split(jax.random.PRNGKey(12345), eval_episodes)
+    keys_all = jnp.broadcast_to(episode_keys, (n_pol,) + episode_keys.shape)
+    ones = jnp.ones((n_pol, eval_episodes))
+    returns = np.asarray(batch_return(params, keys_all, ones, 0.0 * ones))  # (snapshots * members, episodes)
+    per_member = returns.mean(axis=1).reshape(len(snaps), n)  # (snapshots, members)
+    eval_s = time.time() - t
+
+    walls = [s.wall for s in snaps]
+    by_alpha = {}
+    for a in sorted(set(alphas)):
+        cols = [i for i, (ma, _) in enumerate(members) if ma == float(a)]
+        mean = per_member[:, cols].mean(axis=1)
+        by_alpha[f"{a:g}"] = {
+            "mean_curve": mean.tolist(),
+            "seed_curves": per_member[:, cols].T.tolist(),
+            "time_to": {f"{th:g}": time_to(walls, mean, th) for th in THRESHOLDS},
+            "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
+            "best_mean_at_s": float(walls[int(mean.argmax())]),
+        }
+    return {"config": c.to_dict(), "members": members, "seconds": seconds, "walls": walls,
+            "env_steps": [s.env_steps for s in snaps], "grad_steps": [s.grad_steps for s in snaps],
+            "phases": phases, "epochs": epochs, "train_s": train_s, "eval_s": eval_s,
+            "env_steps_per_s": n * (env_steps1 - env_steps0) / max(train_s, 1e-9),
+            "updates_per_s": (grad_steps1 - grad_steps0) / max(train_s, 1e-9),
+            "by_alpha": by_alpha, "device": jax.devices()[0].device_kind}
+
+
+def add_stability(record: dict, start: float) -> None:
+    for entry in record["by_alpha"].values():
+        falls = [worst_fall(curve, start) for curve in entry["seed_curves"]]
+        entry["worst_fall_after"] = {"from": start, "per_seed": falls}
+
+
+def table(records: List[dict]) -> str:
+    head = (f"{'lever':50s} {'alpha':>5s} " + " ".join(f"{'t>=' + format(th, 'g'):>8s}" for th in THRESHOLDS)
+            + f" {'final':>7s} {'best':>7s} {'fall':>5s} {'upd/s':>7s} {'env/s':>10s} {'floor/s':>10s}"
+              f" {'ratio':>5s} {'ready s':>7s}")
+    lines = [head]
+    for r in records:
+        for a, e in r["by_alpha"].items():
+            tt = " ".join(f"{e['time_to'][format(th, 'g')]:8.0f}" if e["time_to"][format(th, "g")] is not None
+                          else f"{'-':>8s}" for th in THRESHOLDS)
+            falls = [f for f in e.get("worst_fall_after", {}).get("per_seed", []) if f is not None]
+            fall = f"{max(falls):5.2f}" if falls else f"{'-':>5s}"
+            floor = r.get("floor_steps_per_s")
+            lines.append(f"{r['lever'][:50]:50s} {a:>5s} {tt} {e['final_mean']:7.0f} {e['best_mean']:7.0f} {fall} "
+                         f"{r['updates_per_s']:7,.0f} {r['env_steps_per_s']:10,.0f} "
+                         + (f"{floor:10,.0f} {r['env_steps_per_s'] / floor:5.2f}" if floor else f"{'-':>10s} {'-':>5s}")
+                         + f" {r['phases']['ready_s']:7.1f}")
+    return "\n".join(lines)
+
+
+def write_csv(path: str, records: List[dict]) -> None:
+    """One row per (lever, alpha, snapshot): the long format plotting tools read."""
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["lever", "alpha", "wall_s", "env_steps", "critic_updates", "mean_return"]
+                   + [f"seed{i}" for i in range(max(len(e["seed_curves"]) for r in records
+                                                  for e in r["by_alpha"].values()))])
+        for r in records:
+            for a, e in r["by_alpha"].items():
+                for i, wall in enumerate(r["walls"]):
+                    w.writerow([r["lever"], a, f"{wall:.2f}", r["env_steps"][i], r["grad_steps"][i],
+                                f"{e['mean_curve'][i]:.1f}"] + [f"{s[i]:.1f}" for s in e["seed_curves"]])
+    os.replace(tmp, path)
+
+
+def plot(path: str, records: List[dict], title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for r in records:
+        for a, e in r["by_alpha"].items():
+            label = textwrap.shorten(r["lever"], 60) + (f" (alpha {a})" if len(r["by_alpha"]) > 1 else "")
+            line, = ax.plot(r["walls"], e["mean_curve"], label=label, lw=2)
+            for s in e["seed_curves"]:
+                ax.plot(r["walls"], s, color=line.get_color(), lw=0.6, alpha=0.35)
+    top = max(max(e["mean_curve"]) for r in records for e in r["by_alpha"].values())
+    for th in THRESHOLDS:
+        if th <= 1.2 * top:
+            ax.axhline(th, color="grey", lw=0.5, ls=":")
+    ax.set_xlim(0, max(r["walls"][-1] for r in records))
+    ax.set_xlabel("wall time since the lever's start, compile included (s)")
+    ax.set_ylabel("deterministic return at nominal mass")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=6, loc="upper left")
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def floor_at(env_name: str, config, total_envs: int) -> float:
+    """Env-only steps/s at the lever's whole batch, with the lever's physics."""
+    import jax
+
+    from arjax.bench import env_floor
+    from arjax.envs import make_vec_env
+    env = make_vec_env(env_name, config.replace(env=env_name, backend="").resolved_backend, config.episode_length,
+                       config.ls_iterations)
+    return env_floor(env, total_envs, 50, 2, jax.random.PRNGKey(0))[0]
+
+
+def merge(paths: Sequence[str], figure: Optional[str], csv_path: Optional[str]) -> int:
+    """The table (and figure, CSV) of records that separate runs wrote with --json, side by side."""
+    records = []
+    for path in paths:
+        with open(path) as f:
+            records += json.load(f)
+    print(table(records))
+    if csv_path:
+        write_csv(csv_path, records)
+    if figure:
+        devices = sorted({r["device"] for r in records})
+        env = records[0]["config"]["env"]
+        seeds = sorted({len(r["members"]) for r in records})
+        plot(figure, records, f"{env}, {'/'.join(map(str, seeds))} members per lever, {', '.join(devices)}")
+    return 0
+
+
+def main(args) -> int:
+    """``python -m arjax.bench --learning ENV ...`` (arjax.bench parses the flags)."""
+    from arjax.config import ENVS, ConfigError
+    from arjax.sweep import parse_floats
+    if args.learning_from:
+        return merge(args.learning_from.split(","), args.figure, args.csv)
+    try:
+        if args.learning not in ENVS:
+            raise ConfigError(f"learning={args.learning!r} must be one of {', '.join(ENVS)}")
+        levers = [(spec, parse_lever(spec)) for spec in (args.lever or ["fast"])]
+        alphas = parse_floats(args.alphas, "alphas") if args.alphas else None
+        if args.seeds < 1 or args.seconds <= 0 or args.snapshot_every <= 0 or args.learning_episodes < 1:
+            raise ConfigError("seeds, seconds, snapshot-every and learning-episodes must be positive")
+    except ConfigError as exc:
+        print(f"error: {exc}")
+        return 2
+    t = time.time()
+    import jax
+    print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}; "
+          f"backend start {time.time() - t:.1f} s", flush=True)
+    records = []
+    for spec, config in levers:
+        lever_alphas = alphas or [config.alpha]
+        print(f"[{spec}] {args.learning} {config.method} alphas {lever_alphas} x {args.seeds} seeds, "
+              f"{args.seconds:g} s", flush=True)
+        r = learning_run(config, args.learning, lever_alphas, list(range(args.seeds)), args.seconds,
+                         args.snapshot_every, args.learning_episodes)
+        r["lever"] = spec
+        add_stability(r, args.stable_from)
+        if not args.no_floor:
+            r["floor_steps_per_s"] = floor_at(args.learning, config, len(r["members"]) * config.num_envs)
+        records.append(r)
+        print(f"  evaluated {len(r['walls'])} snapshots in {r['eval_s']:.1f} s", flush=True)
+        print(table([r]), flush=True)
+        if args.json:
+            tmp = args.json + ".tmp"
+            with open(tmp, "w") as f:
+                json.dump(records, f, indent=1)
+            os.replace(tmp, args.json)
+        if args.csv:
+            write_csv(args.csv, records)
+        if args.figure:
+            plot(args.figure, records, f"{args.learning}, {args.seeds} seeds, {records[0]['device']}")
+    print(table(records))
+    return 0

@@ -1,0 +1,76 @@
+"""The learning-speed benchmark (python -m arjax.bench --learning): its pure summaries against hand-worked
+curves, its lever parsing, and one tiny end-to-end run whose table, JSON and CSV carry every field."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from arjax.config import ConfigError
+from arjax.learning_bench import parse_lever, time_to, worst_fall
+
+
+def test_time_to_is_the_first_wall_time_at_or_over_the_threshold():
+    walls = [10.0, 20.0, 30.0, 40.0]
+    assert time_to(walls, [5, 1000, 900, 2000], 1000) == 20.0
+    assert time_to(walls, [5, 999.9, 900, 2000], 1000) == 40.0
+    assert time_to(walls, [5, 6, 7, 8], 1000) is None
+
+
+def test_worst_fall_counts_only_after_the_curve_first_reaches_the_start():
+    # Before 2500 a fall from 2000 to 100 does not count; after it, 3000 -> 2100 is a 30% fall.
+    assert worst_fall([2000, 100, 2600, 3000, 2100, 2900], 2500) == pytest.approx(0.3)
+    assert worst_fall([2000, 100, 2400], 2500) is None
+    assert worst_fall([2600, 2700, 2800], 2500) == 0.0
+
+
+def test_parse_lever_applies_overrides_and_refuses_bad_ones():
+    c = parse_lever("fast backbone=td3 hidden=32,16 rounds_per_step=4 eval_inline=true steps=1e6")
+    assert (c.backbone, c.hidden, c.rounds_per_step, c.eval_inline, c.total_steps) == ("td3", (32, 16), 4, True,
+                                                                                       1_000_000)
+    for bad in ("nosuch", "fast nofield=3", "fast backbone=sac", "fast rounds_per_step=1.5", "fast hidden",
+                "fast eval_inline=yes"):
+        with pytest.raises(ConfigError):
+            parse_lever(bad)
+
+
+def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
+    from arjax.bench import main
+    lever = ("cpu backend=spring num_envs=4 batch_size=16 hidden=8,8 learning_starts=16 param_groups=2 "
+             "steps_per_epoch=4 episode_length=20 ratio=2 replay_capacity=256 backbone=td3")
+    out = tmp_path / "lb.json"
+    rc = main(["--learning", "inverted_pendulum", "--lever", lever, "--seeds", "2", "--alphas", "0,0.1",
+               "--seconds", "1", "--snapshot-every", "0.01", "--learning-episodes", "2",
+               "--json", str(out), "--csv", str(tmp_path / "lb.csv"), "--figure", str(tmp_path / "lb.png")])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "t>=3000" in printed and "upd/s" in printed and "floor/s" in printed
+    (record,) = json.loads(out.read_text())
+    assert record["lever"] == lever and record["members"] == [[0.0, 0], [0.0, 1], [0.1, 0], [0.1, 1]]
+    assert set(record["phases"]) == {"env_build_s", "init_prefill_s", "epoch_compile_s", "ready_s"}
+    assert record["epochs"] >= 1 and record["updates_per_s"] > 0 and record["floor_steps_per_s"] > 0
+    walls = record["walls"]
+    assert len(walls) >= 2 and walls == sorted(walls)  # the ready snapshot, then one per epoch here
+    assert record["grad_steps"][0] == 0 and record["grad_steps"][-1] == record["epochs"] * 4 * 3 * 2
+    for alpha in ("0", "0.1"):
+        entry = record["by_alpha"][alpha]
+        curves = np.asarray(entry["seed_curves"])
+        assert curves.shape == (2, len(walls)) and np.all(np.isfinite(curves)) and np.all(curves > 0)
+        np.testing.assert_allclose(entry["mean_curve"], curves.mean(axis=0), rtol=1e-6)
+        assert set(entry["time_to"]) == {"1000", "2000", "3000"}
+        assert entry["best_mean"] == pytest.approx(max(entry["mean_curve"]))
+    # Untrained members of both alphas start from the same init and episodes: the same first return.
+    assert record["by_alpha"]["0"]["seed_curves"][0][0] == record["by_alpha"]["0.1"]["seed_curves"][0][0]
+    rows = list(csv.DictReader(open(tmp_path / "lb.csv")))
+    assert len(rows) == 2 * len(walls) and {"seed0", "seed1", "mean_return", "critic_updates"} <= set(rows[0])
+    assert (tmp_path / "lb.png").stat().st_size > 0
+
+
+def test_bad_learning_input_fails_in_one_line_before_jax_compiles(capsys):
+    from arjax.bench import main
+    assert main(["--learning", "hoper"]) == 2
+    assert main(["--learning", "hopper", "--lever", "fast batch_size=-3"]) == 2
+    assert main(["--learning", "hopper", "--seconds", "0"]) == 2
+    lines = [l for l in capsys.readouterr().out.splitlines() if l]
+    assert len(lines) == 3 and all(l.startswith("error: ") for l in lines)
