@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import os
+import sys
+import types
 from typing import Callable, List, NamedTuple, Optional, Sequence, Union
 
 from arjax.config import Config, validate
@@ -97,3 +99,14 @@ def evaluate(runs: Sequence[Union[Run, str]], out: str, grid: str = "mass", epis
     from arjax.evaluate import evaluate_runs, grid_names
     return evaluate_runs([_folder(r) for r in runs], grid_names(grid), out, episodes, masses, probs, seed,
                          progress=(lambda s: None) if quiet else print, policy=policy)
+
+
+def make_module_callable(module_name: str, function_name: str) -> None:
+    """Make module ``module_name`` callable as this module's ``function_name``: ``arjax.train(config)`` and
+    ``arjax.evaluate(runs, out)`` are the API's functions, while ``arjax.train`` stays the module that
+    ``python -m arjax.train``, imports and monkeypatching find."""
+    def call(self, *args, **kwargs):
+        return globals()[function_name](*args, **kwargs)
+    module = sys.modules[module_name]
+    module.__class__ = type("CallableModule", (types.ModuleType,), {"__call__": call,
+                                                                    "__doc__": module.__doc__})

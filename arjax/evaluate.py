@@ -554,5 +554,11 @@ def main(argv=None):
     return 0
 
 
+# ``arjax.evaluate(...)`` is the Python API's evaluate (arjax/api.py); the module stays a module.
+from arjax.api import make_module_callable  # noqa: E402
+
+make_module_callable(__name__, "evaluate")
+
+
 if __name__ == "__main__":
     sys.exit(main())

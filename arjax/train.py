@@ -468,6 +468,12 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
                    evaluate_members=evaluate_members, critic_targets=critic_targets, train=train)
 
 
+# ``arjax.train(...)`` is the Python API's train (arjax/api.py); the module stays a module.
+from arjax.api import make_module_callable  # noqa: E402
+
+make_module_callable(__name__, "train")
+
+
 if __name__ == "__main__":
     import sys
 

@@ -54,3 +54,11 @@ def test_console_script_dispatches_to_each_command_line(capsys):
     assert "empty element" in capsys.readouterr().err
     assert main(["fly"]) == 2 and "unknown command" in capsys.readouterr().err
     assert main([]) == 2 and "usage: arjax" in capsys.readouterr().out
+
+
+def test_train_and_evaluate_are_modules_and_api_functions():
+    import arjax
+    import arjax.evaluate as evaluate_module
+    import arjax.train as train_module
+    assert arjax.train is train_module and hasattr(train_module, "make_trainer") and callable(arjax.train)
+    assert arjax.evaluate is evaluate_module and hasattr(evaluate_module, "evaluate_runs") and callable(arjax.evaluate)
