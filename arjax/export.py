@@ -109,7 +109,8 @@ def best_return(folder: str) -> float:
     """The evaluation return of the folder's best exported policy so far (-inf if none): where a resumed run
     goes on comparing."""
     path = os.path.join(folder, BEST)
-    if not os.path.isfile(path):
+    try:
+        value = load_exported(path).meta.get("eval_return")
+    except ExportError:  # none yet, or a file cut by a kill: the next evaluation writes a new one
         return float("-inf")
-    value = load_exported(path).meta.get("eval_return")
     return float("-inf") if value is None else float(value)

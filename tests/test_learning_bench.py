@@ -38,7 +38,7 @@ def test_parse_lever_applies_overrides_and_refuses_bad_ones():
 def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
     from arjax.bench import main
     lever = ("cpu backend=spring num_envs=4 batch_size=16 hidden=8,8 learning_starts=16 param_groups=2 "
-             "steps_per_epoch=4 episode_length=20 ratio=2 replay_capacity=256 backbone=td3")
+             "steps_per_epoch=4 episode_length=20 ratio=1 replay_capacity=256 rounds_per_step=1")
     out = tmp_path / "lb.json"
     rc = main(["--learning", "inverted_pendulum", "--lever", lever, "--seeds", "2", "--alphas", "0,0.1",
                "--seconds", "1", "--snapshot-every", "0.01", "--learning-episodes", "2",
@@ -52,7 +52,7 @@ def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
     assert record["epochs"] >= 1 and record["updates_per_s"] > 0 and record["floor_steps_per_s"] > 0
     walls = record["walls"]
     assert len(walls) >= 2 and walls == sorted(walls)  # the ready snapshot, then one per epoch here
-    assert record["grad_steps"][0] == 0 and record["grad_steps"][-1] == record["epochs"] * 4 * 3 * 2
+    assert record["grad_steps"][0] == 0 and record["grad_steps"][-1] == record["epochs"] * 4 * 2  # (N + 1) per step
     for alpha in ("0", "0.1"):
         entry = record["by_alpha"][alpha]
         curves = np.asarray(entry["seed_curves"])

@@ -150,8 +150,8 @@ def test_alpha_zero_gives_the_non_robust_target_and_actor_gradient(backbone):
                        next_obs=jnp.asarray(r.normal(size=(n, env.obs_size)), jnp.float32),
                        discount=jnp.asarray(r.random(n) > 0.2, jnp.float32))
     key = jax.random.PRNGKey(2)
-    targets = {m: np.asarray(t.critic_targets(ts, batch, key)) for m, t in trainers.items()}
-    grads = {m: actor_gradient(base.replace(method=m), env, ts, batch) for m in trainers}
+    targets = {m: np.asarray(jax.jit(t.critic_targets)(ts, batch, key)) for m, t in trainers.items()}
+    grads = {m: jax.jit(functools.partial(actor_gradient, base.replace(method=m), env))(ts, batch) for m in trainers}
     np.testing.assert_array_equal(targets["pr"], targets["baseline"])
     np.testing.assert_array_equal(targets["nr"], targets["baseline"])
     for method in ("pr", "nr"):
@@ -161,7 +161,8 @@ def test_alpha_zero_gives_the_non_robust_target_and_actor_gradient(backbone):
     # and at alpha > 0 both criteria move away from DDPG's target
     robust_ts = ts._replace(alpha=jnp.asarray(0.3, jnp.float32))
     for m in ("pr", "nr"):
-        assert not np.allclose(np.asarray(trainers[m].critic_targets(robust_ts, batch, key)), targets["baseline"])
+        assert not np.allclose(np.asarray(jax.jit(trainers[m].critic_targets)(robust_ts, batch, key)),
+                               targets["baseline"])
 
 
 def actor_gradient(config, env, ts, batch):
