@@ -26,6 +26,7 @@ import statistics
 import sys
 import time
 
+from arjax.cli import OneLineErrors
 from arjax.config import PRESETS, validate
 
 
@@ -154,7 +155,7 @@ POPULATION_ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m arjax.bench", description=__doc__.split("\n")[0])
+    p = OneLineErrors(prog="python -m arjax.bench", description=__doc__.split("\n")[0])
     p.add_argument("--env", default="hopper")
     p.add_argument("--num-envs", default="1024,4096")
     p.add_argument("--methods", default="pr,nr")

@@ -1,10 +1,21 @@
 """``arjax train | sweep | evaluate | bench ...``: one console script over the modules' own command lines
-(``python -m arjax.train`` and the rest take the same flags)."""
+(``python -m arjax.train`` and the rest take the same flags), and the parser class they all use. It
+imports nothing heavy, so a command line can refuse bad input before JAX loads."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from typing import Optional, Sequence
+
+
+class OneLineErrors(argparse.ArgumentParser):
+    """The parser of every arjax command line: a bad flag prints one line and a pointer to --help instead of
+    the whole usage."""
+
+    def error(self, message):
+        print(f"error: {message} (`{self.prog} --help` lists the flags)", file=sys.stderr)
+        raise SystemExit(2)
 
 COMMANDS = {"train": "arjax.runner", "sweep": "arjax.sweep", "evaluate": "arjax.evaluate", "bench": "arjax.bench"}
 USAGE = f"usage: arjax {{{','.join(COMMANDS)}}} [flags]   (arjax COMMAND --help lists a command's flags)"

@@ -18,7 +18,10 @@ state (as brax's wrapper does), so episode starts do not cost an extra forward p
 
 from __future__ import annotations
 
+import contextlib
+import io
 import types
+import warnings
 from typing import Any, Callable, NamedTuple, Optional, Sequence, Tuple
 
 import jax
@@ -75,11 +78,16 @@ def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = N
     """The unwrapped brax env. ``ls_iterations`` (opt-in) overrides MJX's line-search iterations."""
     if name not in ENVS:
         raise ValueError(f"env={name!r}: must be one of {', '.join(ENVS)}")
-    from brax import envs as brax_envs
+    # brax's import probes mujoco's optional warp backend and prints two "Failed to import warp" lines, and
+    # every env build warns that brax is unmaintained: noise on every command, so both are kept quiet here.
+    with contextlib.redirect_stdout(io.StringIO()):
+        from brax import envs as brax_envs
     backend = backend or DEFAULT_BACKEND[name]
     if name == "swimmer":
         _patch_swimmer_fluid()
-    env = brax_envs.get_environment(name, backend=backend)  # our names are brax's registry names
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Brax System, piplines", category=UserWarning)
+        env = brax_envs.get_environment(name, backend=backend)  # our names are brax's registry names
     if ls_iterations is not None:
         env.unwrapped.sys = env.sys.replace(opt=env.sys.opt.replace(ls_iterations=ls_iterations))
     return env

@@ -506,7 +506,8 @@ def _floats(text):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m arjax.evaluate", description=__doc__.split("\n")[0])
+    from arjax.cli import OneLineErrors
+    p = OneLineErrors(prog="python -m arjax.evaluate", description=__doc__.split("\n")[0])
     p.add_argument("runs", nargs="+", help="run folders (several seeds of one config form one method)")
     p.add_argument("--grid", default="mass",
                    help=f"one or more of {', '.join(sorted(GRIDS) + ['custom'])}, comma-separated; several run as "

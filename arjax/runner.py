@@ -21,11 +21,13 @@ from typing import Optional, Sequence
 import numpy as np
 
 from arjax import __version__
+from arjax.cli import OneLineErrors
 from arjax.config import BACKENDS, ENVS, EXPLORATIONS, METHODS, PRESETS, Config, ConfigError, validate
 from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
 
-CPU_HOPPER_WARNING = ("warning: no GPU found; MJX Hopper runs at about 2k env steps/s on 2 CPU cores, "
-                      "so this run uses the CPU-sized preset '{preset}'")
+CPU_WARNING = ("warning: no GPU found; MJX physics runs a few thousand env steps/s on 2 CPU cores (Hopper about "
+               "2k), so this {env} run uses the CPU-sized preset '{preset}' and learns little (on Hopper a return "
+               "of a few hundred); the fast preset on a GPU is what learns")
 
 HELP = {
     "env": f"one of {', '.join(ENVS)}",
@@ -72,7 +74,7 @@ def _field_parser(field: dataclasses.Field):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m arjax.train", description="Train AR-DDPG (PR/NR-MDP) or DDPG.")
+    p = OneLineErrors(prog="python -m arjax.train", description="Train AR-DDPG (PR/NR-MDP) or DDPG.")
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS),
                    help="starting values: paper (published settings), fast (thousands of envs on a GPU), "
                         "cpu (a CPU-sized fast); auto = fast on a GPU, cpu otherwise")
@@ -232,6 +234,9 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
             ts = prefill(ts)
         else:
             progress(f"resumed from epoch {start_epoch}")
+        if start_epoch >= config.epochs:
+            progress(f"already finished at epoch {start_epoch}: the results are in {out} "
+                     f"(metrics.jsonl, curve.png, {export.LATEST}, checkpoints/)")
         wall_before = truncate_metrics(metrics_path, start_epoch)
     else:
         ts = prefill(init(k_init))
@@ -387,9 +392,13 @@ def _main(argv: Optional[Sequence[str]]) -> int:
     try:
         import jax
         platform = jax.default_backend()  # no compile: only asks which backend is present
+        if args.method == "baseline" and args.alpha not in (None, 0):
+            print(f"note: --alpha {args.alpha:g} is unused by --method baseline (DDPG never consults the "
+                  "adversary)", file=sys.stderr)
         config, preset = config_from_args(args, platform)
         if platform == "cpu" and args.preset == "auto":
-            print(CPU_HOPPER_WARNING.format(preset=preset), file=sys.stderr)
+            print(CPU_WARNING.format(env=config.env, preset=preset), file=sys.stderr)
+
         out = args.out or os.path.join("runs", f"{config.env}-{config.method}-a{config.alpha}-s{config.seed}")
         check_devices(config, args.devices)
         prepare_run_folder(out, config, args.resume)
@@ -406,6 +415,7 @@ def _main(argv: Optional[Sequence[str]]) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except Stopped as exc:
-        print(str(exc) if str(exc) == EARLY_STOP else f"{exc}; continue with --resume", file=sys.stderr)
+        hint = "run the same command again" if args.resume else "continue with the same command plus --resume"
+        print(str(exc) if str(exc) == EARLY_STOP else f"{exc}; {hint}", file=sys.stderr)
         return STOPPED_EXIT_CODE
     return 0

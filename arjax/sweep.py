@@ -34,6 +34,7 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
+from arjax.cli import OneLineErrors
 from arjax.config import PRESETS, ConfigError, validate
 from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
 
@@ -60,7 +61,7 @@ def parse_floats(text: str, name: str) -> List[float]:
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m arjax.sweep", description="Train a population over alpha x seed.")
+    p = OneLineErrors(prog="python -m arjax.sweep", description="Train a population over alpha x seed.")
     p.add_argument("--env", default="hopper")
     p.add_argument("--method", default="pr")
     p.add_argument("--alphas", default="0.01,0.1,0.2")

@@ -464,3 +464,19 @@ def test_sigterm_before_the_first_epoch_is_one_line_and_exit_143(tmp_path, capsy
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln]
     assert lines == [runner.EARLY_STOP]
     assert signal.getsignal(signal.SIGTERM) == handler
+
+
+def test_first_run_messages(tmp_path, capsys):
+    """A finished run re-run says so and where its results are; an alpha that DDPG ignores is named once."""
+    from arjax import runner
+    folder = str(tmp_path / "r")
+    flags = cli_flags(TINY) + ["--out", folder]
+    assert runner.main(flags) == 0
+    capsys.readouterr()
+    assert runner.main(flags + ["--resume"]) == 0
+    out = capsys.readouterr().out
+    assert f"already finished at epoch {TINY.epochs}" in out and folder in out
+    assert runner.main(flags[:-2] + ["--method", "baseline", "--alpha", "0.3", "--out", str(tmp_path / "b"),
+                                     "--steps", "0"]) == 2  # refused later, after the note
+    notes = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("note:")]
+    assert len(notes) == 1 and "--alpha 0.3 is unused by --method baseline" in notes[0]
