@@ -55,8 +55,7 @@ def trained_pendulum(tmp_path_factory):
 # Which tests share an xdist worker (tests/suite.py runs `--dist loadgroup`): each file is a group, as
 # `--dist loadfile` would make it, except files that compile the same tiny trainer programs (tiny_runner.py's
 # config). Those share a worker, and so its compilation cache (each worker has its own, above).
-SHARED_WORKER = {"test_resume.py": "tiny_runner", "test_reliability.py": "tiny_runner", "test_export.py": "tiny_runner",
-                 "test_api.py": "tiny_runner"}
+SHARED_WORKER = {"test_resume.py": "tiny_runner", "test_reliability.py": "tiny_runner"}
 
 
 @pytest.hookimpl(tryfirst=True)

@@ -81,7 +81,6 @@ def test_evaluate_on_a_folder_with_only_the_export_equals_the_run_folder(trained
     shutil.copytree(trained, restored)
     for name in (export.LATEST, export.BEST):
         os.remove(restored / name)
-    # README's API example evaluates these shapes of TINY's policy: one compiled program for both tests
     flags = ["--grid", "custom", "--masses", "0.5,2", "--noise-probs", "0", "--episodes", "2"]
     assert main([str(restored), "--out", str(tmp_path / "full")] + flags) == 0
     assert f"epoch {TINY.epochs} (checkpoint)" in capsys.readouterr().out
