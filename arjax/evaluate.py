@@ -151,9 +151,9 @@ def method_label(config) -> str:
 def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
     """Group run folders into methods (same config but the seed). Returns {label: [(folder, config)]}.
     ``labels`` ({folder: label}) names a method after its first folder instead of its config."""
+    from arjax import export
     from arjax.config import Config
     groups = {}
-    from arjax import export
     for folder in folders:
         path = os.path.join(folder, "config.json")
         exported = os.path.join(folder, export.LATEST)

@@ -285,9 +285,10 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
             stopping = stop_requested() and e + 1 < n_epochs
             periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
             if periodic or e + 1 == n_epochs or stopping:
-                checkpoint.save(ckpt_dir, e + 1, jax.device_get(ts), config.digest(), include_buffer)
-                export.export_policy(os.path.join(out, export.LATEST), *jax.device_get((ts.actor, ts.obs_stats)),
-                                     config, e + 1, row.get("eval/return"))
+                host = jax.device_get(ts)
+                checkpoint.save(ckpt_dir, e + 1, host, config.digest(), include_buffer)
+                export.export_policy(os.path.join(out, export.LATEST), host.actor, host.obs_stats, config, e + 1,
+                                     row.get("eval/return"))
             last = row
             if stopping:
                 raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, checkpointed in {ckpt_dir}")
