@@ -64,7 +64,7 @@ class Config:
     param_adapt: float = 1.01
     param_interval: int = 50  # vectorised env steps between fresh perturbation draws
     # Critic updates between sigma adaptations: Plappert et al. adapt every 50 training steps. Counting
-    # updates, not vectorised steps, keeps that rate with thousands of envs (a `fast` Hopper step makes 44).
+    # updates, not vectorised steps, keeps that rate with thousands of envs (a `fast` PR step makes 88).
     param_adapt_every: int = 50
     param_groups: int = 1  # independent perturbations, each shared by num_envs / param_groups envs
     noisy_adversary: bool = False  # under param noise, let the perturbed adversary act too
@@ -243,14 +243,12 @@ def validate(c: Config) -> Config:
 PAPER = Config(num_envs=1, batch_size=64, hidden=(64, 64), activation="tanh", steps_per_epoch=1000,
                learning_starts=1000, rounds_per_step=1, eval_envs=10)
 
-# Tuned for thousands of envs on one GPU. An evaluation is a sequential 1000-step scan (~10 s on an H100),
-# about four epochs' worth, hence every 10th epoch. With 1024 envs each vectorised step yields 1024 transitions,
-# so the paper's batch of 64 would see each sample a fraction of a time: a 1024 batch and wider ReLU
-# nets with 3e-4 learning rates. Hopper learns with gradient updates, not env steps (BENCHMARKS.md: per
-# env step, 8 rounds learned about twice as fast as 4), so 8 rounds, at 0.39 of the env floor's
-# throughput at 1024 envs and 0.60 at 65,536 (H100). An epoch adds 102,400 transitions, so the paper's 1M-row
-# replay would hold only the last ten epochs: with it three Hopper seeds peaked at a mean of 2018 and
-# settled near 1200; with 4M rows they averaged 2887 at 7.2M env steps (BENCHMARKS.md).
+# Tuned for thousands of envs on one GPU. A separate evaluation is a sequential 1000-step scan, several
+# epochs' worth of wall time, hence every 10th epoch. With 1024 envs each vectorised step yields 1024
+# transitions, so the paper's batch of 64 would see each sample a fraction of a time: a 1024 batch and
+# wider ReLU nets with 3e-4 learning rates. Hopper learns per gradient update rather than per env step, so
+# 8 update rounds per step. An epoch adds 102,400 transitions, so the replay holds 4M rows: the paper's 1M
+# would keep only the last ten epochs. BENCHMARKS.md records the runs behind each choice.
 FAST = Config(num_envs=1024, batch_size=1024, hidden=(256, 256), activation="relu", actor_lr=3e-4,
               adversary_lr=3e-4, critic_lr=3e-4, critic_weight_decay=0.0, tau=0.005, rounds_per_step=8,
               steps_per_epoch=100, learning_starts=20_000, total_steps=20_000_000, eval_envs=64,

@@ -23,6 +23,7 @@ import numpy as np
 from arjax import __version__
 from arjax.cli import OneLineErrors
 from arjax.config import BACKENDS, ENVS, EXPLORATIONS, METHODS, PRESETS, Config, ConfigError, validate
+from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
 
 CPU_WARNING = ("warning: no GPU found; MJX physics runs a few thousand env steps/s on 2 CPU cores (Hopper about "
@@ -84,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shard envs and replay over this many devices (default: all visible)")
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="leave the replay buffer out of checkpoints (resume refills it)")
+    add_tracking_flags(p)
     # --steps first, where --help has always listed it
     for f in sorted(dataclasses.fields(Config), key=lambda f: f.name != "total_steps"):
         flag = config_flag(f.name)
@@ -171,23 +173,25 @@ def prepare_run_folder(out: str, config: Config, resume: bool) -> None:
 
 
 def run(config: Config, out: str, resume: bool = False, include_buffer: bool = True, progress=print,
-        max_epochs: Optional[int] = None, devices: Optional[int] = None, on_epoch=None) -> dict:
+        max_epochs: Optional[int] = None, devices: Optional[int] = None, on_epoch=None,
+        tracking=None) -> dict:
     """Train ``config`` into run folder ``out``; return the last epoch's metrics. With more than one
     device (all visible ones, or the first ``devices``) the envs and the replay buffer are sharded. The
     folder is locked for the whole run: a second process on it is refused (ConfigError). ``on_epoch(row)``
-    is called with each epoch's metrics row once it is written."""
+    is called with each epoch's metrics row once it is written. ``tracking`` (arjax.metrics_log.Tracking)
+    also logs the rows to Weights & Biases."""
     from arjax.folder_lock import lock_folder, unlock_folder
     validate(config)
     prepare_run_folder(out, config, resume)  # the file and read-only cases before the lock file is made
     lock = lock_folder(out)
     try:
-        return _train_into(config, out, resume, include_buffer, progress, max_epochs, devices, on_epoch)
+        return _train_into(config, out, resume, include_buffer, progress, max_epochs, devices, on_epoch, tracking)
     finally:
         unlock_folder(lock)
 
 
 def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, progress,
-                max_epochs: Optional[int], devices: Optional[int], on_epoch) -> dict:
+                max_epochs: Optional[int], devices: Optional[int], on_epoch, tracking) -> dict:
     """``run``'s body, with the folder locked."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
@@ -195,6 +199,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     from arjax.sharding import make_mesh, train_state_shardings
 
     from arjax import checkpoint, export
+    from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
     from arjax.train import make_trainer
 
@@ -238,9 +243,10 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
             progress(f"already finished at epoch {start_epoch}: the results are in {out} "
                      f"(metrics.jsonl, curve.png, {export.LATEST}, checkpoints/)")
         wall_before = truncate_metrics(metrics_path, start_epoch)
+        kept_rows = read_metrics(metrics_path)
     else:
         ts = prefill(init(k_init))
-        open(metrics_path, "w").close()
+        kept_rows = None
     jax.block_until_ready(ts)
     progress(f"[{config.env} {config.method} alpha={config.alpha} N={config.ratio} {config.exploration}] "
              f"{config.num_envs} envs, {config.epochs} epochs of {config.steps_per_epoch} steps, "
@@ -252,7 +258,8 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
     windows_seen = int(ts.probe.windows) if config.eval_inline else 0
     best = export.best_return(out)
-    with sigterm_requests_stop() as stop_requested:
+    log = MetricsLog(out, config, kept_rows, tracking or Tracking())
+    with log, sigterm_requests_stop() as stop_requested:
         for e in range(start_epoch, n_epochs):
             ts, m, probe, dt = timed_epoch(epoch_fn, ts)
             row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
@@ -272,9 +279,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
             if bad:
                 raise FloatingPointError(f"epoch {e + 1}: {bad}; stopping, the last good checkpoint in {ckpt_dir} "
                                          "is kept")
-            with open(metrics_path, "a") as f:
-                f.write(json.dumps(row) + "\n")
-                f.flush()
+            log.append(row)
             progress(_progress_line(row))
             if on_epoch is not None:
                 on_epoch(row)
@@ -391,6 +396,11 @@ def _main(argv: Optional[Sequence[str]]) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        tracking = tracking_from_args(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
         import jax
         platform = jax.default_backend()  # no compile: only asks which backend is present
         if args.method == "baseline" and args.alpha not in (None, 0):
@@ -408,7 +418,8 @@ def _main(argv: Optional[Sequence[str]]) -> int:
         return 2
     from arjax.checkpoint import CheckpointError
     try:
-        run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint, devices=args.devices)
+        run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint, devices=args.devices,
+            tracking=tracking)
     except ConfigError as exc:  # another process holds the folder, or started the same run first
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -25,6 +25,7 @@ checkpoints under ``<out>/population/``; with several devices each chunk's membe
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -35,6 +36,7 @@ from typing import List, Optional, Sequence
 import numpy as np
 
 from arjax.cli import OneLineErrors
+from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.config import PRESETS, ConfigError, validate
 from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
 
@@ -96,6 +98,7 @@ def parse_args(argv):
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per mass-grid point (default 100)")
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
     p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")
+    add_tracking_flags(p)
     return p.parse_args(argv)
 
 
@@ -235,7 +238,7 @@ def population_trainer(config, members_per_device: int, ratio_varies: bool = Fal
 
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, trace_counter=None,
                      resume=False, max_epochs=None, devices=None, include_buffer=True, learning_rates=None,
-                     ratios=None):
+                     ratios=None, tracking=None):
     """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders with
     their configs, keyed by (alpha, seed), extended by the (actor, adversary, critic) learning rates where
     ``learning_rates`` lists several such triples, and by N where ``ratios`` lists several (grid axes of
@@ -246,12 +249,14 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     chunk continues from its latest such checkpoint, a chunk whose members all hold final checkpoints is
     skipped, and the result is bit-identical to an uninterrupted sweep. Without ``include_buffer`` the
     checkpoints leave the replay buffers out and a resume refills them as a single run's does (no longer
-    bit-identical). ``max_epochs`` stops early (tests).
+    bit-identical). ``max_epochs`` stops early (tests). ``tracking`` (arjax.metrics_log.Tracking) also logs
+    every member to Weights & Biases, one W&B run per member grouped by the sweep folder.
     """
     import jax
     import jax.numpy as jnp
 
     from arjax import checkpoint, export
+    from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
     from arjax.runner import (evaluation_due, nonfinite_quantity, read_metrics, timed_epoch, truncate_metrics,
                               write_run_config)
@@ -338,6 +343,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             for m in part[:real])
         done = checkpoint.latest_epoch(pop_dir) if resume else None
         wall_before = 0.0  # the members of a chunk share one clock
+        kept_rows = {}
         for a, s, lr, n in part[:real]:
             folder = os.path.join(out, name_of(a, s, lr, n))
             os.makedirs(folder, exist_ok=True)
@@ -350,10 +356,9 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             if finished:
                 continue
             metrics = os.path.join(folder, "metrics.jsonl")
-            if done is None:
-                open(metrics, "w").close()
-            else:
+            if done is not None:
                 wall_before = truncate_metrics(metrics, done)
+                kept_rows[(a, s, lr, n)] = read_metrics(metrics)
         if finished:
             progress(f"[sweep {tag}] chunk {chunk} already finished: skipped")
             continue
@@ -372,7 +377,12 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 progress(f"[sweep {tag}] chunk {chunk} resumed from epoch {first}")
         windows_seen = int(np.asarray(ts.probe.windows)[0]) if config.eval_inline else 0
         best = {m: export.best_return(folders[key_of(*m)][0]) for m in part[:real]}
-        with sigterm_requests_stop() as stop_requested:
+        group = (tracking or Tracking())._replace(group=os.path.basename(os.path.normpath(out)))
+        logs = {m: MetricsLog(folders[key_of(*m)][0], folders[key_of(*m)][1], kept_rows.get(m),
+                              group if group.project else Tracking()) for m in part[:real]}
+        with contextlib.ExitStack() as open_logs, sigterm_requests_stop() as stop_requested:
+            for log in logs.values():
+                open_logs.enter_context(log)
             for e in range(first, n_epochs):
                 ts, m, probe, dt = timed_epoch(epoch_v, ts)
                 source, windows_seen = evaluation_due(config, e, config.epochs, probe, windows_seen)
@@ -398,8 +408,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                         raise FloatingPointError(f"member {name_of(*entry)}, epoch "
                                                  f"{e + 1}: {bad}; stopping the sweep, the last good population "
                                                  f"checkpoint in {pop_dir} is kept")
-                    with open(os.path.join(folders[key_of(*entry)][0], "metrics.jsonl"), "a") as f:
-                        f.write(json.dumps(row) + "\n")
+                    logs[entry].append(row)
                 if source == "separate":  # probes evaluate a snapshot, not the members' current actors
                     improved = [i for i, m in enumerate(part[:real]) if returns[i].mean() > best[m]]
                     if improved:
@@ -510,6 +519,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parse_args(argv)
     from arjax.folder_lock import lock_folder, unlock_folder
     try:
+        tracking = tracking_from_args(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
         import jax
         configs, alphas, seeds, learning_rates = build_configs(args, jax.default_backend())
         lock = lock_folder(args.out)  # before sweep.json is written: one sweep per folder at a time
@@ -517,12 +531,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
-        return _sweep_into(args, configs, alphas, seeds, learning_rates)
+        return _sweep_into(args, configs, alphas, seeds, learning_rates, tracking)
     finally:
         unlock_folder(lock)
 
 
-def _sweep_into(args, configs, alphas, seeds, learning_rates) -> int:
+def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking) -> int:
     """``main``'s body, with the sweep folder locked."""
     try:
         prepare_sweep_folder(args.out, configs, alphas, seeds, args.resume,
@@ -535,7 +549,7 @@ def _sweep_into(args, configs, alphas, seeds, learning_rates) -> int:
         folders = train_population(next(iter(configs.values())), alphas, seeds, args.out,
                                    memory_fraction=args.memory_fraction, resume=args.resume,
                                    include_buffer=not args.no_buffer_checkpoint, learning_rates=learning_rates,
-                                   ratios=list(configs))
+                                   ratios=list(configs), tracking=tracking)
         all_folders = members_by_ratio(folders)
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -3,17 +3,11 @@
     python tests/suite.py [pytest args...]
 
 jaxlib's CPU executable serialization, which the persistent compilation cache calls after each compile,
-has killed an xdist worker now and then (`Fatal Python error: Aborted` or `Segmentation fault`, inside
-`compilation_cache.put_executable_and_time`, at `executable.serialize()`; seen in eighteen of twenty-two runs of
-the suite, in four different tests; the rerun in a fresh process passed every time). It is not the number
-of entries written: with `JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1` the crashed worker wrote 72 entries
-instead of ~2,300 and crashed in the same test, both cold and warm. Nor is it xdist or another thread: one
-plain pytest process running that worker's five files in its order (test_config, test_tabular, test_train,
-test_evaluate, test_envs) crashed at the same line with only the main thread in Python, while test_envs
-after any one or two of the others, or alone, passed. It takes the whole history of a long process.
-A crash is not a test result, so the tests that were running in a crashed worker run again, in a fresh
-process, and their second result counts.
-A test that *fails* is never rerun: any failure that is not a crash keeps the suite red.
+can kill a long-lived xdist worker (`Fatal Python error: Aborted` or `Segmentation fault` inside
+`compilation_cache.put_executable_and_time`), and a fresh process then passes the same tests. A crash is
+not a test result, so the tests that were running in a crashed worker run again, in a fresh process, and
+their second result counts. A test that *fails* is never rerun: any failure that is not a crash keeps the
+suite red.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from arjax.config import CPU, validate
 from arjax.stopping import Stopped
 from arjax.sweep import plan_chunks, seed_mean_curve, summarise, train_population
 from arjax.train import make_trainer
+from test_metrics_log import read_events
 
 # spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
 TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
@@ -161,6 +162,8 @@ def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
             states.append(checkpoint.restore(f"{folder}/checkpoints", abstract, cfg.digest())[0])
             rows = [json.loads(l) for l in open(f"{folder}/metrics.jsonl")]
             assert [r["epoch"] for r in rows] == [1, 2]
+            tb = read_events(f"{folder}/tensorboard")["training/env_steps"]  # each epoch once, after the resume too
+            assert tb == [(r["env_steps"], r["env_steps"]) for r in rows]
         walls = [r["wall_time"] for r in rows]  # the split run's: its clock went on from epoch 1's
         assert 1000.0 < walls[1] < 1000.0 + resumed_for, walls
         for a, b in zip(*map(jax.tree.leaves, states)):

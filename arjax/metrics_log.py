@@ -1,0 +1,122 @@
+"""Where an epoch's metrics row goes: metrics.jsonl, TensorBoard event files, and optionally Weights & Biases.
+
+metrics.jsonl is the record; the others are views of it. TensorBoard events live in ``<run>/tensorboard/``
+under brax's metric names where brax has one (``eval/episode_reward``, ``training/sps``, ...), with env
+steps on the x axis. On resume metrics.jsonl is cut back to the checkpoint's epoch, so the event files are
+rewritten from it: TensorBoard then never shows the epochs that a crash made the run repeat.
+
+W&B (``Tracking``) is off unless asked for; it needs the ``wandb`` package and honours ``WANDB_MODE``
+(``offline`` writes under ``<run>/wandb/`` without an account).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from typing import NamedTuple, Optional
+
+METRICS = "metrics.jsonl"
+TENSORBOARD = "tensorboard"
+
+# Our row keys under the names brax's trainers log (brax/training/agents/*/train.py).
+BRAX_NAMES = {
+    "eval/return": "eval/episode_reward",
+    "eval/return_std": "eval/episode_reward_std",
+    "steps_per_sec": "training/sps",
+    "env_steps": "training/env_steps",
+    "grad_steps": "training/grad_steps",
+    "wall_time": "training/walltime",
+}
+# Row keys that are bookkeeping, not curves.
+NOT_SCALARS = ("epoch",)
+
+
+class Tracking(NamedTuple):
+    """W&B settings of a run or sweep: ``project`` None means no W&B."""
+    project: Optional[str] = None
+    entity: Optional[str] = None
+    group: Optional[str] = None  # a sweep's members share one group
+
+
+def scalar_name(key: str) -> str:
+    return BRAX_NAMES.get(key, key if "/" in key else f"training/{key}")
+
+
+def scalars(row: dict) -> dict:
+    """The row's numbers under their logged names."""
+    return {scalar_name(k): float(v) for k, v in row.items()
+            if k not in NOT_SCALARS and isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+class MetricsLog:
+    """Appends epoch rows of one run folder to every sink. ``resume_rows`` are the rows kept from before a
+    resume (metrics.jsonl already cut back to them); None starts a fresh metrics.jsonl."""
+
+    def __init__(self, folder: str, config, resume_rows: Optional[list] = None, tracking: Tracking = Tracking()):
+        self.folder = folder
+        self.path = os.path.join(folder, METRICS)
+        if resume_rows is None:
+            open(self.path, "w").close()
+        tb_dir = os.path.join(folder, TENSORBOARD)
+        shutil.rmtree(tb_dir, ignore_errors=True)  # rebuilt from metrics.jsonl: no stale or repeated epochs
+        from tensorboardX import SummaryWriter
+        self._tb = SummaryWriter(tb_dir, flush_secs=30)
+        self._wandb = _wandb_run(folder, config, tracking) if tracking.project else None
+        for row in resume_rows or ():  # W&B keeps its own history of a resumed run: only TensorBoard's is rebuilt
+            self._views(row, to_wandb=False)
+
+    def _views(self, row: dict, to_wandb: bool = True) -> None:
+        step = int(row.get("env_steps", row.get("epoch", 0)))
+        values = scalars(row)
+        for name, value in values.items():
+            self._tb.add_scalar(name, value, step)
+        if to_wandb and self._wandb is not None:
+            self._wandb.log(values, step=step, commit=True)
+
+    def append(self, row: dict) -> None:
+        with open(self.path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+        self._views(row)
+
+    def close(self) -> None:
+        self._tb.close()
+        if self._wandb is not None:
+            self._wandb.finish()
+            self._wandb = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _wandb_run(folder: str, config, tracking: Tracking):
+    import wandb
+    import hashlib
+    name = os.path.basename(os.path.normpath(folder))
+    # One W&B run per run folder and config, resumed under the same id; create_new lets a sweep hold one
+    # run per member.
+    where = hashlib.sha256(f"{os.path.abspath(folder)}:{config.digest()}".encode()).hexdigest()[:12]
+    run_id = f"{name[:48]}-{where}"
+    return wandb.init(project=tracking.project, entity=tracking.entity, group=tracking.group, name=name,
+                      id=run_id, resume="allow", dir=folder, config=config.to_dict(), reinit="create_new")
+
+
+def add_tracking_flags(parser) -> None:
+    g = parser.add_argument_group("Weights & Biases (off by default; WANDB_MODE=offline needs no account)")
+    g.add_argument("--track", action="store_true", help="also log every epoch's metrics to W&B")
+    g.add_argument("--wandb-project", default="arjax", help="W&B project (default arjax)")
+    g.add_argument("--wandb-entity", default=None, help="W&B entity (default: your W&B default)")
+
+
+def tracking_from_args(args, group: Optional[str] = None) -> Tracking:
+    """The flags' Tracking; with --track and no wandb installed, a one-line ValueError before any run starts."""
+    if not args.track:
+        return Tracking()
+    import importlib.util
+    if importlib.util.find_spec("wandb") is None:
+        raise ValueError("--track needs the wandb package: pip install 'arjax[track]'")
+    return Tracking(project=args.wandb_project, entity=args.wandb_entity, group=group)
