@@ -196,6 +196,8 @@ def main(argv=None):
                    help="the return after which a seed's fall below its best is reported")
     g.add_argument("--no-floor", action="store_true", help="skip the env-only floor at each lever's batch")
     g.add_argument("--csv", default=None, help="learning curves in long format")
+    g.add_argument("--export", default=None, metavar="DIR",
+                   help="write each member's last and best snapshot as DIR/<lever>/a<alpha>-s<seed>/policy*.npz")
     g.add_argument("--figure", default=None, help="return against wall time, one line per lever (PNG)")
     g.add_argument("--learning-from", default=None, metavar="JSON,...",
                    help="no training: the table, --figure and --csv of earlier --learning --json files together")

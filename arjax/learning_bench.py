@@ -44,6 +44,7 @@ class Snapshot(NamedTuple):
     wall: float  # seconds since the lever's start
     env_steps: int  # per member
     grad_steps: int  # critic updates per member
+    epochs: int
     actor: Any  # stacked over members
     obs_stats: Any
 
@@ -99,9 +100,11 @@ def worst_fall(curve: Sequence[float], start: float) -> Optional[float]:
 
 
 def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence[int], seconds: float,
-                 snapshot_every: float, eval_episodes: int, progress=print) -> dict:
+                 snapshot_every: float, eval_episodes: int, progress=print, export_dir: Optional[str] = None) -> dict:
     """Train every (alpha, seed) member of ``config`` on ``env_name`` as one vmapped program for ``seconds``,
-    then evaluate its snapshots. Returns the lever's record (curves, phases, throughput)."""
+    then evaluate its snapshots. Returns the lever's record (curves, phases, throughput). ``export_dir``
+    receives each member's last snapshot as ``a<alpha>-s<seed>/policy.npz`` and its best-evaluated one as
+    ``policy_best.npz`` (arjax.export), folders that ``arjax.load_policy`` and ``arjax.evaluate`` read."""
     import jax
     import jax.numpy as jnp
 
@@ -141,14 +144,15 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     progress(f"  ready after {phases['ready_s']:.1f} s (env {phases['env_build_s']:.1f} s, init+prefill "
              f"{phases['init_prefill_s']:.1f} s, epoch compile {phases['epoch_compile_s']:.1f} s beside it)")
 
+    epochs = 0
+
     def snapshot(ts, wall):
         copy = lambda tree: jax.tree.map(jnp.copy, tree)
-        return Snapshot(wall=wall, env_steps=int(ts.env_steps[0]), grad_steps=int(ts.grad_steps[0]),
+        return Snapshot(wall=wall, env_steps=int(ts.env_steps[0]), grad_steps=int(ts.grad_steps[0]), epochs=epochs,
                         actor=copy(ts.actor), obs_stats=copy(ts.obs_stats))
 
     snaps = [snapshot(ts, time.time() - t0)]
     env_steps0, grad_steps0, t_train0 = int(ts.env_steps[0]), int(ts.grad_steps[0]), time.time()
-    epochs = 0
     while epochs == 0 or time.time() - t0 < seconds:  # one epoch at least, so throughput is measured
         ts, metrics = epoch_compiled(ts)
         jax.device_get(metrics["training/episodes"])  # the host sync that ends the epoch
@@ -176,6 +180,8 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     returns = np.asarray(batch_return(params, keys_all, ones, 0.0 * ones))  # (snapshots * members, episodes)
     per_member = returns.mean(axis=1).reshape(len(snaps), n)  # (snapshots, members)
     eval_s = time.time() - t
+    if export_dir:
+        export_snapshots(export_dir, c, members, snaps, per_member)
 
     walls = [s.wall for s in snaps]
     by_alpha = {}
@@ -195,6 +201,22 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
             "env_steps_per_s": n * (env_steps1 - env_steps0) / max(train_s, 1e-9),
             "updates_per_s": (grad_steps1 - grad_steps0) / max(train_s, 1e-9),
             "by_alpha": by_alpha, "device": jax.devices()[0].device_kind}
+
+
+def export_snapshots(folder: str, config, members, snaps: Sequence[Snapshot], per_member: np.ndarray) -> None:
+    """Each member's last snapshot as policy.npz and its best-evaluated one as policy_best.npz."""
+    import jax
+
+    from arjax import export
+    for i, (a, s) in enumerate(members):
+        out = os.path.join(folder, f"a{a:g}-s{s}")
+        os.makedirs(out, exist_ok=True)
+        member_cfg = config.replace(alpha=a, seed=s)
+        best = int(per_member[:, i].argmax())
+        for name, j, value in ((export.LATEST, len(snaps) - 1, None), (export.BEST, best, per_member[best, i])):
+            actor, stats = jax.device_get(jax.tree.map(lambda x: x[i], (snaps[j].actor, snaps[j].obs_stats)))
+            export.export_policy(os.path.join(out, name), actor, stats, member_cfg, snaps[j].epochs,
+                                 per_member[j, i] if value is None else value)
 
 
 def add_stability(record: dict, start: float) -> None:
@@ -293,6 +315,12 @@ def merge(paths: Sequence[str], figure: Optional[str], csv_path: Optional[str]) 
     return 0
 
 
+def lever_slug(spec: str) -> str:
+    """'fast tau=0.05' -> 'fast-tau-0.05': a lever as a folder name."""
+    import re
+    return re.sub(r"[^A-Za-z0-9.]+", "-", spec).strip("-")
+
+
 def main(args) -> int:
     """``python -m arjax.bench --learning ENV ...`` (arjax.bench parses the flags)."""
     from arjax.config import ENVS, ConfigError
@@ -318,8 +346,9 @@ def main(args) -> int:
         lever_alphas = alphas or [config.alpha]
         print(f"[{spec}] {args.learning} {config.method} alphas {lever_alphas} x {args.seeds} seeds, "
               f"{args.seconds:g} s", flush=True)
+        export_dir = os.path.join(args.export, lever_slug(spec)) if args.export else None
         r = learning_run(config, args.learning, lever_alphas, list(range(args.seeds)), args.seconds,
-                         args.snapshot_every, args.learning_episodes)
+                         args.snapshot_every, args.learning_episodes, export_dir=export_dir)
         r["lever"] = spec
         add_stability(r, args.stable_from)
         if not args.no_floor:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from arjax.config import ConfigError
-from arjax.learning_bench import parse_lever, time_to, worst_fall
+from arjax.learning_bench import lever_slug, parse_lever, time_to, worst_fall
 
 
 def test_time_to_is_the_first_wall_time_at_or_over_the_threshold():
@@ -42,7 +42,8 @@ def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
     out = tmp_path / "lb.json"
     rc = main(["--learning", "inverted_pendulum", "--lever", lever, "--seeds", "2", "--alphas", "0,0.1",
                "--seconds", "1", "--snapshot-every", "0.01", "--learning-episodes", "2",
-               "--json", str(out), "--csv", str(tmp_path / "lb.csv"), "--figure", str(tmp_path / "lb.png")])
+               "--json", str(out), "--csv", str(tmp_path / "lb.csv"), "--figure", str(tmp_path / "lb.png"),
+               "--export", str(tmp_path / "policies")])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "t>=3000" in printed and "upd/s" in printed and "floor/s" in printed
@@ -65,6 +66,19 @@ def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
     rows = list(csv.DictReader(open(tmp_path / "lb.csv")))
     assert len(rows) == 2 * len(walls) and {"seed0", "seed1", "mean_return", "critic_updates"} <= set(rows[0])
     assert (tmp_path / "lb.png").stat().st_size > 0
+    # --export: each member's last and best snapshot, in folders that load_policy reads
+    import arjax
+    from arjax.export import load_exported
+    for alpha in ("0", "0.1"):
+        for seed in (0, 1):
+            folder = tmp_path / "policies" / lever_slug(lever) / f"a{alpha}-s{seed}"
+            curve = record["by_alpha"][alpha]["seed_curves"][seed]
+            last, best = load_exported(str(folder / "policy.npz")), load_exported(str(folder / "policy_best.npz"))
+            assert last.meta["eval_return"] == pytest.approx(curve[-1]) and last.meta["epoch"] == record["epochs"]
+            assert best.meta["eval_return"] == pytest.approx(max(curve))
+            assert (last.config.alpha, last.config.seed) == (float(alpha), seed)
+            policy = arjax.load_policy(str(folder))
+            assert np.all(np.isfinite(np.asarray(policy.act(np.zeros((3, policy.obs_stats.mean.shape[-1]))))))
 
 
 def test_bad_learning_input_fails_in_one_line_before_jax_compiles(capsys):
