@@ -1,11 +1,12 @@
 """The exported policy of a run: the deterministic actor, its observation normaliser and the config, in one
-small NPZ file with a checksum. No critic, adversary, optimiser or replay: a Hopper `fast` policy is ~300 KiB
+small NPZ file with a checksum, and the adversary where the run has one (so that a video or an evaluation
+can show the run's own joint policy). No critic, optimiser or replay: a Hopper `fast` policy is ~300 KiB
 where a checkpoint with its replay is ~430 MiB, so training and evaluation can run as separate short jobs
 with only this file travelling between them.
 
 A run folder holds ``policy.npz`` (the policy of its latest checkpoint, rewritten with each checkpoint) and,
 where it evaluates during training, ``policy_best.npz`` (the policy of its best evaluation so far). The file
-is plain NPZ: arrays under their parameter paths (``actor/params/Dense_0/kernel``, ``obs_stats/mean``) and
+is plain NPZ: arrays under their parameter paths (``actor/params/Dense_0/kernel``, ``adversary/...``, ``obs_stats/mean``) and
 ``meta``, a JSON string with the config, the epoch, the evaluation return if any, the arjax version and a
 sha256 of the arrays, checked on load.
 """
@@ -35,6 +36,7 @@ class ExportedPolicy(NamedTuple):
     obs_stats: Any  # normalizer.RunningStats
     config: Any  # arjax.config.Config
     meta: dict  # epoch, eval_return, version, sha256
+    adversary: Any = None  # flax params of the adversary; None for DDPG runs and files without one
 
 
 def _flatten(tree, prefix: str) -> dict:
@@ -70,9 +72,12 @@ def _checksum(arrays: dict) -> str:
     return h.hexdigest()
 
 
-def export_policy(path: str, actor, obs_stats, config, epoch: int, eval_return: Optional[float] = None) -> None:
+def export_policy(path: str, actor, obs_stats, config, epoch: int, eval_return: Optional[float] = None,
+                  adversary=None) -> None:
     """Write the policy file atomically (a temporary file, then a rename)."""
     arrays = _flatten(dict(actor), "actor")
+    if adversary is not None:
+        arrays.update(_flatten(dict(adversary), "adversary"))
     arrays.update({f"obs_stats/{k}": np.asarray(v) for k, v in obs_stats._asdict().items()})
     meta = {"config": config.to_dict(), "digest": config.digest(), "epoch": int(epoch), "version": __version__,
             "eval_return": None if eval_return is None else float(eval_return), "sha256": _checksum(arrays)}
@@ -102,7 +107,7 @@ def load_exported(path: str) -> ExportedPolicy:
         raise ExportError(f"{path!r} fails its checksum: the file was altered or cut")
     stats = RunningStats(**{f: arrays[f"obs_stats/{f}"] for f in RunningStats._fields})
     return ExportedPolicy(actor=_nest(arrays, "actor"), obs_stats=stats, config=Config.from_dict(meta["config"]),
-                          meta=meta)
+                          meta=meta, adversary=_nest(arrays, "adversary") or None)
 
 
 def best_return(folder: str) -> float:

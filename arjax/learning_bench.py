@@ -47,6 +47,7 @@ class Snapshot(NamedTuple):
     epochs: int
     actor: Any  # stacked over members
     obs_stats: Any
+    adversary: Any
 
 
 def parse_lever(spec: str):
@@ -149,7 +150,7 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     def snapshot(ts, wall):
         copy = lambda tree: jax.tree.map(jnp.copy, tree)
         return Snapshot(wall=wall, env_steps=int(ts.env_steps[0]), grad_steps=int(ts.grad_steps[0]), epochs=epochs,
-                        actor=copy(ts.actor), obs_stats=copy(ts.obs_stats))
+                        actor=copy(ts.actor), obs_stats=copy(ts.obs_stats), adversary=copy(ts.adversary))
 
     snaps = [snapshot(ts, time.time() - t0)]
     env_steps0, grad_steps0, t_train0 = int(ts.env_steps[0]), int(ts.grad_steps[0]), time.time()
@@ -214,9 +215,11 @@ def export_snapshots(folder: str, config, members, snaps: Sequence[Snapshot], pe
         member_cfg = config.replace(alpha=a, seed=s)
         best = int(per_member[:, i].argmax())
         for name, j, value in ((export.LATEST, len(snaps) - 1, None), (export.BEST, best, per_member[best, i])):
-            actor, stats = jax.device_get(jax.tree.map(lambda x: x[i], (snaps[j].actor, snaps[j].obs_stats)))
-            export.export_policy(os.path.join(out, name), actor, stats, member_cfg, snaps[j].epochs,
-                                 per_member[j, i] if value is None else value)
+            snap = jax.device_get(jax.tree.map(lambda x: x[i], (snaps[j].actor, snaps[j].obs_stats,
+                                                                    snaps[j].adversary)))
+            export.export_policy(os.path.join(out, name), *snap[:2], member_cfg, snaps[j].epochs,
+                                 per_member[j, i] if value is None else value,
+                                 snap[2] if config.uses_adversary else None)
 
 
 def add_stability(record: dict, start: float) -> None:

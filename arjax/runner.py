@@ -285,15 +285,16 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
                 on_epoch(row)
             if source == "separate" and row["eval/return"] > best:  # probes evaluate a snapshot, not ts.actor
                 best = row["eval/return"]
-                export.export_policy(os.path.join(out, export.BEST), *jax.device_get((ts.actor, ts.obs_stats)),
-                                     config, e + 1, best)
+                actor, stats, adversary = jax.device_get((ts.actor, ts.obs_stats, ts.adversary))
+                export.export_policy(os.path.join(out, export.BEST), actor, stats, config, e + 1, best,
+                                     adversary if config.uses_adversary else None)
             stopping = stop_requested() and e + 1 < n_epochs
             periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
             if periodic or e + 1 == n_epochs or stopping:
                 host = jax.device_get(ts)
                 checkpoint.save(ckpt_dir, e + 1, host, config.digest(), include_buffer)
                 export.export_policy(os.path.join(out, export.LATEST), host.actor, host.obs_stats, config, e + 1,
-                                     row.get("eval/return"))
+                                     row.get("eval/return"), host.adversary if config.uses_adversary else None)
             last = row
             if stopping:
                 raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, checkpointed in {ckpt_dir}")

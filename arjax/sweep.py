@@ -412,13 +412,14 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 if source == "separate":  # probes evaluate a snapshot, not the members' current actors
                     improved = [i for i, m in enumerate(part[:real]) if returns[i].mean() > best[m]]
                     if improved:
-                        actors = jax.device_get((ts.actor, ts.obs_stats))
+                        policies = jax.device_get((ts.actor, ts.obs_stats, ts.adversary))
                     for i in improved:
                         m = part[i]
                         best[m] = float(returns[i].mean())
                         folder, member_cfg = folders[key_of(*m)]
-                        export.export_policy(os.path.join(folder, export.BEST),
-                                             *jax.tree.map(lambda x: x[i], actors), member_cfg, e + 1, best[m])
+                        actor, stats, adversary = jax.tree.map(lambda x: x[i], policies)
+                        export.export_policy(os.path.join(folder, export.BEST), actor, stats, member_cfg, e + 1,
+                                             best[m], adversary if config.uses_adversary else None)
                 line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
                 if returns is not None:
                     means = returns[:real].mean(axis=1)
@@ -440,7 +441,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
                             include_buffer)
             export.export_policy(os.path.join(folder, export.LATEST), member.actor, member.obs_stats, member_cfg,
-                                 config.epochs)
+                                 config.epochs, adversary=member.adversary if config.uses_adversary else None)
             plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
                        title=f"{config.env} {config.method} alpha={a} seed={s} N={n}"
                              + (f" lr={lr[0]:g}/{lr[2]:g}" if several_lrs else ""))

@@ -34,10 +34,13 @@ def test_round_trip_is_bit_exact_and_damage_is_refused(tmp_path):
     trainer = make_trainer(TINY)
     ts = jax.device_get(jax.jit(trainer.init)(jax.random.PRNGKey(3)))
     path = str(tmp_path / "p.npz")
-    export.export_policy(path, ts.actor, ts.obs_stats, TINY, 7, 12.5)
+    export.export_policy(path, ts.actor, ts.obs_stats, TINY, 7, 12.5, adversary=ts.adversary)
     got = export.load_exported(path)
     _leaves_equal(got.actor, ts.actor)
+    _leaves_equal(got.adversary, ts.adversary)
     _leaves_equal(got.obs_stats, ts.obs_stats)
+    export.export_policy(str(tmp_path / "ddpg.npz"), ts.actor, ts.obs_stats, TINY, 7)
+    assert export.load_exported(str(tmp_path / "ddpg.npz")).adversary is None
     assert got.config == TINY and got.meta["epoch"] == 7 and got.meta["eval_return"] == 12.5
     data = open(path, "rb").read()
     open(tmp_path / "cut.npz", "wb").write(data[: len(data) // 2])
@@ -57,6 +60,7 @@ def test_the_run_exports_its_checkpoints_policy_and_its_best_evaluation(trained)
     state, epoch, _ = checkpoint.restore(os.path.join(trained, "checkpoints"), abstract, TINY.digest())
     assert latest.meta["epoch"] == epoch == TINY.epochs
     _leaves_equal(latest.actor, state.actor)
+    _leaves_equal(latest.adversary, state.adversary)
     _leaves_equal(latest.obs_stats, state.obs_stats)
     # The exported policy acts as the trainer's deterministic policy does, bit for bit.
     from arjax.evaluate import make_policy
