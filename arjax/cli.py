@@ -1,4 +1,4 @@
-"""``arjax train | sweep | evaluate | bench ...``: one console script over the modules' own command lines
+"""``arjax train | sweep | evaluate | render | bench ...``: one console script over the modules' own command lines
 (``python -m arjax.train`` and the rest take the same flags), and the parser class they all use. It
 imports nothing heavy, so a command line can refuse bad input before JAX loads."""
 
@@ -17,7 +17,8 @@ class OneLineErrors(argparse.ArgumentParser):
         print(f"error: {message} (`{self.prog} --help` lists the flags)", file=sys.stderr)
         raise SystemExit(2)
 
-COMMANDS = {"train": "arjax.runner", "sweep": "arjax.sweep", "evaluate": "arjax.evaluate", "bench": "arjax.bench"}
+COMMANDS = {"train": "arjax.runner", "sweep": "arjax.sweep", "evaluate": "arjax.evaluate", "render": "arjax.render",
+            "bench": "arjax.bench"}
 USAGE = f"usage: arjax {{{','.join(COMMANDS)}}} [flags]   (arjax COMMAND --help lists a command's flags)"
 
 
