@@ -152,6 +152,23 @@ def check_devices(config: Config, devices: Optional[int]) -> None:
                               "sharded over (or pass --devices 1)")
 
 
+# The share of a device's memory limit a single run may plan on (a sweep's is its --memory-fraction).
+RUN_MEMORY_FRACTION = 0.9
+
+
+def check_memory(config: Config, abstract_state, n_devices: int = 1) -> None:
+    """ConfigError in one line when the run's state cannot fit one device (arjax.memory); the envs and the
+    replay are split over ``n_devices``."""
+    from arjax.memory import check_fits, device_memory_budget, state_terms
+    terms = state_terms(abstract_state)
+    for sharded in ("env", "buffer"):
+        terms[sharded] = -(-terms[sharded] // n_devices)
+    try:
+        check_fits(terms, device_memory_budget(RUN_MEMORY_FRACTION))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def prepare_run_folder(out: str, config: Config, resume: bool) -> None:
     """Refuse to mix runs: an existing folder must hold the same config, and only with --resume. A path that
     is a file, or that cannot be created, is refused in one line too."""
@@ -215,6 +232,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     key = jax.random.PRNGKey(config.seed)
     k_init, k_eval = jax.random.split(key)
     mesh = make_mesh(devices)
+    check_memory(config, jax.eval_shape(trainer.init, k_init), 1 if mesh is None else mesh.devices.size)
     if mesh is None:
         place = lambda ts: jax.device_put(ts)
         init, prefill = jax.jit(trainer.init), jax.jit(trainer.prefill)

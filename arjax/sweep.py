@@ -174,24 +174,6 @@ def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, l
     write_json_atomic(path, spec)
 
 
-def tree_bytes(tree) -> int:
-    import jax
-    return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree))
-
-
-def device_memory_budget(fraction: float) -> Optional[int]:
-    import jax
-    stats = jax.devices()[0].memory_stats() or {}
-    limit = stats.get("bytes_limit")
-    if limit is None:
-        try:
-            import psutil
-            limit = psutil.virtual_memory().available
-        except ImportError:
-            return None
-    return int(limit * fraction)
-
-
 def plan_chunks(n_members: int, member_bytes: int, budget: Optional[int]) -> int:
     """Members per chunk: all of them if they fit, else as many as fit (at least one)."""
     if budget is None or member_bytes * n_members <= budget:
@@ -256,6 +238,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     import jax.numpy as jnp
 
     from arjax import checkpoint, export
+    from arjax.memory import check_fits, device_memory_budget, state_terms
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
     from arjax.runner import (evaluation_due, nonfinite_quantity, read_metrics, timed_epoch, truncate_metrics,
@@ -273,10 +256,15 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     key_of = lambda a, s, lr, n: (a, s) + ((lr,) if several_lrs else ()) + ((n,) if several_ratios else ())
     name_of = lambda a, s, lr, n: member_name(a, s, n, several_ratios, lr if several_lrs else None)
     tag = "baseline" if config.method == "baseline" else "N=" + ",".join(map(str, ratios))  # DDPG has no N
-    member_bytes = tree_bytes(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
+    member_terms = state_terms(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
+    member_bytes = sum(member_terms.values())
     mesh = make_mesh(devices)
     n_dev = 1 if mesh is None else mesh.devices.size
     budget = device_memory_budget(memory_fraction)
+    try:  # chunks of one member at least: refuse one that cannot fit, before anything is allocated
+        check_fits(member_terms, budget, "one sweep member")
+    except ValueError as exc:
+        raise ConfigError(f"{exc} (--memory-fraction {memory_fraction:g} sets the share planned on)") from None
     per_chunk = plan_chunks(len(members), member_bytes, None if budget is None else budget * n_dev)
     per_chunk = -(-per_chunk // n_dev) * n_dev  # whole members per device
     n_chunks = -(-len(members) // per_chunk)
@@ -552,6 +540,9 @@ def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking) -> int:
                                    include_buffer=not args.no_buffer_checkpoint, learning_rates=learning_rates,
                                    ratios=list(configs), tracking=tracking)
         all_folders = members_by_ratio(folders)
+    except ConfigError as exc:  # a member that cannot fit the device
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except (CheckpointError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -250,6 +250,7 @@ BAD_INPUTS = [
     (TRAIN, ["--preset", "huge"], "preset"),
     (TRAIN, ["--out", _foreign_run], "out"),
     (TRAIN, ["--out", _foreign_run, "--resume"], "out"),
+
     (SWEEP, ["--alphas", "0.1,abc"], "alphas"),
     (SWEEP, ["--alphas", ""], "alphas"),
     (SWEEP, ["--alphas", "0.1,,0.2"], "alphas"),
@@ -263,6 +264,7 @@ BAD_INPUTS = [
     (SWEEP, ["--ratios", "0"], "ratio"),
     (SWEEP, ["--env", "pong"], "env"),
     (SWEEP, ["--out", _foreign_sweep], "out"),
+
     (EVAL, ["/no/such/run"], "run folder"),
     (EVAL, ["{tmp}", "--masses", "0,1"], "masses"),
     (EVAL, ["{tmp}", "--noise-probs", "0,1.5"], "noise probabilities"),
@@ -301,6 +303,26 @@ def test_bad_input_is_one_line_naming_the_field(module, argv, field, tmp_path, c
     lines = [ln for ln in err.splitlines() if "error" in ln]
     assert len(lines) == 1 and field in lines[0], err
     assert compile_events == [], compile_events
+    assert not os.path.exists(tmp_path / "new" / "checkpoints")
+
+
+TOO_BIG = [
+    (TRAIN, ["--replay-capacity", "1e11"], "--replay-capacity lowers"),
+    (TRAIN, ["--num-envs", "1e8", "--replay-capacity", "1e8"], "--num-envs lowers"),
+    (SWEEP, ["--replay-capacity", "100000000000"], "--replay-capacity lowers"),
+]
+
+
+@pytest.mark.parametrize("module,argv,says", TOO_BIG, ids=[" ".join(a) for _, a, _ in TOO_BIG])
+def test_a_config_too_big_for_the_device_is_one_line_before_allocating(module, argv, says, tmp_path, capsys):
+    """The estimate needs the env's sizes, so the env is built (its small eager ops compile), but no train
+    state is allocated and no training program compiles."""
+    import importlib
+    rc = importlib.import_module(module).main(argv + ["--out", str(tmp_path / "new")])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if "error" in ln]
+    assert rc == 2 and len(lines) == 1 and says in lines[0] and "GiB" in lines[0], err
+    assert sum(x.nbytes for x in jax.live_arrays()) < 2**30
     assert not os.path.exists(tmp_path / "new" / "checkpoints")
 
 
