@@ -19,11 +19,20 @@ JSON schema (``SCHEMA_VERSION`` 1)::
      "bodies": "all" | [body names whose mass is scaled], "seed": int,   # the episodes' key (absent from older files)
      "methods": {label: {"runs": [folder], "seeds": [int],
                          "per_seed_mean": [[[float] * N] * M] per seed,        # seeds x M x N
-                         "mean": [[float] * N] * M, "ci_low": ..., "ci_high": ...}},   # across seeds
+                         "mean": [[float] * N] * M, "ci_low": ..., "ci_high": ...},   # across seeds
+                         "aggregate": {"iqm": [v, lo, hi], "mean": [v, lo, hi],       # over the whole grid
+                                       "relative_iqm": [v, lo, hi] or null}}},
+     "probability_of_improvement": {label: {other: [v, lo, hi]}},
      "env_steps_per_s": float, "seconds": float}   # of the whole call: grids evaluated together share them
 
 Aggregation is per seed first (mean over that seed's episodes), then across seeds: the mean of the
 per-seed means with a 95% bootstrap interval over seeds. Episodes are never pooled across seeds.
+``aggregate`` summarises a method over the whole grid (arjax.stats): the IQM and the mean of its seeds x
+grid-point scores with 95% stratified bootstrap intervals (each grid point's seeds resampled), and
+``relative_iqm``, the same IQM of each seed's return divided by that seed's own return at nominal mass
+without noise (null where the grid lacks that point): a policy that barely moves cannot look robust by it.
+``probability_of_improvement[a][b]`` is the probability that a seed of method a beats a seed of method b
+at a grid point, averaged over the grid points, with its stratified bootstrap interval.
 """
 
 from __future__ import annotations
@@ -309,11 +318,34 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
             results["methods"][label] = {"runs": [f for f, _ in runs], "seeds": [cfg.seed for _, cfg in runs],
                                          "per_seed_mean": per_seed.tolist(), "mean": mean.tolist(),
                                          "ci_low": lo.tolist(), "ci_high": hi.tolist()}
+        results.update(grid_aggregates(results))
         write_grid(out, results, dict(masses=np.asarray(g_masses), noise_probs=np.asarray(g_probs),
                                       labels=np.asarray(list(methods)),
                                       **{f"returns_{j}": returns[label][i] for j, label in enumerate(methods)}))
         written[name] = results
     return written
+
+
+def grid_aggregates(results: dict) -> dict:
+    """Each method's ``aggregate`` (written into results["methods"]) and the pairwise
+    ``probability_of_improvement``, from the per-seed means (see the module docstring)."""
+    from arjax import stats
+    masses, probs = results["masses"], results["noise_probs"]
+    nominal = (masses.index(1.0), probs.index(0.0)) if 1.0 in masses and 0.0 in probs else None
+    scores = {}
+    for label, m in results["methods"].items():
+        per_seed = np.asarray(m["per_seed_mean"], np.float64)  # seeds x M x N
+        flat = per_seed.reshape(per_seed.shape[0], -1)  # runs x tasks
+        scores[label] = flat
+        agg = {"iqm": list(stats.interval(flat, stats.iqm)), "mean": list(stats.interval(flat, stats.mean)),
+               "relative_iqm": None}
+        if nominal is not None:
+            own = per_seed[:, nominal[0], nominal[1]][:, None]
+            if np.all(own > 0):  # a ratio to a negative or zero return means nothing
+                agg["relative_iqm"] = list(stats.interval(flat / own, stats.iqm))
+        m["aggregate"] = agg
+    poi = {a: {b: list(stats.poi_interval(scores[a], scores[b])) for b in scores if b != a} for a in scores}
+    return {"probability_of_improvement": poi}
 
 
 def write_grid(out: str, results: dict, arrays: dict) -> None:

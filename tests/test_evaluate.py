@@ -7,6 +7,7 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.stats
 import pytest
 
 from arjax.envs import make_episode_return, make_vec_env
@@ -181,6 +182,9 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     per_seed = npz["returns_0"].mean(-1)
     np.testing.assert_allclose(on_disk["methods"][label]["per_seed_mean"], per_seed, rtol=1e-6)
     assert (tmp_path / "out" / "eval_custom.png").stat().st_size > 1000
+    agg = on_disk["methods"][label]["aggregate"]
+    assert agg["iqm"][0] == pytest.approx(scipy.stats.trim_mean(per_seed.ravel(), 0.25), rel=1e-6)
+    assert agg["relative_iqm"] is None  # these grids have no nominal point (masses 0.5 and 1.5)
     lines = []
     pole = evaluate_runs(folders, "custom", str(tmp_path / "pole"), episodes=2, masses=(0.5, 2.0), probs=(0.0,),
                          progress=lines.append, bodies=("pole",), max_parallel=3)["custom"]
@@ -201,6 +205,23 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     broken = dict(on_disk, masses=[1.0])
     with pytest.raises(EvaluationError):
         validate_results(broken)
+
+
+def test_grid_aggregates_against_numpy():
+    from arjax.evaluate import grid_aggregates
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(100, 200, size=(5, 3, 2)), rng.uniform(50, 150, size=(5, 3, 2))
+    results = {"masses": [0.5, 1.0, 2.0], "noise_probs": [0.0, 0.2],
+               "methods": {"PR": {"per_seed_mean": a.tolist()}, "DDPG": {"per_seed_mean": b.tolist()}}}
+    poi = grid_aggregates(results)["probability_of_improvement"]
+    agg = results["methods"]["PR"]["aggregate"]
+    assert agg["iqm"][0] == pytest.approx(scipy.stats.trim_mean(a.ravel(), 0.25))
+    assert agg["mean"][0] == pytest.approx(a.mean()) and agg["iqm"][1] <= agg["iqm"][0] <= agg["iqm"][2]
+    relative = a / a[:, 1:2, 0:1]  # each seed over its own return at mass 1.0, noise 0.0
+    assert agg["relative_iqm"][0] == pytest.approx(scipy.stats.trim_mean(relative.ravel(), 0.25))
+    pairs = np.mean([[np.mean(a[:, i, j][:, None] > b[:, i, j][None, :]) for j in range(2)] for i in range(3)])
+    assert poi["PR"]["DDPG"][0] == pytest.approx(pairs)
+    assert poi["PR"]["DDPG"][0] + poi["DDPG"]["PR"][0] == pytest.approx(1.0)
 
 
 def test_missing_run_folder_is_a_clear_error(tmp_path):

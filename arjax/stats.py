@@ -1,0 +1,86 @@
+"""Statistics over seeds, in the style of rliable (Agarwal et al. 2021, "Deep RL at the Edge of the
+Statistical Precipice"): point estimates with stratified bootstrap intervals, and the probability of
+improvement. NumPy only.
+
+Scores are arrays of shape (runs, tasks): one row per seed, one column per task (a domain, or a point of
+a robustness grid). *Stratified* resampling draws the runs of each task with replacement, independently
+per task, so every task keeps its share of the aggregate.
+
+- ``mean`` and ``iqm`` (interquartile mean: the mean of the middle 50% of all run x task scores, robust to
+  a seed that failed or one that got lucky) aggregate a score matrix.
+- ``interval(scores, statistic)`` is the statistic and its percentile bootstrap interval.
+- ``probability_of_improvement(x, y)`` is P(X > Y) + P(X = Y) / 2 for a run of x against a run of y on
+  the same task, averaged over tasks (the Mann-Whitney U statistic over n m); ``poi_interval`` resamples
+  both sides, stratified.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+
+class Estimate(NamedTuple):
+    value: float
+    lo: float
+    hi: float
+
+
+def _matrix(scores) -> np.ndarray:
+    x = np.asarray(scores, np.float64)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] < 1 or x.shape[1] < 1:
+        raise ValueError(f"scores must be (runs, tasks) with at least one of each, got shape {x.shape}")
+    return x
+
+
+def mean(scores) -> float:
+    return float(_matrix(scores).mean())
+
+
+def iqm(scores) -> float:
+    """Interquartile mean of all run x task scores: the mean after cutting floor(n / 4) scores from each
+    end, as rliable computes it (scipy.stats.trim_mean with 0.25)."""
+    x = np.sort(_matrix(scores).ravel())
+    cut = int(0.25 * x.size)
+    return float(x[cut:x.size - cut].mean())
+
+
+def _stratified_indices(rng, runs: int, tasks: int, reps: int) -> np.ndarray:
+    """(reps, runs, tasks) row indices: each task's runs drawn with replacement, independently."""
+    return rng.integers(0, runs, size=(reps, runs, tasks))
+
+
+def interval(scores, statistic: Callable = iqm, reps: int = 2000, level: float = 0.95, seed: int = 0) -> Estimate:
+    """``statistic(scores)`` and its stratified percentile bootstrap interval at ``level``."""
+    x = _matrix(scores)
+    runs, tasks = x.shape
+    idx = _stratified_indices(np.random.default_rng(seed), runs, tasks, reps)
+    cols = np.arange(tasks)
+    values = np.array([statistic(x[idx[r], cols]) for r in range(reps)])
+    lo, hi = np.percentile(values, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
+    return Estimate(statistic(x), float(lo), float(hi))
+
+
+def probability_of_improvement(x, y) -> float:
+    """P(a run of x beats a run of y on the same task), ties counted half, averaged over tasks."""
+    a, b = _matrix(x), _matrix(y)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"x and y must score the same tasks: {a.shape[1]} against {b.shape[1]}")
+    greater = (a[:, None, :] > b[None, :, :]).mean(axis=(0, 1))
+    ties = (a[:, None, :] == b[None, :, :]).mean(axis=(0, 1))
+    return float(np.mean(greater + 0.5 * ties))
+
+
+def poi_interval(x, y, reps: int = 2000, level: float = 0.95, seed: int = 0) -> Estimate:
+    """``probability_of_improvement(x, y)`` with both sides' runs resampled per task."""
+    a, b = _matrix(x), _matrix(y)
+    rng = np.random.default_rng(seed)
+    ia = _stratified_indices(rng, a.shape[0], a.shape[1], reps)
+    ib = _stratified_indices(rng, b.shape[0], b.shape[1], reps)
+    cols = np.arange(a.shape[1])
+    values = np.array([probability_of_improvement(a[ia[r], cols], b[ib[r], cols]) for r in range(reps)])
+    lo, hi = np.percentile(values, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
+    return Estimate(probability_of_improvement(a, b), float(lo), float(hi))

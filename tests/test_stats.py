@@ -1,0 +1,79 @@
+"""arjax.stats against independent references: scipy's trimmed mean, brute-force pair counts, and a
+bootstrap written out with loops over tasks and draws."""
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from arjax import stats
+
+RNG = np.random.default_rng(0)
+
+
+@pytest.mark.parametrize("shape", [(5, 1), (5, 21), (3, 7), (10, 2), (1, 1), (7,)])
+def test_iqm_is_scipys_quarter_trimmed_mean(shape):
+    x = RNG.normal(size=shape) * 100 + RNG.integers(0, 3, size=shape)
+    assert stats.iqm(x) == pytest.approx(scipy.stats.trim_mean(np.ravel(x), 0.25), rel=1e-12)
+    assert stats.mean(x) == pytest.approx(np.mean(x), rel=1e-12)
+
+
+def test_iqm_ignores_one_failed_seed():
+    x = np.array([3000.0, 3100.0, 2900.0, 3050.0, 12.0])[:, None]
+    assert stats.iqm(x) == pytest.approx(np.mean([2900.0, 3000.0, 3050.0]))
+
+
+def test_probability_of_improvement_counts_pairs():
+    x = RNG.integers(0, 5, size=(5, 4)).astype(float)  # small integers: ties happen
+    y = RNG.integers(0, 5, size=(3, 4)).astype(float)
+    per_task = []
+    for t in range(4):
+        wins = sum(1.0 if a > b else 0.5 if a == b else 0.0 for a in x[:, t] for b in y[:, t])
+        per_task.append(wins / (5 * 3))
+    assert stats.probability_of_improvement(x, y) == pytest.approx(np.mean(per_task), abs=1e-12)
+    assert stats.probability_of_improvement(x, x) == pytest.approx(0.5)
+    assert stats.probability_of_improvement(x + 10, y) == 1.0
+    with pytest.raises(ValueError, match="same tasks"):
+        stats.probability_of_improvement(x, y[:, :3])
+
+
+def _loop_bootstrap(x, statistic, reps, seed):
+    """The stratified bootstrap written out: per draw, per task, the runs drawn with replacement."""
+    rng = np.random.default_rng(seed)
+    runs, tasks = x.shape
+    draws = rng.integers(0, runs, size=(reps, runs, tasks))
+    values = []
+    for r in range(reps):
+        sample = np.empty_like(x)
+        for t in range(tasks):
+            for i in range(runs):
+                sample[i, t] = x[draws[r, i, t], t]
+        values.append(statistic(sample))
+    return np.percentile(values, [2.5, 97.5])
+
+
+@pytest.mark.parametrize("statistic", [stats.iqm, stats.mean])
+def test_interval_is_the_stratified_percentile_bootstrap(statistic):
+    x = RNG.normal(size=(5, 3)) + np.arange(3) * 10
+    est = stats.interval(x, statistic, reps=300, seed=4)
+    lo, hi = _loop_bootstrap(x, statistic, 300, 4)
+    assert (est.lo, est.hi) == (pytest.approx(lo, rel=1e-12), pytest.approx(hi, rel=1e-12))
+    assert est.value == statistic(x) and est.lo <= est.value <= est.hi
+    assert stats.interval(x, statistic, reps=300, seed=4) == est  # reproducible from the seed
+
+
+def test_interval_covers_the_true_mean_at_about_its_level():
+    hits = 0
+    for k in range(200):
+        sample = np.random.default_rng(k).normal(size=(30, 1))
+        est = stats.interval(sample, stats.mean, reps=400, seed=k)
+        hits += est.lo <= 0.0 <= est.hi
+    assert 0.88 <= hits / 200 <= 0.99  # percentile intervals run a little narrow at n = 30
+
+
+def test_poi_interval_resamples_both_sides():
+    x, y = RNG.normal(1.0, 1.0, size=(5, 3)), RNG.normal(0.0, 1.0, size=(5, 3))
+    est = stats.poi_interval(x, y, reps=400, seed=1)
+    assert est.value == stats.probability_of_improvement(x, y)
+    assert 0.0 <= est.lo <= est.value <= est.hi <= 1.0 and est.hi - est.lo > 0.05
+    with pytest.raises(ValueError, match="runs, tasks"):
+        stats.iqm(np.zeros((2, 2, 2)))
