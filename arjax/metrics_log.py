@@ -12,6 +12,7 @@ W&B (``Tracking``) is off unless asked for; it needs the ``wandb`` package and h
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 from typing import NamedTuple, Optional
@@ -44,9 +45,10 @@ def scalar_name(key: str) -> str:
 
 
 def scalars(row: dict) -> dict:
-    """The row's numbers under their logged names."""
+    """The row's finite numbers under their logged names. A NaN in a row means "none this epoch" (the
+    training return of an epoch in which no episode ended), so it is no point on a curve."""
     return {scalar_name(k): float(v) for k, v in row.items()
-            if k not in NOT_SCALARS and isinstance(v, (int, float)) and not isinstance(v, bool)}
+            if k not in NOT_SCALARS and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)}
 
 
 class MetricsLog:

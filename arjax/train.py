@@ -118,7 +118,7 @@ class Trainer(NamedTuple):
     evaluate: Any  # (TrainState, key) -> (eval_envs,) deterministic returns at nominal mass
     evaluate_members: Any  # (stacked TrainStates, keys (K, 2)) -> (K, eval_envs): the same for a population
     critic_targets: Any  # (TrainState, Transition with any leading axes) -> the critic's targets y
-    train: Any  # (key, alpha) -> (TrainState, per-epoch metrics): the whole run as one function
+    train: Any  # (PRNGKey(seed), alpha) -> (TrainState, per-epoch metrics): the whole run as one function
 
 
 # The TrainState fields an actor, adversary or critic update writes: what a skipped update must keep.
@@ -461,7 +461,13 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         return evaluate_members(jax.tree.map(lambda x: x[None], ts), key[None])[0]
 
     def train(key, alpha=c.alpha):
-        ts = prefill(init(key, alpha))
+        """The whole run as one pure function, in PureJaxRL's shape. ``key`` is the run's PRNGKey(seed), split
+        as the host loop splits it, so ``jax.jit(train)(PRNGKey(seed))`` ends in the state that ``python -m
+        arjax.train --seed seed`` checkpoints last; ``jax.vmap`` over keys (and alphas) trains seeds as one
+        program. Returns the final state and every epoch's metrics stacked; it neither evaluates nor
+        checkpoints."""
+        k_init, _ = jax.random.split(key)
+        ts = prefill(init(k_init, alpha))
         return jax.lax.scan(lambda t, _: epoch(t), ts, None, c.epochs)
 
     return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate,

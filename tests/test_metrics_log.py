@@ -36,6 +36,7 @@ def test_scalars_use_brax_names():
     assert s["eval/episode_reward"] == 10.0 and s["eval/episode_reward_std"] == 2.0
     assert s["training/sps"] == 91.0 and s["training/env_steps"] == 400.0
     assert s["training/critic_loss"] == 0.5 and "epoch" not in s
+    assert "training/return" not in scalars({"training/return": float("nan"), "env_steps": 3})
 
 
 def test_tensorboard_mirrors_metrics_and_resume_rebuilds_it(tmp_path):
