@@ -44,7 +44,8 @@ def train(config: Config, out: Optional[str] = None, resume: bool = False,
     """Train ``config`` into ``out`` (default runs/<env>-<method>-a<alpha>-s<seed>) as ``python -m
     arjax.train`` does. ``progress_fn(env_steps, metrics)`` is called once per epoch with that epoch's
     metrics row (the keys of metrics.jsonl); ``quiet`` drops the progress lines. Returns the Run."""
-    from arjax.runner import read_metrics, run
+    from arjax.run_io import read_metrics
+    from arjax.runner import run
     config = validate(config)
     out = out or os.path.join("runs", f"{config.env}-{config.method}-a{config.alpha}-s{config.seed}")
     on_epoch = None if progress_fn is None else (lambda row: progress_fn(int(row["env_steps"]), row))
@@ -58,7 +59,7 @@ def _folder(run: Union[Run, str]) -> str:
 
 def load_run(folder: str) -> Run:
     """A Run from its folder (config.json and metrics.jsonl)."""
-    from arjax.runner import read_metrics
+    from arjax.run_io import read_metrics
     with open(os.path.join(folder, "config.json")) as f:
         config = Config.from_dict(json.load(f)["config"])
     path = os.path.join(folder, "metrics.jsonl")

@@ -19,7 +19,6 @@ parallel episodes; ``--eval-progress`` times it once more with the progress call
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import statistics
@@ -112,8 +111,8 @@ def evaluation_timing(config, env, seeds, episodes=None, grids=("mass", "mass_no
     import jax
     import jax.numpy as jnp
 
-    from arjax.evaluate import GRIDS, MAX_PARALLEL_EPISODES, call_size, make_grid_evaluator, make_policy, \
-        progress_reporter
+    from arjax.evaluate import progress_reporter
+    from arjax.grid import GRIDS, MAX_PARALLEL_EPISODES, call_size, make_grid_evaluator, make_policy
     from arjax.train import make_trainer
     trainer = make_trainer(config, env)
     inits = [jax.jit(trainer.init)(jax.random.PRNGKey(s)) for s in range(seeds)]

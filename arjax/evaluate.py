@@ -1,4 +1,5 @@
-"""The robustness grids of the paper in one compiled call, and ``python -m arjax.evaluate``.
+"""Run folders evaluated on the paper's robustness grids in one compiled call (the kernel is arjax/grid.py,
+the folders' I/O arjax/run_io.py), and ``python -m arjax.evaluate``.
 
     python -m arjax.evaluate runs/A runs/B --grid mass --out results/X [--episodes 100]
     python -m arjax.evaluate runs/A-s0 ... runs/A-s4 --grid mass,mass_noise --out results/X   # the paper's full evaluation
@@ -37,213 +38,18 @@ at a grid point, averaged over the grid points, with its stratified bootstrap in
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
 import time
-from typing import Optional, Sequence
 
 import numpy as np
 
+from arjax.grid import (GRIDS, MAX_PARALLEL_EPISODES, EvaluationError, call_size, grid_names, make_adversarial_policy, make_grid_evaluator, make_policy)
+from arjax.run_io import POLICIES, load_policies, load_runs, write_grid
+from arjax.stats import bootstrap_ci
+
 SCHEMA_VERSION = 1
-MASS_GRID = tuple(np.round(np.r_[np.arange(0.5, 1.0, 0.05), np.arange(1.0, 2.0001, 0.1)], 4).tolist())
-NOISE_GRID = tuple(np.round(np.arange(0.0, 0.5001, 0.05), 4).tolist())
-MASS_NOISE_MASSES = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0)
-GRIDS = {
-    "mass": (MASS_GRID, (0.0,), 100),
-    "noise": ((1.0,), NOISE_GRID, 100),
-    "mass_noise": (MASS_NOISE_MASSES, NOISE_GRID, 10),
-}
-
-
-MAX_PARALLEL_EPISODES = 32768  # episodes in flight at once; ~0.6 GiB of Hopper MJX state on a GPU
-
-
-class EvaluationError(ValueError):
-    pass
-
-
-def make_grid_evaluator(env, policy, on_progress=None):
-    """``evaluate(params, key, grids, episodes, max_parallel=None) -> [returns (P, M, N, E) per grid]``: one program.
-
-    ``grids`` is a sequence of (masses (M,), probs (N,)) pairs and ``episodes`` the matching tuple of
-    episode counts (static); several grids (the paper's ``mass`` and ``mass_noise``) run as one batch of
-    one compiled call. Every policy is evaluated with the same keys (common random numbers), so
-    differences between policies are not noise draws; a grid's keys come from ``key`` alone, so it
-    gets the same keys whether run alone or beside others. The same call repeated is bit-identical, but
-    a policy's place in the batch can change its rounding, and contact-rich envs can grow that into a
-    different episode: on Ant on CPU, one set of policies moved within the batch changed 2-6% of its
-    episodes, by less than their seeds' spread. ``params`` is any pytree with a leading policy
-    axis P; ``policy(params_one, obs, key) -> action``. With ``max_parallel`` set and P x (all grids'
-    points x episodes) above it, the items run as a ``lax.map`` over chunks: still one compiled call,
-    with a bounded memory peak. ``on_progress(chunk, steps_done)`` is called from inside the call, ten
-    times per chunk (see ``make_batch_return``).
-    """
-    import jax
-    import jax.numpy as jnp
-
-    from arjax.envs import make_batch_return, map_chunks
-    batch_return = make_batch_return(env, policy, on_progress)
-
-    def grid_items(key, masses, probs, episodes):
-        n_m, n_p = masses.shape[0], probs.shape[0]
-        keys = jax.random.split(key, n_m * n_p * episodes)
-        return keys, jnp.repeat(masses, n_p * episodes), jnp.tile(jnp.repeat(probs, episodes), n_m)
-
-    def run_items(params, keys, mass, prob, max_parallel):
-        n_policies, items = jax.tree.leaves(params)[0].shape[0], keys.shape[0]
-        on_policies = lambda x: jnp.broadcast_to(x, (n_policies,) + x.shape)
-        run = lambda k, m, q, chunk=0: batch_return(params, on_policies(k), on_policies(m), on_policies(q), chunk)
-        n_chunks, per_chunk = chunking(n_policies, items, max_parallel)
-        if n_chunks == 1:
-            return run(keys, mass, prob)
-        # map_chunks stacks items on the leading axis, so each chunk's (P, per_chunk) comes out transposed.
-        return map_chunks(lambda i, k, m, q: run(k, m, q, i).T, per_chunk, keys, mass, prob).T
-
-    def evaluate(params, key, grids, episodes, max_parallel=None):
-        grids = [(jnp.asarray(m, jnp.float32), jnp.asarray(q, jnp.float32)) for m, q in grids]
-        parts = [grid_items(key, m, q, e) for (m, q), e in zip(grids, episodes)]
-        out = run_items(params, *(jnp.concatenate(x) for x in zip(*parts)), max_parallel)
-        results, start = [], 0
-        for (m, q), e in zip(grids, episodes):
-            size = m.shape[0] * q.shape[0] * e
-            results.append(out[:, start:start + size].reshape(out.shape[0], m.shape[0], q.shape[0], e))
-            start += size
-        return results
-
-    return evaluate
-
-
-def chunking(n_policies: int, items: int, max_parallel: Optional[int]):
-    """(chunks, grid items per chunk) when at most ``max_parallel`` of P x items episodes may run at once."""
-    if max_parallel is None or n_policies * items <= max_parallel:
-        return 1, items
-    per_chunk = max(1, max_parallel // n_policies)
-    return -(-items // per_chunk), per_chunk
-
-
-def call_size(n_policies: int, specs, max_parallel: Optional[int]):
-    """(episodes, chunks, grid items per chunk) of one grid evaluator call over ``specs``, a (masses,
-    probs, episodes) triple per grid: what ``evaluate_runs`` announces and its progress lines count."""
-    items = sum(len(m) * len(q) * e for m, q, e in specs)
-    return (n_policies * items, *chunking(n_policies, items, max_parallel))
-
-
-def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, level: float = 0.95):
-    """Mean over the leading (seed) axis and its percentile bootstrap interval."""
-    rng = np.random.default_rng(key)
-    n = per_seed.shape[0]
-    idx = rng.integers(0, n, size=(resamples, n))
-    means = per_seed[idx].mean(axis=1)
-    lo, hi = np.percentile(means, [100 * (1 - level) / 2, 100 * (1 + level) / 2], axis=0)
-    return per_seed.mean(axis=0), lo, hi
-
-
-def method_label(config) -> str:
-    """The name a method gets from its config when no label is given. The training variants are named
-    too, as the experiments name their arms, so runs evaluated in separate calls can be told apart."""
-    from arjax.config import DOMAIN_RANDOMISATION
-    label = "DDPG" if config.method == "baseline" else f"{config.method.upper()} a={config.alpha} N={config.ratio}"
-    if config.mass_range is not None:
-        lo, hi = config.mass_range
-        label += " domain-randomised" + ("" if (lo, hi) == DOMAIN_RANDOMISATION else f" U({lo:g}, {hi:g})")
-    if config.train_action_noise_prob > 0:
-        label += f" random-action noise {config.train_action_noise_prob:g}"
-    if config.off_policy:
-        label += " off-policy"
-    if config.flipped:
-        label += " MaxMin"
-    return label
-
-
-def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
-    """Group run folders into methods (same config but the seed). Returns {label: [(folder, config)]}.
-    ``labels`` ({folder: label}) names a method after its first folder instead of its config."""
-    from arjax import export
-    from arjax.config import Config
-    groups = {}
-    for folder in folders:
-        path = os.path.join(folder, "config.json")
-        exported = os.path.join(folder, export.LATEST)
-        if os.path.isfile(path):
-            with open(path) as f:
-                config = Config.from_dict(json.load(f)["config"])
-        elif os.path.isfile(exported):  # a folder that holds only the exported policy
-            config = _exported(exported).config
-        else:
-            raise EvaluationError(f"run folder {folder!r} has no config.json nor {export.LATEST}")
-        key = json.dumps({k: v for k, v in config.to_dict().items() if k not in ("seed", "total_steps")},
-                         sort_keys=True, default=str)
-        groups.setdefault(key, []).append((folder, config))
-    labelled = {}
-    for runs in groups.values():
-        label = (labels or {}).get(runs[0][0], method_label(runs[0][1]))
-        while label in labelled:
-            label += "'"
-        labelled[label] = runs
-    envs = {c.env for runs in labelled.values() for _, c in runs}
-    if len(envs) != 1:
-        raise EvaluationError(f"runs mix environments {sorted(envs)}: evaluate one env at a time")
-    return labelled
-
-
-def _exported(path):
-    from arjax import export
-    try:
-        return export.load_exported(path)
-    except export.ExportError as exc:
-        raise EvaluationError(str(exc)) from exc
-
-
-POLICIES = ("latest", "best")
-
-
-def load_policies(runs, which: str = "latest", progress=None):
-    """Stack the actors and normalisers of one method's runs. ``which``: "latest", the latest checkpoint's
-    policy, read from the exported policy.npz where it is of that epoch (or the folder has no checkpoints)
-    and else restored from the checkpoint; or "best", policy_best.npz, the best evaluation's during
-    training. ``progress`` is told, per folder, which epoch and source were used."""
-    import jax
-
-    from arjax import checkpoint, export
-    from arjax.train import make_trainer
-    if which not in POLICIES:
-        raise EvaluationError(f"policy must be one of {', '.join(POLICIES)}, got {which!r}")
-    params = []
-    trainer = None
-    for folder, config in runs:
-        trainer = trainer or make_trainer(config)
-        ckpt = os.path.join(folder, "checkpoints")
-        latest = checkpoint.latest_epoch(ckpt)
-        path = os.path.join(folder, export.BEST if which == "best" else export.LATEST)
-        policy = _exported(path) if which == "best" or os.path.isfile(path) else None
-        if which == "latest" and policy is not None and latest is not None and policy.meta["epoch"] != latest:
-            policy = None  # the export lags a checkpoint (a kill between the two): the checkpoint is newer
-        if policy is not None:
-            if policy.meta["digest"] != config.digest():
-                raise EvaluationError(f"{path!r} holds a policy of another config than {folder!r}/config.json")
-            params.append((policy.actor, policy.obs_stats))
-            epoch, source = policy.meta["epoch"], os.path.basename(path)
-        elif latest is None:
-            raise EvaluationError(f"run folder {folder!r} has no checkpoint nor {export.LATEST}")
-        else:
-            abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(config.seed))
-            state, epoch, _ = checkpoint.restore(ckpt, abstract, config.digest())
-            params.append((state.actor, state.obs_stats))
-            source = "checkpoint"
-        if progress is not None:
-            progress(f"  {folder}: epoch {epoch} ({source})")
-    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *params), trainer
-
-
-def grid_names(grid) -> tuple:
-    """"mass" or "mass,mass_noise" (or a sequence of names) -> the grid names, checked."""
-    names = tuple(g for g in (grid.split(",") if isinstance(grid, str) else grid) if g)
-    unknown = [g for g in names if g not in GRIDS and g != "custom"]
-    if not names or unknown:
-        raise EvaluationError(f"grid must be one or more of {sorted(GRIDS) + ['custom']}, got {grid!r}")
-    return names
 
 
 def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print, bodies=None,
@@ -348,19 +154,6 @@ def grid_aggregates(results: dict) -> dict:
     return {"probability_of_improvement": poi}
 
 
-def write_grid(out: str, results: dict, arrays: dict) -> None:
-    """``eval_<grid>.{npz,json,png}`` of one grid's results (schema above) and its npz arrays, each file
-    replaced whole."""
-    from arjax.plots import plot_grid
-    from arjax.runner import write_json_atomic
-    name = results["grid"]
-    tmp = os.path.join(out, f"eval_{name}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, os.path.join(out, f"eval_{name}.npz"))
-    write_json_atomic(os.path.join(out, f"eval_{name}.json"), results)
-    plot_grid(results, os.path.join(out, f"eval_{name}.png"))
-
-
 def progress_reporter(progress, n_chunks: int, episode_length: int):
     """A host function ``report(chunk, steps_done)`` for ``make_grid_evaluator`` that prints a line each
     time another tenth of the call's episode steps is done, with the time left extrapolated from the
@@ -393,34 +186,6 @@ def _same_shape_groups(methods):
                  c.critic_layer_norm, c.obs_norm, c.obs_clip)
         groups.setdefault(shape, []).append(label)
     return list(groups.values())
-
-
-def make_policy(env, config):
-    """policy((actor, obs_stats), obs, key) -> the deterministic action of a trained run."""
-    from arjax.networks import networks_of
-    from arjax.train import deterministic_policy
-    nets = networks_of(config, env.obs_size, env.action_size)
-    return deterministic_policy(nets.policy_apply, config)
-
-
-def make_adversarial_policy(env, config):
-    """policy((actor, adversary, obs_stats, alpha), obs, key): the run's joint policy under its own
-    criterion (PR: the adversary acts w.p. alpha; NR: the mixed action), both un-noised."""
-    import jax.numpy as jnp
-
-    from arjax import normalizer, robust
-    from arjax.networks import networks_of
-    nets = networks_of(config, env.obs_size, env.action_size)
-    kind = config.method
-
-    def policy(params, obs, key):
-        actor, adversary, stats, alpha = params
-        x = normalizer.normalize(stats, obs, config.obs_clip, config.obs_norm)
-        a = jnp.clip(nets.policy_apply(actor, x), -1.0, 1.0)
-        abar = jnp.clip(nets.policy_apply(adversary, x), -1.0, 1.0)
-        return robust.joint_action(kind, alpha, a, abar, robust.pr_coin(key, alpha, ()))
-
-    return policy
 
 
 def best_response(folder, steps, seed=0, progress=print):
@@ -461,8 +226,8 @@ def evaluate_against_adversary(folders, out, episodes=100, seed=0, progress=prin
     import jax.numpy as jnp
 
     from arjax import checkpoint
-    from arjax.envs import make_batch_return
-    from arjax.runner import write_json_atomic
+    from arjax.grid import make_batch_return
+    from arjax.run_io import write_json_atomic
     from arjax.train import make_trainer
     methods = load_runs(folders)
     results = {"schema": SCHEMA_VERSION, "grid": "adversary", "episodes": int(episodes), "methods": {}}

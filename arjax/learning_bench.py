@@ -56,7 +56,7 @@ def parse_lever(spec: str):
     import dataclasses
 
     from arjax.config import PRESETS, Config, ConfigError, validate
-    from arjax.runner import _field_parser
+    from arjax.cli import field_parser
     words = spec.split()
     if not words or words[0] not in PRESETS:
         raise ConfigError(f"lever={spec!r} must start with a preset, one of {', '.join(sorted(PRESETS))}")
@@ -74,7 +74,7 @@ def parse_lever(spec: str):
             changes[name] = text == "true"
         else:
             try:
-                changes[name] = _field_parser(fields[name])(text)
+                changes[name] = field_parser(fields[name])(text)
             except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
                 raise ConfigError(f"lever={spec!r}: {name}={text!r} is malformed ({exc})")
     return validate(PRESETS[words[0]].replace(**changes))
@@ -109,7 +109,8 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     import jax
     import jax.numpy as jnp
 
-    from arjax.envs import make_batch_return, make_vec_env
+    from arjax.envs import make_vec_env
+    from arjax.grid import make_batch_return
     from arjax.sweep import population_trainer
     from arjax.train import deterministic_policy
     from arjax.networks import networks_of

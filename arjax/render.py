@@ -115,8 +115,7 @@ def rollout(policy_file, mass: float, noise_prob: float = 0.0, adversary: bool =
         x = normalizer.normalize(policy_file.obs_stats, obs, c.obs_clip, c.obs_norm)
         a = pi(policy_file.actor, x)
         if adversary:  # the run's joint policy, as evaluate --adversary plays it
-            a, abar = jnp.clip(a, -1.0, 1.0), jnp.clip(pi(policy_file.adversary, x), -1.0, 1.0)
-            a = robust.joint_action(c.method, c.alpha, a, abar, robust.pr_coin(key, c.alpha, ()))
+            return robust.executed_action(c.method, c.alpha, a, pi(policy_file.adversary, x), key)
         return a
 
     def episode(key):

@@ -45,6 +45,15 @@ def joint_action(kind: str, alpha, actor_action, adversary_action, adversary_act
     raise ValueError(f"unknown criterion {kind!r}")
 
 
+def executed_action(kind: str, alpha, actor_action, adversary_action, key, shape=()):
+    """Algorithm 1's executed action: both players' actions clipped to the box, then the joint policy's
+    (PR: the adversary's w.p. alpha, by a coin drawn from ``key`` per row of ``shape``; NR: the mix). The
+    trainer's acting, the evaluation's joint policy and the renderer all go through it."""
+    a = jnp.clip(actor_action, -1.0, 1.0)
+    abar = jnp.clip(adversary_action, -1.0, 1.0)
+    return joint_action(kind, alpha, a, abar, pr_coin(key, alpha, shape))
+
+
 def pr_coin(key, alpha, shape):
     """One Bernoulli(alpha) per env step: True where the adversary's action replaces the agent's."""
     return jax.random.uniform(key, shape) < alpha

@@ -10,68 +10,25 @@ exported policies policy.npz (latest checkpoint's) and policy_best.npz (best eva
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
 import time
-import typing
 from typing import Optional, Sequence
 
 import numpy as np
 
 from arjax import __version__
-from arjax.cli import OneLineErrors
-from arjax.config import BACKENDS, ENVS, EXPLORATIONS, METHODS, PRESETS, Config, ConfigError, validate
+from arjax.cli import OneLineErrors, add_config_flags, config_overrides
+from arjax.config import PRESETS, Config, ConfigError, validate
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
+from arjax.run_io import read_metrics, truncate_metrics, write_json_atomic
 from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
 
 CPU_WARNING = ("warning: no GPU found; MJX physics runs a few thousand env steps/s on 2 CPU cores (Hopper about "
                "2k), so this {env} run uses the CPU-sized preset '{preset}' and learns little (on Hopper a return "
                "of a few hundred); the fast preset on a GPU is what learns")
 
-HELP = {
-    "env": f"one of {', '.join(ENVS)}",
-    "backend": f"physics pipeline, one of {', '.join(BACKENDS)} (default mjx; swimmer supports only "
-               "'generalized' in brax and picks it automatically)",
-    "method": f"one of {', '.join(METHODS)}: PR-MDP, NR-MDP, or DDPG (baseline, adversary never used)",
-    "alpha": "the uncertainty alpha in [0, 1]",
-    "ratio": "N: actor updates per adversary update (Algorithm 1)",
-    "flipped": "N adversary updates per actor update instead (the paper's MaxMin)",
-    "off_policy": "act with the actor alone, learn the robust criterion",
-    "exploration": f"one of {', '.join(EXPLORATIONS)}",
-    "num_envs": "parallel environments",
-    "total_steps": "env steps summed over all envs (accepts 5e6)",
-    "mass_range": "domain randomisation: 'lo,hi' re-draws each env's relative mass at reset",
-    "hidden": "hidden widths of the actor and adversary (and critic), comma separated, e.g. 256,256",
-    "critic_hidden": "the critic's hidden widths, if not --hidden's",
-    "backbone": "ddpg (Algorithm 1) or td3: twin critics, smoothed targets, delayed policy updates",
-    "policy_delay": "td3: critic updates per policy update",
-    "ls_iterations": "opt-in: override MJX line-search iterations (changes the physics)",
-    "rounds_per_step": "update rounds (N major + 1 minor update) per vectorised env step",
-    "eval_inline": "evaluate inside training: eval_envs probe envs ride in the training batch with a snapshot "
-                   "of the deterministic actor, one episode per episode_length steps (eval_every unused)",
-}
-
-
-def _field_parser(field: dataclasses.Field):
-    hint = typing.get_type_hints(Config)[field.name]
-    if field.name in ("hidden", "critic_hidden"):
-        return lambda s: tuple(int(x) for x in s.split(",") if x)
-    if field.name == "mass_range":
-        return lambda s: tuple(float(x) for x in s.split(","))
-    if hint in (int, Optional[int]):
-        def as_int(s):
-            v = float(s)
-            if not np.isfinite(v):
-                raise argparse.ArgumentTypeError(f"{s!r} is not a finite number")
-            if v != int(v):
-                raise argparse.ArgumentTypeError(f"{s!r} is not an integer")
-            return int(v)
-        return as_int
-    if hint is float:
-        return float
-    return str
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,20 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="leave the replay buffer out of checkpoints (resume refills it)")
     add_tracking_flags(p)
-    # --steps first, where --help has always listed it
-    for f in sorted(dataclasses.fields(Config), key=lambda f: f.name != "total_steps"):
-        flag = config_flag(f.name)
-        if f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=HELP.get(f.name))
-        else:
-            p.add_argument(flag, dest=f.name, type=_field_parser(f), default=None, help=HELP.get(f.name))
+    add_config_flags(p)
     return p
-
-
-def config_flag(field_name: str) -> str:
-    """The train CLI's flag for a Config field: ``--steps`` for total_steps (it accepts 5e6), else the
-    field's name with dashes."""
-    return "--steps" if field_name == "total_steps" else "--" + field_name.replace("_", "-")
 
 
 def config_from_args(args: argparse.Namespace, platform: str) -> tuple[Config, str]:
@@ -107,8 +52,7 @@ def config_from_args(args: argparse.Namespace, platform: str) -> tuple[Config, s
     if preset == "auto":
         preset = "fast" if platform != "cpu" else "cpu"
     base = PRESETS[preset]
-    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config) if getattr(args, f.name) is not None}
-    return validate(base.replace(**overrides)), preset
+    return validate(base.replace(**config_overrides(args))), preset
 
 
 def versions() -> dict:
@@ -120,15 +64,6 @@ def versions() -> dict:
         except md.PackageNotFoundError:
             out[name] = None
     return out
-
-
-def write_json_atomic(path: str, data) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_run_config(folder: str, config: Config, **extra) -> None:
@@ -357,30 +292,6 @@ def nonfinite_quantity(row: dict) -> Optional[str]:
         if isinstance(v, float) and not np.isfinite(v) and k != "training/return":
             return f"non-finite {k} = {v}"
     return None
-
-
-def truncate_metrics(path: str, epoch: int) -> float:
-    """Drop metric lines written after the checkpoint we resume from (they will be recomputed). Returns
-    the wall time the kept lines had reached, so that a resumed run's ``wall_time`` goes on from there
-    and a learning curve against wall time counts every process's setup, compile and training once."""
-    rows = [r for r in read_metrics(path) if r["epoch"] <= epoch] if os.path.exists(path) else []
-    with open(path + ".tmp", "w") as f:
-        f.writelines(json.dumps(r) + "\n" for r in rows)
-    os.replace(path + ".tmp", path)
-    return float(rows[-1]["wall_time"]) if rows else 0.0
-
-
-def read_metrics(path: str) -> list:
-    rows = []
-    with open(path) as f:
-        for line in f:
-            line = line.strip()
-            if line:
-                try:
-                    rows.append(json.loads(line))
-                except json.JSONDecodeError:  # a line cut by a kill: everything before it is intact
-                    break
-    return rows
 
 
 def _progress_line(row: dict) -> str:

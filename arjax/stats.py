@@ -84,3 +84,13 @@ def poi_interval(x, y, reps: int = 2000, level: float = 0.95, seed: int = 0) -> 
     values = np.array([probability_of_improvement(a[ia[r], cols], b[ib[r], cols]) for r in range(reps)])
     lo, hi = np.percentile(values, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
     return Estimate(probability_of_improvement(a, b), float(lo), float(hi))
+
+
+def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, level: float = 0.95):
+    """Mean over the leading (seed) axis and its percentile bootstrap interval."""
+    rng = np.random.default_rng(key)
+    n = per_seed.shape[0]
+    idx = rng.integers(0, n, size=(resamples, n))
+    means = per_seed[idx].mean(axis=1)
+    lo, hi = np.percentile(means, [100 * (1 - level) / 2, 100 * (1 + level) / 2], axis=0)
+    return per_seed.mean(axis=0), lo, hi

@@ -24,7 +24,6 @@ checkpoints under ``<out>/population/``; with several devices each chunk's membe
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
@@ -35,7 +34,7 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from arjax.cli import OneLineErrors
+from arjax.cli import OneLineErrors, add_config_flags, config_overrides
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.config import PRESETS, ConfigError, validate
 from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
@@ -62,36 +61,24 @@ def parse_floats(text: str, name: str) -> List[float]:
     return values
 
 
+# The sweep's own axes: every other Config field is a flag as in `python -m arjax.train` (arjax.cli).
+SWEEP_AXES = ("alpha", "seed", "ratio", "actor_lr", "adversary_lr", "critic_lr")
+
+
 def parse_args(argv):
     p = OneLineErrors(prog="python -m arjax.sweep", description="Train a population over alpha x seed.")
-    p.add_argument("--env", default="hopper")
-    p.add_argument("--method", default="pr")
-    p.add_argument("--alphas", default="0.01,0.1,0.2")
-    p.add_argument("--seeds", type=int, default=5, help="seeds 0 .. n-1")
-    p.add_argument("--ratios", default=None, help="N values, all in the same program (default: the preset's)")
-    p.add_argument("--exploration", default=None)
-    p.add_argument("--steps", type=float, default=None, help="env steps per member")
-    p.add_argument("--num-envs", type=int, default=None)
-    p.add_argument("--rounds-per-step", type=int, default=None,
-                   help="update rounds per vectorised env step (default: the preset's)")
-    p.add_argument("--batch-size", type=int, default=None, help="replay batch per update (default: the preset's)")
-    p.add_argument("--replay-capacity", type=int, default=None,
-                   help="replay rows per member (default: the preset's); the memory plan counts them")
-    p.add_argument("--ls-iterations", type=int, default=None,
-                   help="opt-in: cap MJX's line-search iterations for every member (changes the physics)")
-    p.add_argument("--actor-lrs", default=None,
+    g = p.add_argument_group("the sweep's axes, all members of one program")
+    g.add_argument("--alphas", default="0.01,0.1,0.2")
+    g.add_argument("--seeds", type=int, default=5, help="seeds 0 .. n-1")
+    g.add_argument("--ratios", default=None, help="N values, all in the same program (default: the preset's)")
+    g.add_argument("--actor-lrs", default=None,
                    help="actor (and adversary) learning rates, a grid axis inside the one program "
                         "(default: the preset's)")
-    p.add_argument("--critic-lrs", default=None,
+    g.add_argument("--critic-lrs", default=None,
                    help="critic learning rates, a grid axis inside the one program (default: the preset's)")
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
-    p.add_argument("--eval-every", type=int, default=None, help="evaluate every k-th epoch (default: the preset's)")
-    p.add_argument("--eval-inline", action="store_true",
-                   help="evaluate inside training with probe envs (see `python -m arjax.train --help`)")
     p.add_argument("--out", required=True)
     p.add_argument("--resume", action="store_true", help="continue a killed sweep from its population checkpoints")
-    p.add_argument("--checkpoint-every", type=int, default=None,
-                   help="epochs between population checkpoints (default: the preset's)")
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="leave the replay buffers out of the checkpoints (a sixth of the size for the fast "
                         "preset); a resume refills them with random-action steps and says so")
@@ -99,6 +86,8 @@ def parse_args(argv):
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
     p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")
     add_tracking_flags(p)
+    add_config_flags(p.add_argument_group("every member's config (default: the preset's; see arjax.train --help)"),
+                     skip=SWEEP_AXES)
     return p.parse_args(argv)
 
 
@@ -124,29 +113,10 @@ def build_configs(args, platform: str):
     if args.seeds < 1:
         raise ConfigError(f"seeds={args.seeds!r}: seeds must be >= 1")
     preset = args.preset if args.preset != "auto" else ("fast" if platform != "cpu" else "cpu")
-    base = PRESETS[preset].replace(env=args.env, method=args.method)
-    if args.exploration is not None:
-        base = base.replace(exploration=args.exploration)
-    if args.steps is not None:
-        if not np.isfinite(args.steps) or args.steps != int(args.steps):
-            raise ConfigError(f"steps={args.steps!r} is out of range: steps must be a whole, finite number")
-        base = base.replace(total_steps=int(args.steps))
-    if args.eval_every is not None:
-        base = base.replace(eval_every=args.eval_every)
-    if args.checkpoint_every is not None:
-        base = base.replace(checkpoint_every=args.checkpoint_every)
-    if args.eval_inline:
-        base = base.replace(eval_inline=True)
-    if args.rounds_per_step is not None:
-        base = base.replace(rounds_per_step=args.rounds_per_step)
-    if args.batch_size is not None:
-        base = base.replace(batch_size=args.batch_size)
-    if args.replay_capacity is not None:
-        base = base.replace(replay_capacity=args.replay_capacity)
-    if args.ls_iterations is not None:
-        base = base.replace(ls_iterations=args.ls_iterations)
-    if args.num_envs is not None:
-        base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs))
+    changes = config_overrides(args)
+    if "num_envs" in changes and "param_groups" not in changes:  # fewer envs than the preset's noise groups
+        changes["param_groups"] = min(PRESETS[preset].param_groups, changes["num_envs"])
+    base = PRESETS[preset].replace(**changes)
     ratios = [int(r) for r in parse_floats(args.ratios, "ratios")] if args.ratios else [base.ratio]
     if any(r < 1 for r in ratios):
         raise ConfigError(f"ratios={args.ratios!r}: every ratio must be an integer >= 1")
@@ -157,7 +127,7 @@ def build_configs(args, platform: str):
 
 def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, learning_rates=None) -> None:
     """sweep.json names the sweep; a folder holding another sweep, or any sweep without --resume, is refused."""
-    from arjax.runner import write_json_atomic
+    from arjax.run_io import write_json_atomic
     spec = {"alphas": [float(a) for a in alphas], "seeds": list(seeds),
             "configs": {str(r): c.digest() for r, c in configs.items()}}
     if learning_rates is not None:
@@ -241,8 +211,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     from arjax.memory import check_fits, device_memory_budget, state_terms
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
-    from arjax.runner import (evaluation_due, nonfinite_quantity, read_metrics, timed_epoch, truncate_metrics,
-                              write_run_config)
+    from arjax.run_io import read_metrics, truncate_metrics
+    from arjax.runner import evaluation_due, nonfinite_quantity, timed_epoch, write_run_config
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
 
@@ -444,7 +414,7 @@ def seed_mean_curve(rows_per_seed: list) -> dict:
     """The evaluation return of one (ratio, alpha) over training: mean and 95% CI over seeds at each
     evaluation point, against env steps and wall time, and the best point of the mean. The seeds of a
     chunk share one schedule, so their evaluation rows line up; a point missing for a seed is dropped."""
-    from arjax.evaluate import bootstrap_ci
+    from arjax.stats import bootstrap_ci
     n = min(len(rows) for rows in rows_per_seed)
     if n == 0:
         return {}
@@ -462,9 +432,9 @@ def seed_mean_curve(rows_per_seed: list) -> dict:
 def summarise(all_folders, out) -> dict:
     """summary.json, the alpha-ablation figure (final nominal return vs alpha, mean and 95% CI) and the
     learning curves (mean and 95% CI over seeds against env steps and wall time)."""
-    from arjax.evaluate import bootstrap_ci
+    from arjax.stats import bootstrap_ci
     from arjax.plots import plot_alpha_ablation, plot_learning_curves
-    from arjax.runner import read_metrics, write_json_atomic
+    from arjax.run_io import read_metrics, write_json_atomic
     summary = {"members": {}, "ablation": {}, "curves": {}}
     by_line, eval_rows = {}, {}
     for ratio, folders in all_folders.items():

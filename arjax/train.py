@@ -29,7 +29,8 @@ import optax
 
 from arjax import exploration, normalizer, replay, robust
 from arjax.config import Config
-from arjax.envs import VecEnv, make_batch_return, make_vec_env, perturb_action
+from arjax.envs import VecEnv, make_vec_env, perturb_action
+from arjax.grid import make_batch_return
 from arjax.networks import networks_of, soft_update
 
 
@@ -323,15 +324,15 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             a = pi(ts.actor, obs_n)
         if c.exploration == "ou":
             a = a + ts.ou
-        a = jnp.clip(a, -1.0, 1.0)
         if acts_with_adversary:
             if c.exploration == "param" and c.noisy_adversary:
                 abar = exploration.grouped_apply(
                     pi, exploration.perturbed_params(ts.adversary_noise, ts.adversary), obs_n, groups)
             else:
                 abar = pi(ts.adversary, obs_n)
-            abar = jnp.clip(abar, -1.0, 1.0)
-            a = robust.joint_action(kind, ts.alpha, a, abar, robust.pr_coin(k_coin, ts.alpha, (n_envs,)))
+            a = robust.executed_action(kind, ts.alpha, a, abar, k_coin, (n_envs,))
+        else:
+            a = jnp.clip(a, -1.0, 1.0)
         if c.train_action_noise_prob > 0:
             a = perturb_action(k_pert, a, c.train_action_noise_prob)
         return a

@@ -70,7 +70,8 @@ def merge_grid(parts: Sequence[dict], npzs: Sequence[dict]) -> tuple:
 
 def training_members(folders: Sequence[str]) -> Dict[str, list]:
     """{label: [(member folder, config)]} over the member folders of the given sweep folders."""
-    from arjax.evaluate import EvaluationError, load_runs
+    from arjax.grid import EvaluationError
+    from arjax.run_io import load_runs
     members = sorted({os.path.dirname(p) for f in folders for p in glob.glob(os.path.join(f, "*", "config.json"))})
     if not members:
         raise ConfigError(f"no member folders (with config.json) under {', '.join(folders)}")
@@ -83,8 +84,7 @@ def training_members(folders: Sequence[str]) -> Dict[str, list]:
 def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out: str, device: str,
              command: str, note: str = "", progress=print) -> dict:
     from arjax.config import CPU
-    from arjax.evaluate import method_label, write_grid
-    from arjax.runner import write_json_atomic
+    from arjax.run_io import method_label, write_grid, write_json_atomic
     try:
         module = importlib.import_module(f"experiments.{experiment}")
         arms = {a.label: a for a in module.ARMS}

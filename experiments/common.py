@@ -179,7 +179,7 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
                    progress: Callable = print, command: str = "") -> dict:
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
-    from arjax.runner import write_json_atomic
+    from arjax.run_io import write_json_atomic
     from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
 
     labels, members = {}, {}
@@ -218,7 +218,7 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
 
 def arm_entry(a: Arm, alpha: float, runs: Sequence[str], results: Dict[str, dict], label: str) -> dict:
     """One arm's summary.json entry: its config changes, runs, training metrics and grid statistics."""
-    from arjax.runner import read_metrics
+    from arjax.run_io import read_metrics
     finals, updates = [], []
     for f in runs:
         rows = read_metrics(os.path.join(f, "metrics.jsonl"))
@@ -235,7 +235,7 @@ def arm_entry(a: Arm, alpha: float, runs: Sequence[str], results: Dict[str, dict
 
 def grid_statistics(results: Dict[str, dict], label: str) -> dict:
     """Per-seed nominal / mean / worst returns over the mass and noise grids, then the across-seed CI."""
-    from arjax.evaluate import bootstrap_ci
+    from arjax.stats import bootstrap_ci
     per_seed = {}
     if "mass" in results:
         r = results["mass"]

@@ -80,7 +80,8 @@ def policy_config(p, folder, env):
     """The config of run ``folder`` (read as the evaluator reads it), refused before anything compiles
     unless it is a run of ``env`` with a complete checkpoint."""
     from arjax import checkpoint
-    from arjax.evaluate import EvaluationError, load_runs
+    from arjax.grid import EvaluationError
+    from arjax.run_io import load_runs
     try:
         ((_, config),), = load_runs([folder]).values()
     except EvaluationError as e:
@@ -97,7 +98,8 @@ def load_policy(folder, config):
     observation normaliser (what ``arjax.evaluate`` runs on the grids)."""
     import jax
 
-    from arjax.evaluate import load_policies, make_policy
+    from arjax.grid import make_policy
+    from arjax.run_io import load_policies
     stacked, trainer = load_policies([(folder, config)])
     params = jax.tree.map(lambda x: x[0], stacked)
     policy = make_policy(trainer.env, config)
@@ -198,8 +200,8 @@ def run(args, command="", progress=print) -> dict:
     import jax
     import numpy as np
 
-    from arjax.evaluate import bootstrap_ci
-    from arjax.runner import write_json_atomic
+    from arjax.run_io import write_json_atomic
+    from arjax.stats import bootstrap_ci
     t0 = time.time()
     caps, envs = settings(args.env, args.ls)
     action_size = envs["default"].action_size

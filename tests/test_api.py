@@ -29,7 +29,7 @@ def test_readme_example_runs_and_load_policy_matches_the_trainer(tmp_path, monke
     # The exported policy's actions are the trainer's, computed from the checkpoint's actor.
     import jax
     from arjax import checkpoint
-    from arjax.evaluate import make_policy
+    from arjax.grid import make_policy
     from arjax.train import make_trainer
     trainer = make_trainer(run.config)
     abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))

@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from arjax.envs import make_episode_return, make_vec_env, perturb_action, scale_mass
+from arjax.envs import make_vec_env, perturb_action, scale_mass
+from arjax.grid import make_episode_return
 
 
 @functools.lru_cache(maxsize=None)

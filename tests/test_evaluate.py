@@ -10,9 +10,10 @@ import numpy as np
 import scipy.stats
 import pytest
 
-from arjax.envs import make_episode_return, make_vec_env
-from arjax.evaluate import (MASS_GRID, NOISE_GRID, EvaluationError, bootstrap_ci, evaluate_against_adversary,
-                            evaluate_runs, make_adversarial_policy, make_grid_evaluator, validate_results)
+from arjax.envs import make_vec_env
+from arjax.evaluate import EvaluationError, evaluate_against_adversary, evaluate_runs, validate_results
+from arjax.grid import MASS_GRID, NOISE_GRID, make_adversarial_policy, make_episode_return, make_grid_evaluator
+from arjax.stats import bootstrap_ci
 
 
 @functools.lru_cache(maxsize=None)
@@ -53,7 +54,7 @@ def test_single_call_equals_python_loop():
 def test_batch_return_restarts_after_done_without_changing_returns():
     """The flat batch restarts an episode after its first done; the single-episode reference steps the
     fallen system on. With a policy that drops the pole early, both give the same (masked) returns."""
-    from arjax.envs import make_batch_return
+    from arjax.grid import make_batch_return
     env = pendulum(40)
     push = lambda params, obs, key: jnp.full((env.action_size,), params)  # a constant push: falls in ~15 steps
     params = jnp.array([1.0, -1.0])

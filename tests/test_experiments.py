@@ -111,7 +111,7 @@ def test_domains_arms_summary_and_report(tmp_path):
 def test_evaluate_names_every_arm_as_its_experiment_does():
     """arjax.evaluate labels runs from their configs alone; experiments.assemble matches those labels to
     the arms, so every single-alpha arm's label must be the one its config gives, variants included."""
-    from arjax.evaluate import method_label
+    from arjax.run_io import method_label
     from experiments import baselines, deeper, domains
     arms = list(domains.ARMS) + list(baselines.ARMS) + list(deeper.ARMS)
     labels = {a.label: method_label(a.config(CPU.replace(alpha=a.alphas[0]))) for a in arms}

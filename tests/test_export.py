@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from arjax import checkpoint, export
-from arjax.runner import read_metrics, run
+from arjax.run_io import read_metrics
+from arjax.runner import run
 from arjax.train import make_trainer
 from tiny_runner import TINY
 
@@ -63,7 +64,7 @@ def test_the_run_exports_its_checkpoints_policy_and_its_best_evaluation(trained)
     _leaves_equal(latest.adversary, state.adversary)
     _leaves_equal(latest.obs_stats, state.obs_stats)
     # The exported policy acts as the trainer's deterministic policy does, bit for bit.
-    from arjax.evaluate import make_policy
+    from arjax.grid import make_policy
     policy = jax.jit(make_policy(trainer.env, TINY))
     obs = np.random.default_rng(0).normal(size=(5, trainer.env.obs_size)).astype(np.float32)
     np.testing.assert_array_equal(np.asarray(policy((latest.actor, latest.obs_stats), obs, None)),

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from arjax import checkpoint
-from arjax.runner import read_metrics, run
+from arjax.run_io import read_metrics
+from arjax.runner import run
 from arjax.stopping import Stopped
 from arjax.train import make_trainer
 from tiny_runner import TINY, cli_flags

@@ -10,8 +10,7 @@ import pytest
 
 from arjax import export, render
 from arjax.config import CPU, validate
-from arjax.envs import make_episode_return
-from arjax.evaluate import make_adversarial_policy, make_policy
+from arjax.grid import make_adversarial_policy, make_episode_return, make_policy
 from arjax.train import make_trainer
 
 # spring: the check does not depend on the physics, and it compiles fast (conftest.py)

@@ -3,7 +3,8 @@ tests/test_reliability.py.)"""
 
 import pytest
 
-from arjax.runner import read_metrics, run
+from arjax.run_io import read_metrics
+from arjax.runner import run
 from test_metrics_log import read_events
 from tiny_runner import TINY
 

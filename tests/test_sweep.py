@@ -212,3 +212,9 @@ def test_build_configs_applies_overrides_and_refuses_bad_ones():
         build_configs(parse_args(["--out", "x", "--preset", "fast", "--replay-capacity", "100"]), "gpu")
     with pytest.raises(ConfigError, match="rounds_per_step"):
         build_configs(parse_args(["--out", "x", "--rounds-per-step", "0"]), "gpu")
+    # every Config field is a sweep flag, built as the train command line builds it (arjax.cli)
+    configs, *_ = build_configs(parse_args(["--out", "x", "--preset", "fast", "--tau", "0.05", "--backbone", "td3",
+                                            "--num-envs", "8", "--steps", "5e4", "--no-obs-norm"]), "gpu")
+    (c,) = configs.values()
+    assert (c.tau, c.backbone, c.num_envs, c.param_groups, c.total_steps, c.obs_norm) == (0.05, "td3", 8, 8, 50_000,
+                                                                                         False)

@@ -187,7 +187,7 @@ def test_inverted_pendulum_pr_learns(trained_pendulum):
     a policy falling after ~73 steps on another); an unlearned or random policy never passes 50 (the
     pendulum falls within ~30 steps without control), so the bar tells learning from none on every
     machine seen without hinging on how much."""
-    from arjax.runner import read_metrics
+    from arjax.run_io import read_metrics
     folder, _ = trained_pendulum
     evals = [r["eval/return"] for r in read_metrics(f"{folder}/metrics.jsonl")]
     assert evals[0] < 20, evals

@@ -4,7 +4,8 @@ import jax
 import numpy as np
 
 from arjax import checkpoint
-from arjax.runner import read_metrics, run
+from arjax.run_io import read_metrics
+from arjax.runner import run
 from arjax.train import make_trainer
 from tiny_runner import TINY
 

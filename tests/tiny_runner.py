@@ -5,7 +5,7 @@ compiles come from that worker's cache."""
 import dataclasses
 
 from arjax.config import CPU, Config, validate
-from arjax.runner import config_flag
+from arjax.cli import config_flag
 
 # spring pipeline: these checks do not depend on the physics, and it compiles faster (conftest.py)
 TINY = validate(CPU.replace(env="inverted_pendulum", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
