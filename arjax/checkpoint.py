@@ -9,8 +9,13 @@ leaves the previous checkpoint as the latest usable one.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import hashlib
 import os
+import shutil
+import sys
+import threading
 from typing import Optional, Tuple
 
 import jax
@@ -68,9 +73,67 @@ def save(directory: str, epoch: int, state, digest: str, include_buffer: bool = 
                                         "sha256": _checksum(flat_state, flat_buffer)})}
     if include_buffer:
         items["buffer"] = ocp.args.StandardSave(flat_buffer)
-    with _manager(directory) as mgr:
-        mgr.save(int(epoch), args=ocp.args.Composite(**items))
-        mgr.wait_until_finished()
+    try:
+        with _quiet_background_failures(), _manager(directory) as mgr:
+            mgr.save(int(epoch), args=ocp.args.Composite(**items))
+            mgr.wait_until_finished()
+    except Exception as exc:
+        if not _disk_full(exc):
+            raise
+        _silence_orbax_leftovers()
+        for name in os.listdir(directory):  # orbax's half-written folder: free its space, keep the others
+            if name.startswith(f"{int(epoch)}.") and "tmp" in name:
+                shutil.rmtree(os.path.join(directory, name), ignore_errors=True)
+        kept = latest_epoch(directory)
+        raise CheckpointError(f"disk full: the checkpoint of epoch {epoch} could not be written to {directory}; "
+                              + (f"the newest complete one is epoch {kept}" if kept is not None else
+                                 "no complete checkpoint is there yet")
+                              + " (free some space, then --resume)") from None
+
+
+def _disk_full(exc: BaseException) -> bool:
+    """ENOSPC, however orbax or tensorstore wrapped it."""
+    while exc is not None:
+        if getattr(exc, "errno", None) == errno.ENOSPC or "No space left on device" in str(exc):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _is_disk_full_noise(exc) -> bool:
+    return _disk_full(exc) or "Event loop is closed" in str(exc)
+
+
+@contextlib.contextmanager
+def _quiet_background_failures():
+    """orbax and tensorstore write from threads and callbacks; when the disk is full, each of them would
+    print its own traceback and absl log line. While a save runs those are held back (the save still
+    raises); after a failed save, ``_silence_orbax_leftovers`` keeps the late ones quiet too."""
+    import logging
+    absl = logging.getLogger("absl")
+    hooks = (threading.excepthook, sys.excepthook, sys.unraisablehook)
+    level = absl.level
+    threading.excepthook = lambda args: None if _is_disk_full_noise(args.exc_value) else hooks[0](args)
+    sys.excepthook = lambda t, v, tb: None if _is_disk_full_noise(v) else hooks[1](t, v, tb)
+    sys.unraisablehook = lambda u: None if _is_disk_full_noise(u.exc_value) else hooks[2](u)
+    absl.setLevel(logging.CRITICAL)
+    try:
+        yield
+    except BaseException as exc:
+        if not _disk_full(exc):
+            threading.excepthook, sys.excepthook, sys.unraisablehook = hooks
+            absl.setLevel(level)
+        raise
+    else:
+        threading.excepthook, sys.excepthook, sys.unraisablehook = hooks
+        absl.setLevel(level)
+
+
+def _silence_orbax_leftovers() -> None:
+    """After a failed save, orbax's pending futures log their errors when collected (asyncio's "exception
+    was never retrieved"): the one CheckpointError already says it all."""
+    import logging
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
 
 
 def latest_epoch(directory: str) -> Optional[int]:

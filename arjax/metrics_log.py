@@ -15,6 +15,7 @@ import json
 import math
 import os
 import shutil
+import sys
 from typing import NamedTuple, Optional
 
 METRICS = "metrics.jsonl"
@@ -51,6 +52,59 @@ def scalars(row: dict) -> dict:
             if k not in NOT_SCALARS and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)}
 
 
+class EventFile:
+    """A TensorBoard event file written in the calling thread, flushed with every row. tensorboardX's own
+    writer runs a background thread and an exit hook, which turn a full disk into several tracebacks; here
+    a failed write prints one warning, and the run goes on with metrics.jsonl, the record."""
+
+    def __init__(self, folder: str):
+        import socket
+        import time
+
+        from tensorboardX.proto import event_pb2
+        from tensorboardX.record_writer import RecordWriter
+        self._event = event_pb2.Event
+        self._writer = None
+        try:
+            os.makedirs(folder, exist_ok=True)
+            name = f"events.out.tfevents.{int(time.time())}.{socket.gethostname()}.{os.getpid()}"
+            self._writer = RecordWriter(os.path.join(folder, name))
+            self._write(self._event(wall_time=time.time(), file_version="brain.Event:2"))
+        except OSError as exc:
+            self._stop(exc)
+
+    def _stop(self, exc: OSError) -> None:
+        print(f"warning: TensorBoard events stopped ({exc}); metrics.jsonl goes on", file=sys.stderr)
+        self._writer = None
+
+    def _write(self, event) -> None:
+        self._writer.write(event.SerializeToString())
+        self._writer.flush()
+
+    def write(self, values: dict, step: int) -> None:
+        if self._writer is None or not values:
+            return
+        import time
+
+        from tensorboardX.summary import scalar
+        summaries = [scalar(name, value) for name, value in values.items()]
+        summary = summaries[0]
+        for extra in summaries[1:]:
+            summary.value.extend(extra.value)
+        try:
+            self._write(self._event(wall_time=time.time(), step=step, summary=summary))
+        except OSError as exc:
+            self._stop(exc)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            try:
+                self._writer.close()
+            except OSError as exc:
+                self._stop(exc)
+            self._writer = None
+
+
 class MetricsLog:
     """Appends epoch rows of one run folder to every sink. ``resume_rows`` are the rows kept from before a
     resume (metrics.jsonl already cut back to them); None starts a fresh metrics.jsonl."""
@@ -62,8 +116,7 @@ class MetricsLog:
             open(self.path, "w").close()
         tb_dir = os.path.join(folder, TENSORBOARD)
         shutil.rmtree(tb_dir, ignore_errors=True)  # rebuilt from metrics.jsonl: no stale or repeated epochs
-        from tensorboardX import SummaryWriter
-        self._tb = SummaryWriter(tb_dir, flush_secs=30)
+        self._tb = EventFile(tb_dir)
         self._wandb = _wandb_run(folder, config, tracking) if tracking.project else None
         for row in resume_rows or ():  # W&B keeps its own history of a resumed run: only TensorBoard's is rebuilt
             self._views(row, to_wandb=False)
@@ -71,8 +124,7 @@ class MetricsLog:
     def _views(self, row: dict, to_wandb: bool = True) -> None:
         step = int(row.get("env_steps", row.get("epoch", 0)))
         values = scalars(row)
-        for name, value in values.items():
-            self._tb.add_scalar(name, value, step)
+        self._tb.write(values, step)
         if to_wandb and self._wandb is not None:
             self._wandb.log(values, step=step, commit=True)
 

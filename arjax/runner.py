@@ -353,7 +353,7 @@ def _main(argv: Optional[Sequence[str]]) -> int:
     except ConfigError as exc:  # another process holds the folder, or started the same run first
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except (CheckpointError, FloatingPointError) as exc:
+    except (CheckpointError, FloatingPointError, OSError) as exc:  # OSError: a read-only or full disk
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except Stopped as exc:

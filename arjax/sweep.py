@@ -513,7 +513,7 @@ def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking) -> int:
     except ConfigError as exc:  # a member that cannot fit the device
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except (CheckpointError, FloatingPointError) as exc:
+    except (CheckpointError, FloatingPointError, OSError) as exc:  # OSError: a read-only or full disk
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except Stopped as exc:
