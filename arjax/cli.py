@@ -11,7 +11,7 @@ import sys
 import typing
 from typing import Optional, Sequence
 
-from arjax.config import BACKENDS, ENVS, EXPLORATIONS, METHODS, Config
+from arjax.config import BACKENDS, BRAX_ENVS, ENVS, EXPLORATIONS, METHODS, Config
 
 
 class OneLineErrors(argparse.ArgumentParser):
@@ -23,7 +23,7 @@ class OneLineErrors(argparse.ArgumentParser):
         raise SystemExit(2)
 
 CONFIG_HELP = {
-    "env": f"one of {', '.join(ENVS)}",
+    "env": f"one of the paper's {', '.join(ENVS)}, or brax's {', '.join(BRAX_ENVS[len(ENVS):])}",
     "backend": f"physics pipeline, one of {', '.join(BACKENDS)} (default mjx; swimmer supports only "
                "'generalized' in brax and picks it automatically)",
     "method": f"one of {', '.join(METHODS)}: PR-MDP, NR-MDP, or DDPG (baseline, adversary never used)",

@@ -11,10 +11,14 @@ import hashlib
 import json
 from typing import Optional, Tuple
 
+# The paper's seven domains, which the experiments and RESULTS.md cover.
 ENVS = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid", "inverted_pendulum", "swimmer")
+# Every env of brax's registry (brax 0.14.2) with a physical system to scale: its test env "fast" has none.
+# A test checks this list against the installed brax's registry.
+BRAX_ENVS = ENVS + ("humanoidstandup", "inverted_double_pendulum", "pusher", "reacher")
 BACKENDS = ("mjx", "generalized", "positional", "spring")
 # brax's swimmer is written against the generalized pipeline only; the others default to MJX.
-DEFAULT_BACKEND = {name: ("generalized" if name == "swimmer" else "mjx") for name in ENVS}
+DEFAULT_BACKEND = {name: ("generalized" if name == "swimmer" else "mjx") for name in BRAX_ENVS}
 METHODS = ("pr", "nr", "baseline")
 # The learner under either criterion: the paper's DDPG, or TD3 (Fujimoto et al. 2018), beyond the paper.
 BACKBONES = ("ddpg", "td3")
@@ -176,7 +180,7 @@ def _require(cond: bool, field: str, allowed: str, value) -> None:
 
 def validate(c: Config) -> Config:
     """Raise ConfigError naming the first bad field. Pure Python: nothing here touches JAX."""
-    _require(c.env in ENVS, "env", f"one of {', '.join(ENVS)}", c.env)
+    _require(c.env in BRAX_ENVS, "env", f"one of {', '.join(BRAX_ENVS)}", c.env)
     _require(c.backend in ("",) + BACKENDS, "backend", f"one of {', '.join(BACKENDS)}", c.backend)
     if c.env == "swimmer":
         _require(c.resolved_backend == "generalized", "backend",

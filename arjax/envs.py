@@ -27,7 +27,7 @@ from typing import Any, Callable, NamedTuple, Optional, Sequence, Tuple
 import jax
 import jax.numpy as jnp
 
-from arjax.config import DEFAULT_BACKEND, ENVS
+from arjax.config import BRAX_ENVS, DEFAULT_BACKEND
 
 
 class EnvState(NamedTuple):
@@ -76,8 +76,8 @@ def _patch_swimmer_fluid():
 
 def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = None):
     """The unwrapped brax env. ``ls_iterations`` (opt-in) overrides MJX's line-search iterations."""
-    if name not in ENVS:
-        raise ValueError(f"env={name!r}: must be one of {', '.join(ENVS)}")
+    if name not in BRAX_ENVS:
+        raise ValueError(f"env={name!r}: must be one of {', '.join(BRAX_ENVS)}")
     # brax's import probes mujoco's optional warp backend and prints two "Failed to import warp" lines, and
     # every env build warns that brax is unmaintained: noise on every command, so both are kept quiet here.
     with contextlib.redirect_stdout(io.StringIO()):

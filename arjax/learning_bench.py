@@ -327,13 +327,13 @@ def lever_slug(spec: str) -> str:
 
 def main(args) -> int:
     """``python -m arjax.bench --learning ENV ...`` (arjax.bench parses the flags)."""
-    from arjax.config import ENVS, ConfigError
+    from arjax.config import BRAX_ENVS, ConfigError
     from arjax.sweep import parse_floats
     if args.learning_from:
         return merge(args.learning_from.split(","), args.figure, args.csv)
     try:
-        if args.learning not in ENVS:
-            raise ConfigError(f"learning={args.learning!r} must be one of {', '.join(ENVS)}")
+        if args.learning not in BRAX_ENVS:
+            raise ConfigError(f"learning={args.learning!r} must be one of {', '.join(BRAX_ENVS)}")
         levers = [(spec, parse_lever(spec)) for spec in (args.lever or ["fast"])]
         alphas = parse_floats(args.alphas, "alphas") if args.alphas else None
         if args.seeds < 1 or args.seconds <= 0 or args.snapshot_every <= 0 or args.learning_episodes < 1:

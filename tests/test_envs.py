@@ -196,3 +196,25 @@ def test_parallel_copies_shrink_the_cpu_chunks_of_a_vmapped_step():
     assert largest_cholesky_batch(env) <= cpu_env_batch_limit(9)
     with pytest.raises(ValueError, match="parallel_copies"):
         make_vec_env("walker2d", "mjx", 50, parallel_copies=0)
+
+
+def test_every_brax_env_is_accepted_and_its_masses_scale():
+    """BRAX_ENVS is brax's registry less its test env "fast" (which has no physical system); every env beyond
+    the paper's seven validates, builds and scales its masses, and reacher (the cheapest to trace) traces a
+    scaled reset and a step (no compile)."""
+    import contextlib
+    import io
+
+    from arjax.config import BRAX_ENVS, ENVS, Config, validate
+    from arjax.envs import make_brax_env
+    with contextlib.redirect_stdout(io.StringIO()):
+        from brax import envs as brax_envs
+    assert sorted(BRAX_ENVS) == sorted(set(brax_envs._envs) - {"fast"})
+    for name in BRAX_ENVS[len(ENVS):]:
+        validate(Config(env=name))
+        sys = make_brax_env(name).sys
+        np.testing.assert_allclose(scale_mass(sys, 1.5).body_mass, 1.5 * sys.body_mass, err_msg=name)
+    env = make_vec_env("reacher", "", 50)
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0), jnp.full((3,), 1.5))
+    _, res = jax.eval_shape(env.step, state, jnp.zeros((3, env.action_size)), jax.random.PRNGKey(1))
+    assert res.next_obs.shape == (3, env.obs_size) and env.action_size == 2

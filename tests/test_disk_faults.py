@@ -1,0 +1,49 @@
+"""A full disk and a read-only file system, on a small tmpfs where this process may mount one (root);
+elsewhere the tests are skipped and say why. Each case runs the train command in a process of its own."""
+
+import subprocess
+import sys
+
+import pytest
+
+from arjax import checkpoint
+from arjax.run_io import read_metrics
+from tiny_runner import TINY, cli_flags
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 600 KiB tmpfs: room for the tiny run's first checkpoints, not for all of them."""
+    mount_point = tmp_path / "disk"
+    mount_point.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mount_point)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here (needs root): {done.stderr.strip()}")
+    yield mount_point
+    subprocess.run(["umount", "-l", str(mount_point)], capture_output=True)
+
+
+def _cli(argv):
+    return subprocess.run([sys.executable, "-m", "arjax.train"] + argv, capture_output=True, text=True, timeout=600)
+
+
+def test_a_full_disk_is_one_line_naming_the_epoch_kept_and_so_is_its_resume(small_disk):
+    out = str(small_disk / "run")
+    first = _cli(cli_flags(TINY) + ["--out", out])
+    again = _cli(cli_flags(TINY) + ["--out", out, "--resume"])
+    for done in (first, again):
+        errors = [ln for ln in done.stderr.splitlines() if ln.strip() and not ln.startswith("warning:")]
+        assert done.returncode == 1 and len(errors) == 1, done.stderr[-3000:]
+        assert errors[0].startswith("error: disk full: the checkpoint of epoch ") and "--resume" in errors[0]
+        assert "Traceback" not in done.stderr
+    kept = checkpoint.latest_epoch(f"{out}/checkpoints")
+    assert kept is not None and f"the newest complete one is epoch {kept}" in again.stderr
+    assert [r["epoch"] for r in read_metrics(f"{out}/metrics.jsonl")][:kept] == list(range(1, kept + 1))
+
+
+def test_an_out_on_a_read_only_file_system_is_one_line(small_disk):
+    subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
+    done = _cli(cli_flags(TINY) + ["--out", str(small_disk / "run")])
+    errors = [ln for ln in done.stderr.splitlines() if "error" in ln]
+    assert done.returncode == 2 and len(errors) == 1 and "out" in errors[0], done.stderr[-2000:]
