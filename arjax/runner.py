@@ -212,6 +212,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     windows_seen = int(ts.probe.windows) if config.eval_inline else 0
     best = export.best_return(out)
     log = MetricsLog(out, config, kept_rows, tracking or Tracking())
+    t_loop = time.time()
     with log, sigterm_requests_stop() as stop_requested:
         for e in range(start_epoch, n_epochs):
             ts, m, probe, dt = timed_epoch(epoch_fn, ts)
@@ -233,7 +234,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
                 raise FloatingPointError(f"epoch {e + 1}: {bad}; stopping, the last good checkpoint in {ckpt_dir} "
                                          "is kept")
             log.append(row)
-            progress(_progress_line(row))
+            progress(_progress_line(row, n_epochs - e - 1, (time.time() - t_loop) / (e + 1 - start_epoch)))
             if on_epoch is not None:
                 on_epoch(row)
             if source == "separate" and row["eval/return"] > best:  # probes evaluate a snapshot, not ts.actor
@@ -294,11 +295,22 @@ def nonfinite_quantity(row: dict) -> Optional[str]:
     return None
 
 
-def _progress_line(row: dict) -> str:
+def eta_text(seconds_left: float) -> str:
+    """'ETA 1h02m', 'ETA 4m05s' or 'ETA 12s'."""
+    s = int(round(seconds_left))
+    if s >= 3600:
+        return f"ETA {s // 3600}h{s % 3600 // 60:02d}m"
+    return f"ETA {s // 60}m{s % 60:02d}s" if s >= 60 else f"ETA {s}s"
+
+
+def _progress_line(row: dict, epochs_left: int = 0, epoch_seconds: float = 0.0) -> str:
+    """The epoch's line; the ETA is the epochs left times the mean epoch time so far (evaluations
+    and checkpoints included)."""
     ev = f" eval {row['eval/return']:8.1f}" if "eval/return" in row else ""
     tr = row.get("training/return", float("nan"))
+    eta = f" | {eta_text(epochs_left * epoch_seconds)}" if epochs_left else ""
     return (f"epoch {row['epoch']:5d} | {row['env_steps']:>11,d} steps | {row['steps_per_sec']:>10,.0f} steps/s | "
-            f"train {tr:8.1f}{ev} | critic {row['training/critic_loss']:.3g} | t {row['wall_time']:.0f}s")
+            f"train {tr:8.1f}{ev} | critic {row['training/critic_loss']:.3g} | t {row['wall_time']:.0f}s{eta}")
 
 
 def _stopped_early(signum, frame):

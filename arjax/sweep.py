@@ -212,7 +212,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
     from arjax.run_io import read_metrics, truncate_metrics
-    from arjax.runner import evaluation_due, nonfinite_quantity, timed_epoch, write_run_config
+    from arjax.runner import eta_text, evaluation_due, nonfinite_quantity, timed_epoch, write_run_config
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
 
@@ -379,6 +379,9 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                         export.export_policy(os.path.join(folder, export.BEST), actor, stats, member_cfg, e + 1,
                                              best[m], adversary if config.uses_adversary else None)
                 line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
+                epochs_left = (n_epochs - e - 1) + (n_chunks - chunk - 1) * n_epochs
+                if epochs_left:  # at this chunk's mean epoch time so far, set-up included
+                    line += f" | chunk {chunk + 1}/{n_chunks} {eta_text(epochs_left * (time.time() - t_start) / (e + 1 - first))}"
                 if returns is not None:
                     means = returns[:real].mean(axis=1)
                     line += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
