@@ -72,25 +72,72 @@ def config_flag(field_name: str) -> str:
     return "--steps" if field_name == "total_steps" else "--" + field_name.replace("_", "-")
 
 
+# The Config fields under --help's headings, in the order config.py declares them.
+CONFIG_GROUPS = {
+    "environment": ("env", "backend", "episode_length", "num_envs", "mass_scale", "mass_range",
+                    "train_action_noise_prob", "ls_iterations"),
+    "the action-robust criterion (paper, Section 3-4)": ("method", "alpha", "ratio", "flipped", "off_policy",
+                                                          "freeze_actor"),
+    "the learner": ("backbone", "policy_delay", "target_noise", "target_noise_clip"),
+    "exploration": ("exploration", "ou_theta", "ou_sigma", "ou_dt", "param_sigma", "param_desired_sigma",
+                    "param_adapt", "param_interval", "param_adapt_every", "param_groups", "noisy_adversary"),
+    "networks and optimisation": ("hidden", "critic_hidden", "activation", "critic_layer_norm", "actor_lr",
+                                  "adversary_lr", "critic_lr", "critic_weight_decay", "gamma", "tau", "batch_size",
+                                  "replay_capacity", "rounds_per_step", "obs_norm", "obs_clip"),
+    "schedule, evaluation and checkpoints": ("total_steps", "steps_per_epoch", "learning_starts", "eval_every",
+                                             "eval_envs", "eval_inline", "checkpoint_every", "seed"),
+}
+
+
+def _defaults(name: str) -> str:
+    """The presets' values of a field, for --help: one value where fast and cpu agree."""
+    from arjax.config import PRESETS
+    fast, cpu = getattr(PRESETS["fast"], name), getattr(PRESETS["cpu"], name)
+    show = lambda v: ",".join(map(str, v)) if isinstance(v, tuple) else "unset" if v in (None, "") else str(v)
+    return f"default {show(fast)}" if fast == cpu else f"default: fast {show(fast)}, cpu {show(cpu)}"
+
+
 def add_config_flags(parser, skip: Sequence[str] = ()) -> None:
-    """One flag per Config field (``config_flag``), each defaulting to None (the preset's value): the train
-    and sweep command lines get their config flags from here, and ``config_overrides`` reads them back."""
-    # --steps first, where --help has always listed it
-    for f in sorted(dataclasses.fields(Config), key=lambda f: f.name != "total_steps"):
-        if f.name in skip:
-            continue
-        flag = config_flag(f.name)
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
-                                help=CONFIG_HELP.get(f.name))
-        else:
-            parser.add_argument(flag, dest=f.name, type=field_parser(f), default=None, help=CONFIG_HELP.get(f.name))
+    """One flag per Config field (``config_flag``) under CONFIG_GROUPS' headings, each defaulting to None
+    (the preset's value, shown in --help): the train and sweep command lines get their config flags from
+    here, and ``config_overrides`` reads them back."""
+    fields = {f.name: f for f in dataclasses.fields(Config)}
+    for title, names in CONFIG_GROUPS.items():
+        group = parser.add_argument_group(title)
+        for name in names:
+            if name in skip:
+                continue
+            f = fields[name]
+            text = "; ".join(t for t in (CONFIG_HELP.get(name), _defaults(name)) if t)
+            if f.type in ("bool", bool):
+                group.add_argument(config_flag(name), dest=name, action=argparse.BooleanOptionalAction, default=None,
+                                   help=text)
+            else:
+                group.add_argument(config_flag(name), dest=name, type=field_parser(f), default=None,
+                                   help=text.replace("%", "%%"))
 
 
 def config_overrides(args: argparse.Namespace) -> dict:
     """The Config fields that the command line set."""
     return {f.name: getattr(args, f.name) for f in dataclasses.fields(Config)
             if getattr(args, f.name, None) is not None}
+
+
+def jax_backend() -> str:
+    """``jax.default_backend()``, or a ``ConfigError`` in one line where the platform that JAX_PLATFORMS names
+    cannot start (JAX itself ends in a bare AssertionError after a long traceback)."""
+    import os
+
+    from arjax.config import ConfigError
+    try:
+        import jax
+        return jax.default_backend()
+    except (RuntimeError, AssertionError) as exc:
+        wanted = os.environ.get("JAX_PLATFORMS", "")
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"JAX could not start the {wanted or 'default'} backend ({detail}); "
+                          + ("unset JAX_PLATFORMS to run on what is here, or install the jaxlib that matches it"
+                             if wanted else "check the jaxlib install")) from None
 
 
 COMMANDS = {"train": "arjax.runner", "sweep": "arjax.sweep", "evaluate": "arjax.evaluate", "render": "arjax.render",

@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from arjax import __version__
-from arjax.cli import OneLineErrors, add_config_flags, config_overrides
+from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend
 from arjax.config import PRESETS, Config, ConfigError, validate
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.run_io import read_metrics, truncate_metrics, write_json_atomic
@@ -343,8 +343,7 @@ def _main(argv: Optional[Sequence[str]]) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
-        import jax
-        platform = jax.default_backend()  # no compile: only asks which backend is present
+        platform = jax_backend()  # no compile: only asks which backend is present
         if args.method == "baseline" and args.alpha not in (None, 0):
             print(f"note: --alpha {args.alpha:g} is unused by --method baseline (DDPG never consults the "
                   "adversary)", file=sys.stderr)

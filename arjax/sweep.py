@@ -34,7 +34,7 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from arjax.cli import OneLineErrors, add_config_flags, config_overrides
+from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.config import PRESETS, ConfigError, validate
 from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
@@ -86,8 +86,7 @@ def parse_args(argv):
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
     p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")
     add_tracking_flags(p)
-    add_config_flags(p.add_argument_group("every member's config (default: the preset's; see arjax.train --help)"),
-                     skip=SWEEP_AXES)
+    add_config_flags(p, skip=SWEEP_AXES)  # every member's config
     return p.parse_args(argv)
 
 
@@ -486,8 +485,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
-        import jax
-        configs, alphas, seeds, learning_rates = build_configs(args, jax.default_backend())
+        configs, alphas, seeds, learning_rates = build_configs(args, jax_backend())
         lock = lock_folder(args.out)  # before sweep.json is written: one sweep per folder at a time
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -66,3 +66,27 @@ def test_cli_refuses_an_occupied_run_folder(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "arjax.train", "--out", str(tmp_path / "run")],
                           capture_output=True, text=True, timeout=120, env={"JAX_PLATFORMS": "cpu", "PATH": "/usr/bin:/bin"})
     assert proc.returncode == 2 and "--resume" in proc.stderr
+
+
+@pytest.mark.parametrize("module", ["arjax.train", "arjax.sweep"])
+def test_a_platform_that_cannot_start_is_one_line(module, tmp_path):
+    import importlib.util
+    if importlib.util.find_spec("jax_cuda12_plugin") or importlib.util.find_spec("jax_cuda13_plugin"):
+        pytest.skip("a CUDA jaxlib is installed here, so JAX_PLATFORMS=cuda may well start")
+    proc = subprocess.run([sys.executable, "-m", module, "--out", str(tmp_path / "run")], capture_output=True,
+                          text=True, timeout=120, env={"JAX_PLATFORMS": "cuda", "PATH": "/usr/bin:/bin"})
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert lines[0].startswith("error: JAX could not start the cuda backend") and "JAX_PLATFORMS" in lines[0]
+
+
+def test_help_groups_every_config_field_and_shows_its_default():
+    import dataclasses
+
+    from arjax.cli import CONFIG_GROUPS
+    from arjax.runner import build_parser
+    grouped = [n for names in CONFIG_GROUPS.values() for n in names]
+    assert sorted(grouped) == sorted(f.name for f in dataclasses.fields(Config)) and len(set(grouped)) == len(grouped)
+    text = build_parser().format_help()
+    assert all(title + ":" in text for title in CONFIG_GROUPS)
+    assert "default: fast 1024, cpu 32" in text and "default 0.99" in text  # num_envs, gamma
