@@ -129,7 +129,23 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
                                       labels=np.asarray(list(methods)),
                                       **{f"returns_{j}": returns[label][i] for j, label in enumerate(methods)}))
         written[name] = results
+        progress(summary_table(results))
+        progress(f"wrote {os.path.join(out, f'eval_{name}')}.json, .npz and .png")
     return written
+
+
+def summary_table(results: dict) -> str:
+    """A few lines per grid: each method's IQM over seeds x grid points with its 95% interval, and the IQM
+    relative to its own nominal return where the grid has that point."""
+    lines = [f"{results['grid']} grid, {results['env']}:  IQM [95% CI]   relative to own nominal"]
+    for label, m in results["methods"].items():
+        agg = m["aggregate"]
+        v, lo, hi = agg["iqm"]
+        rel = agg["relative_iqm"]
+        lines.append(f"  {label:<28s} {v:9.1f} [{lo:.1f}, {hi:.1f}]"
+                     + (f"   {rel[0]:.2f} [{rel[1]:.2f}, {rel[2]:.2f}]" if rel else "   -")
+                     + f"   ({len(m['seeds'])} seeds)")
+    return "\n".join(lines)
 
 
 def grid_aggregates(results: dict) -> dict:

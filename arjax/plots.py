@@ -8,6 +8,28 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import FuncFormatter  # noqa: E402
+
+
+def _short(x, _pos=None) -> str:
+    """Tick labels that stay short: 2.5M, 400k, 12."""
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= scale:
+            return f"{x / scale:g}{suffix}"
+    return f"{x:g}"
+
+
+SHORT_TICKS = FuncFormatter(_short)
+
+
+def _legend_below(fig, axes, ncol: int = 2) -> None:
+    """One legend for the figure, under the axes, where it covers no curve."""
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="lower center", ncol=min(ncol, len(handles)), fontsize=7, frameon=False)
+        fig.tight_layout(rect=(0, 0.06 + 0.05 * ((len(handles) - 1) // ncol), 1, 1))
+    else:
+        fig.tight_layout()
 
 
 def plot_curve(rows: list, path: str, title: str = "") -> None:
@@ -26,10 +48,10 @@ def plot_curve(rows: list, path: str, title: str = "") -> None:
             ax.plot(*zip(*ev), color="C0", lw=2, label="deterministic return, nominal mass")
         ax.set_xlabel(x_label)
         ax.set_ylabel("return")
+        ax.xaxis.set_major_formatter(SHORT_TICKS)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="lower right")
-    fig.suptitle(title)
-    fig.tight_layout()
+    fig.suptitle(title, fontsize=10)
+    _legend_below(fig, axes)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path + ".tmp.png", dpi=110)
     plt.close(fig)
@@ -72,7 +94,7 @@ def plot_grid(results: dict, path: str) -> None:
     os.replace(path + ".tmp.png", path)
 
 
-def plot_learning_curves(curves: dict, path: str) -> None:
+def plot_learning_curves(curves: dict, path: str, title: str = "") -> None:
     """Several runs' deterministic nominal return over training, mean and 95% CI over seeds (one line
     per label), against env steps and against wall time."""
     if not curves:
@@ -84,15 +106,17 @@ def plot_learning_curves(curves: dict, path: str) -> None:
             ax.fill_between(c[x_key], c["ci_low"], c["ci_high"], alpha=0.25)
         ax.set_xlabel(x_label)
         ax.set_ylabel("return (nominal mass, deterministic)")
+        ax.xaxis.set_major_formatter(SHORT_TICKS)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    if title:
+        fig.suptitle(title, fontsize=10)
+    _legend_below(fig, axes, ncol=3)
     fig.savefig(path + ".tmp.png", dpi=110)
     plt.close(fig)
     os.replace(path + ".tmp.png", path)
 
 
-def plot_alpha_ablation(ablation: dict, path: str) -> None:
+def plot_alpha_ablation(ablation: dict, path: str, title: str = "") -> None:
     """Return at nominal mass vs alpha: mean and 95% CI over seeds, one line per ratio/exploration."""
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for label, a in ablation.items():
@@ -102,6 +126,8 @@ def plot_alpha_ablation(ablation: dict, path: str) -> None:
     ax.set_ylabel("return (nominal mass, deterministic)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
+    import textwrap
+    ax.set_title(textwrap.fill(title or "return at nominal mass against alpha", 62), fontsize=8)
     fig.tight_layout()
     fig.savefig(path + ".tmp.png", dpi=110)
     plt.close(fig)

@@ -462,8 +462,13 @@ def summarise(all_folders, out) -> dict:
                                      "ci_low": [float(lo[0]) for _, lo, _ in stats],
                                      "ci_high": [float(hi[0]) for _, _, hi in stats]}
     write_json_atomic(os.path.join(out, "summary.json"), summary)
-    plot_alpha_ablation(summary["ablation"], os.path.join(out, "alpha_ablation.png"))
-    plot_learning_curves(summary["curves"], os.path.join(out, "learning_curves.png"))
+    any_cfg = next(cfg for folders in all_folders.values() for _, cfg in folders.values())
+    what = f"{any_cfg.env} {any_cfg.method}"
+    n_seeds = len({m["seed"] for m in summary["members"].values()})
+    plot_alpha_ablation(summary["ablation"], os.path.join(out, "alpha_ablation.png"),
+                        f"{what}: final nominal return against alpha, mean and 95% CI over {n_seeds} seeds")
+    plot_learning_curves(summary["curves"], os.path.join(out, "learning_curves.png"),
+                         f"{what}: deterministic return during training, mean and 95% CI over {n_seeds} seeds")
     return summary
 
 
@@ -526,6 +531,8 @@ def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking) -> int:
         b = curve["best"]
         print(f"{label}: best mean over {len(seeds)} seeds {b['mean']:.1f} at {b['env_steps']:,} env steps "
               f"({b['wall_time']:.0f} s)")
+    print(f"wrote {os.path.join(args.out, 'summary.json')}, alpha_ablation.png and learning_curves.png, and a "
+          f"run folder per member in {args.out}")
     if not args.no_eval:
         from arjax.evaluate import evaluate_runs
         folders = [f for folders in all_folders.values() for f, _ in folders.values()]

@@ -167,6 +167,8 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     both = evaluate_runs(folders, "custom,noise", str(tmp_path / "out"), episodes=2, masses=(0.5, 1.5),
                          progress=lines.append)  # two grids in one call
     assert any(line.startswith("  100% of the episode steps") for line in lines)  # reported while it ran
+    assert any(line.startswith("wrote ") and "eval_custom" in line for line in lines)  # and said where
+    assert any("IQM [95% CI]" in line for line in lines)
     assert lines.index(next(x for x in lines if "100%" in x)) < lines.index(next(x for x in lines if "done in" in x))
     results = both["custom"]
     validate_results(results)
