@@ -36,7 +36,7 @@ import os
 import sys
 import time
 
-from arjax.envs import ENVS
+from arjax.config import ENVS
 from experiments.common import description
 
 REFERENCE = {"iterations": 100, "ls_iterations": 100}
