@@ -45,7 +45,7 @@ class Transition(NamedTuple):
 class Probe(NamedTuple):
     """Inline evaluation (``Config.eval_inline``): the eval envs riding in the training batch. They act with a
     snapshot of the deterministic actor and normaliser, at nominal mass, one episode per window of
-    ``episode_length`` vectorised steps: the reference episode of ``envs.make_episode_return`` from each
+    ``episode_length`` vectorised steps: the reference episode of ``grid.make_episode_return`` from each
     probe env's initial state. When a window closes its returns are kept and a new snapshot is taken."""
     actor: Any  # the snapshot acting in the current window
     obs_stats: normalizer.RunningStats

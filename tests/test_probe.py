@@ -42,7 +42,7 @@ def single_step(config):
 
 def reference_return(config, snapshot, state):
     """One probe episode stepped alone in a host loop, counting rewards up to and including the first done:
-    the definition of ``envs.make_episode_return``, independent of the batched probes."""
+    the definition of ``grid.make_episode_return``, independent of the batched probes."""
     step, total = single_step(config), 0.0
     for _ in range(config.episode_length):
         state = step(*snapshot, state)
