@@ -25,8 +25,8 @@ import statistics
 import sys
 import time
 
-from arjax.cli import OneLineErrors
-from arjax.config import PRESETS, validate
+from arjax.cli import OneLineErrors, add_config_flags, config_overrides
+from arjax.config import PRESETS, ConfigError, validate
 
 
 def _peak_bytes():
@@ -161,13 +161,6 @@ def main(argv=None):
     p.add_argument("--preset", default="fast", choices=sorted(PRESETS))
     p.add_argument("--steps-per-epoch", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--ls-iterations", type=int, default=None)
-    p.add_argument("--rounds-per-step", type=int, default=None,
-                   help="update rounds per vectorised step (default: the preset's); fewer trade updates for env steps")
-    p.add_argument("--replay-capacity", type=int, default=None,
-                   help="replay rows per run (default: the preset's, at least 4 x num_envs)")
-    p.add_argument("--eval-inline", action="store_true",
-                   help="train with inline-evaluation probes in the batch (their cost; the floor stays env-only)")
     p.add_argument("--no-donate", action="store_true",
                    help="do not donate the train state to the epoch (the donation lever's 'before')")
     p.add_argument("--population", type=int, default=0, help="also time a vmapped population of this many members")
@@ -200,24 +193,24 @@ def main(argv=None):
     g.add_argument("--figure", default=None, help="return against wall time, one line per lever (PNG)")
     g.add_argument("--learning-from", default=None, metavar="JSON,...",
                    help="no training: the table, --figure and --csv of earlier --learning --json files together")
+    # Any other Config field overrides the preset of the timed runs, as in `python -m arjax.train`
+    # (--replay-capacity is raised to 4 x num_envs where it is smaller).
+    add_config_flags(p, skip=("env", "num_envs", "method", "steps_per_epoch"))
     args = p.parse_args(argv)
     if args.learning is not None or args.learning_from:
         from arjax.learning_bench import main as learning_main
         return learning_main(args)
     sizes = [int(x) for x in args.num_envs.split(",") if x]
     methods = [m for m in args.methods.split(",") if m]
-    base = PRESETS[args.preset]
-    if args.rounds_per_step is not None:
-        base = base.replace(rounds_per_step=args.rounds_per_step)
-    if args.eval_inline:
-        base = base.replace(eval_inline=True)
-    if args.replay_capacity is not None:
-        base = base.replace(replay_capacity=args.replay_capacity)
-    configs = {(n, m): validate(base.replace(env=args.env, num_envs=n, method=m, steps_per_epoch=args.steps_per_epoch,
-                                            ls_iterations=args.ls_iterations,
-                                            replay_capacity=max(base.replay_capacity, 4 * n),
-                                            param_groups=min(base.param_groups, n)))
-               for n in sizes for m in methods}
+    base = PRESETS[args.preset].replace(**config_overrides(args))
+    try:
+        configs = {(n, m): validate(base.replace(env=args.env, num_envs=n, method=m, steps_per_epoch=args.steps_per_epoch,
+                                                replay_capacity=max(base.replay_capacity, 4 * n),
+                                                param_groups=min(base.param_groups, n)))
+                   for n in sizes for m in methods}
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
 
     if args.population < 0 or args.eval_seeds < 0 or any(n < 1 for n in sizes):
         p.error("--num-envs, --population and --eval-seeds must be positive")
@@ -227,7 +220,7 @@ def main(argv=None):
 
     from arjax.envs import make_vec_env
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}", flush=True)
-    env = make_vec_env(args.env, base.replace(env=args.env).resolved_backend, base.episode_length, args.ls_iterations)
+    env = make_vec_env(args.env, base.replace(env=args.env).resolved_backend, base.episode_length, base.ls_iterations)
     rows = []
     header = f"{'env':10s} {'envs':>6s} {'method':6s} {'floor/s':>11s} {'train/s':>11s} {'ratio':>6s} " \
              f"{'grads/s':>9s} {'compile s':>9s} {'peak MiB':>9s}"
@@ -249,7 +242,7 @@ def main(argv=None):
     if args.population:
         n = args.population_envs
         cfg = validate(base.replace(env=args.env, num_envs=n, steps_per_epoch=args.steps_per_epoch,
-                                    ls_iterations=args.ls_iterations, param_groups=min(base.param_groups, n),
+                                    param_groups=min(base.param_groups, n),
                                     replay_capacity=max(base.replay_capacity, 4 * n)))
         total = args.population * n
         floor, _ = env_floor(env, total, 100, args.repeats, jax.random.PRNGKey(0))
