@@ -303,6 +303,36 @@ def eta_text(seconds_left: float) -> str:
     return f"ETA {s // 60}m{s % 60:02d}s" if s >= 60 else f"ETA {s}s"
 
 
+# Flags that a config's choices make inert: (does the config ignore them, the fields, why).
+IGNORED_FIELDS = (
+    (lambda c: c.method == "baseline", ("alpha", "ratio", "flipped", "noisy_adversary", "adversary_lr", "off_policy"),
+     "--method baseline (DDPG never consults the adversary)"),
+    (lambda c: c.backbone == "ddpg", ("policy_delay", "target_noise", "target_noise_clip"), "--backbone ddpg"),
+    (lambda c: c.exploration != "ou", ("ou_theta", "ou_sigma", "ou_dt"), "an exploration other than ou"),
+    (lambda c: c.exploration != "param", ("param_sigma", "param_desired_sigma", "param_adapt", "param_interval",
+                                          "param_adapt_every", "param_groups", "noisy_adversary"),
+     "an exploration other than param"),
+)
+
+
+def unused_flag_notes(args, config: Config) -> list:
+    """One note per flag the command line set that the config's method, backbone or exploration ignores
+    (a value that changes the digest but not the run); alpha 0 under baseline is the one DDPG has anyway."""
+    from arjax.cli import config_flag
+    notes, named = [], set()
+    for ignores, fields, why in IGNORED_FIELDS:
+        if not ignores(config):
+            continue
+        for name in fields:
+            value = getattr(args, name, None)
+            if value is None or name in named or (name == "alpha" and value == 0):
+                continue
+            named.add(name)
+            shown = f"{value:g}" if isinstance(value, float) else str(value)
+            notes.append(f"note: {config_flag(name)} {shown} is unused by {why}")
+    return notes
+
+
 def _progress_line(row: dict, epochs_left: int = 0, epoch_seconds: float = 0.0) -> str:
     """The epoch's line; the ETA is the epochs left times the mean epoch time so far (evaluations
     and checkpoints included)."""
@@ -344,9 +374,9 @@ def _main(argv: Optional[Sequence[str]]) -> int:
         return 2
     try:
         platform = jax_backend()  # no compile: only asks which backend is present
-        if args.method == "baseline" and args.alpha not in (None, 0):
-            print(f"note: --alpha {args.alpha:g} is unused by --method baseline (DDPG never consults the "
-                  "adversary)", file=sys.stderr)
+        preset_name = args.preset if args.preset != "auto" else ("fast" if platform != "cpu" else "cpu")
+        for note in unused_flag_notes(args, PRESETS[preset_name].replace(**config_overrides(args))):
+            print(note, file=sys.stderr)  # before validation, which may refuse another field
         config, preset = config_from_args(args, platform)
         if platform == "cpu" and args.preset == "auto":
             print(CPU_WARNING.format(env=config.env, preset=preset), file=sys.stderr)

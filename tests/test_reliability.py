@@ -502,4 +502,13 @@ def test_first_run_messages(tmp_path, capsys):
     assert runner.main(flags[:-2] + ["--method", "baseline", "--alpha", "0.3", "--out", str(tmp_path / "b"),
                                      "--steps", "0"]) == 2  # refused later, after the note
     notes = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("note:")]
-    assert len(notes) == 1 and "--alpha 0.3 is unused by --method baseline" in notes[0]
+    assert "note: --alpha 0.3 is unused by --method baseline (DDPG never consults the adversary)" in notes
+    assert len(notes) == len(set(notes))
+    # every flag that the method, backbone or exploration ignores is named once, and only those
+    assert runner.main(["--preset", "cpu", "--method", "baseline", "--ratio", "4", "--policy-delay", "3",
+                        "--exploration", "ou", "--param-sigma", "0.3", "--ou-sigma", "0.1", "--alpha", "0",
+                        "--out", str(tmp_path / "c"), "--steps", "0"]) == 2
+    notes = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("note:")]
+    assert sorted(notes) == sorted(["note: --ratio 4 is unused by --method baseline (DDPG never consults the adversary)",
+                                    "note: --policy-delay 3 is unused by --backbone ddpg",
+                                    "note: --param-sigma 0.3 is unused by an exploration other than param"]), notes
