@@ -167,13 +167,14 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     key = jax.random.PRNGKey(config.seed)
     k_init, k_eval = jax.random.split(key)
     mesh = make_mesh(devices)
-    check_memory(config, jax.eval_shape(trainer.init, k_init), 1 if mesh is None else mesh.devices.size)
+    abstract = jax.eval_shape(trainer.init, k_init)  # shapes only: the memory check, shardings and restore
+    check_memory(config, abstract, 1 if mesh is None else mesh.devices.size)
     if mesh is None:
         place = lambda ts: jax.device_put(ts)
         init, prefill = jax.jit(trainer.init), jax.jit(trainer.prefill)
         epoch_fn = jax.jit(trainer.epoch, donate_argnums=0)
     else:  # envs and replay split over the devices, the rest replicated (arjax.sharding)
-        shardings = train_state_shardings(jax.eval_shape(trainer.init, k_init), mesh)
+        shardings = train_state_shardings(abstract, mesh)
         place = lambda ts: jax.device_put(ts, shardings)
         init = jax.jit(trainer.init, out_shardings=shardings)
         prefill = jax.jit(trainer.prefill, out_shardings=shardings)
@@ -183,7 +184,6 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
 
     start_epoch, wall_before = 0, 0.0
     if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
-        abstract = jax.eval_shape(trainer.init, k_init)
         ts, start_epoch, had_buffer = checkpoint.restore_newest_intact(ckpt_dir, abstract, config.digest(), progress)
         ts = place(ts)
         if not had_buffer:
