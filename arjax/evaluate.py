@@ -212,6 +212,7 @@ def best_response(folder, steps, seed=0, progress=print):
 
     from arjax import checkpoint
     from arjax.config import Config
+    from arjax.loop import Member, train_epochs
     from arjax.train import make_trainer
     with open(os.path.join(folder, "config.json")) as f:
         config = Config.from_dict(json.load(f)["config"])
@@ -220,18 +221,20 @@ def best_response(folder, steps, seed=0, progress=print):
     trainer = make_trainer(config)
     abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(config.seed))
     ts, _, _ = checkpoint.restore(os.path.join(folder, "checkpoints"), abstract, config.digest())
-    br_config = config.replace(freeze_actor=True, exploration="none", off_policy=False,
+    br_config = config.replace(freeze_actor=True, exploration="none", off_policy=False, eval_every=0,
+                               eval_inline=False, checkpoint_every=0,
                                total_steps=int(steps) + config.prefill_steps * config.num_envs)
     br = make_trainer(br_config, trainer.env)
     fresh = jax.jit(br.init)(jax.random.PRNGKey(10_000 + seed), config.alpha)
     ts = jax.device_put(ts)._replace(adversary=fresh.adversary, adversary_target=fresh.adversary,
                                      adversary_opt=fresh.adversary_opt, key=fresh.key,
                                      adversary_noise=fresh.adversary_noise)
-    epoch = jax.jit(br.epoch)  # no donation: adversary and its target start as the same arrays
-    for e in range(br_config.epochs):
-        ts, m = epoch(ts)
+    # no donation: the adversary and its target start as the same arrays
+    ts, rows = train_epochs(br_config, [Member(folder, None, br_config)], ts, jax.jit(br.epoch), None, first=0,
+                            n_epochs=br_config.epochs, stacked=False, progress=progress,
+                            checkpoints=os.path.join(folder, "checkpoints"))
     progress(f"{folder}: best-response adversary trained for {br_config.epochs * br_config.steps_per_epoch * br_config.num_envs} "
-             f"env steps (adversary loss {float(m['training/adversary_loss']):.3g})")
+             f"env steps (adversary loss {rows[-1]['training/adversary_loss']:.3g})")
     return ts, config
 
 

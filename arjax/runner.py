@@ -16,14 +16,13 @@ import sys
 import time
 from typing import Optional, Sequence
 
-import numpy as np
-
 from arjax import __version__
 from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend
 from arjax.config import PRESETS, Config, ConfigError, validate
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.run_io import read_metrics, truncate_metrics, write_json_atomic
-from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
+from arjax.loop import eta_text
+from arjax.stopping import STOPPED_EXIT_CODE, Stopped
 
 CPU_WARNING = ("warning: no GPU found; MJX physics runs a few thousand env steps/s on 2 CPU cores (Hopper about "
                "2k), so this {env} run uses the CPU-sized preset '{preset}' and learns little (on Hopper a return "
@@ -144,15 +143,16 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
 
 def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, progress,
                 max_epochs: Optional[int], devices: Optional[int], on_epoch, tracking) -> dict:
-    """``run``'s body, with the folder locked."""
+    """``run``'s body, with the folder locked: a population of one member whose state is not stacked
+    (arjax.loop)."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
 
-    from arjax.sharding import make_mesh, train_state_shardings
-
     from arjax import checkpoint, export
+    from arjax.loop import Member, jit_epoch_fn, jit_state_fn, placer, resume_state, train_epochs
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
+    from arjax.sharding import make_mesh, train_state_shardings
     from arjax.train import make_trainer
 
     validate(config)
@@ -169,29 +169,17 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     mesh = make_mesh(devices)
     abstract = jax.eval_shape(trainer.init, k_init)  # shapes only: the memory check, shardings and restore
     check_memory(config, abstract, 1 if mesh is None else mesh.devices.size)
-    if mesh is None:
-        place = lambda ts: jax.device_put(ts)
-        init, prefill = jax.jit(trainer.init), jax.jit(trainer.prefill)
-        epoch_fn = jax.jit(trainer.epoch, donate_argnums=0)
-    else:  # envs and replay split over the devices, the rest replicated (arjax.sharding)
-        shardings = train_state_shardings(abstract, mesh)
-        place = lambda ts: jax.device_put(ts, shardings)
-        init = jax.jit(trainer.init, out_shardings=shardings)
-        prefill = jax.jit(trainer.prefill, out_shardings=shardings)
-        epoch_fn = jax.jit(trainer.epoch, donate_argnums=0,
-                           out_shardings=(shardings, NamedSharding(mesh, PartitionSpec())))
+    # envs and replay split over the devices, the rest replicated (arjax.sharding)
+    shardings = None if mesh is None else train_state_shardings(abstract, mesh)
+    replicated = None if mesh is None else NamedSharding(mesh, PartitionSpec())
+    init, prefill = jit_state_fn(trainer.init, shardings), jit_state_fn(trainer.prefill, shardings)
+    epoch_fn = jit_epoch_fn(trainer.epoch, shardings, replicated)
     evaluate = jax.jit(trainer.evaluate)
 
     start_epoch, wall_before = 0, 0.0
     if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
-        ts, start_epoch, had_buffer = checkpoint.restore_newest_intact(ckpt_dir, abstract, config.digest(), progress)
-        ts = place(ts)
-        if not had_buffer:
-            progress(f"resumed epoch {start_epoch} without a replay buffer: refilling it with "
-                     f"{config.prefill_steps * config.num_envs} random-action steps")
-            ts = prefill(ts)
-        else:
-            progress(f"resumed from epoch {start_epoch}")
+        ts, start_epoch = resume_state(ckpt_dir, abstract, config.digest(), placer(shardings), prefill, config,
+                                       progress)
         if start_epoch >= config.epochs:
             progress(f"already finished at epoch {start_epoch}: the results are in {out} "
                      f"(metrics.jsonl, curve.png, {export.LATEST}, checkpoints/)")
@@ -207,100 +195,26 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
              f"setup {time.time() - t_start:.1f}s on {jax.default_backend()}"
              + (f", sharded over {mesh.devices.size} devices" if mesh is not None else ""))
 
-    last = {}
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
-    windows_seen = int(ts.probe.windows) if config.eval_inline else 0
-    best = export.best_return(out)
+
+    def save(epoch, ts, rows, reason):
+        host = jax.device_get(ts)
+        checkpoint.save(ckpt_dir, epoch, host, config.digest(), include_buffer)
+        export.export_policy(os.path.join(out, export.LATEST), host.actor, host.obs_stats, config, epoch,
+                             rows[0].get("eval/return"), host.adversary if config.uses_adversary else None)
+
+    def line(e, rows, returns, seconds, epoch_seconds):
+        return _progress_line(rows[0], n_epochs - e - 1, epoch_seconds)
+
     log = MetricsLog(out, config, kept_rows, tracking or Tracking())
-    t_loop = time.time()
-    with log, sigterm_requests_stop() as stop_requested:
-        for e in range(start_epoch, n_epochs):
-            ts, m, probe, dt = timed_epoch(epoch_fn, ts)
-            row = {"epoch": e + 1, "env_steps": int(ts.env_steps), "grad_steps": int(ts.grad_steps),
-                   "wall_time": wall_before + time.time() - t_start,
-                   "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
-            row.update({k: float(v) for k, v in m.items()})
-            source, windows_seen = evaluation_due(config, e, n_epochs, probe, windows_seen)
-            if source:
-                if source == "probe":
-                    returns = np.asarray(probe["probe/returns"])
-                    row["eval/env_steps"] = int(probe["probe/env_steps"])
-                else:
-                    returns = np.asarray(evaluate(ts, jax.random.fold_in(k_eval, e)))
-                row["eval/return"] = float(returns.mean())
-                row["eval/return_std"] = float(returns.std())
-            bad = nonfinite_quantity(row)
-            if bad:
-                raise FloatingPointError(f"epoch {e + 1}: {bad}; stopping, the last good checkpoint in {ckpt_dir} "
-                                         "is kept")
-            log.append(row)
-            progress(_progress_line(row, n_epochs - e - 1, (time.time() - t_loop) / (e + 1 - start_epoch)))
-            if on_epoch is not None:
-                on_epoch(row)
-            if source == "separate" and row["eval/return"] > best:  # probes evaluate a snapshot, not ts.actor
-                best = row["eval/return"]
-                actor, stats, adversary = jax.device_get((ts.actor, ts.obs_stats, ts.adversary))
-                export.export_policy(os.path.join(out, export.BEST), actor, stats, config, e + 1, best,
-                                     adversary if config.uses_adversary else None)
-            stopping = stop_requested() and e + 1 < n_epochs
-            periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
-            if periodic or e + 1 == n_epochs or stopping:
-                host = jax.device_get(ts)
-                checkpoint.save(ckpt_dir, e + 1, host, config.digest(), include_buffer)
-                export.export_policy(os.path.join(out, export.LATEST), host.actor, host.obs_stats, config, e + 1,
-                                     row.get("eval/return"), host.adversary if config.uses_adversary else None)
-            last = row
-            if stopping:
-                raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, checkpointed in {ckpt_dir}")
+    _, rows = train_epochs(config, [Member("", out, config)], ts, epoch_fn,
+                           lambda ts, e: evaluate(ts, jax.random.fold_in(k_eval, e)), first=start_epoch,
+                           n_epochs=n_epochs, stacked=False, logs=[log], save=save, progress_line=line,
+                           progress=progress, wall_before=wall_before, t_start=t_start, checkpoints=ckpt_dir,
+                           on_epoch=on_epoch)
     plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
                title=f"{config.env} {config.method} alpha={config.alpha}")
-    return last
-
-
-def timed_epoch(epoch_fn, ts):
-    """One compiled epoch and its wall time: (state, training metrics, ``probe/*`` metrics, seconds). Fetching
-    the metrics is the epoch's one host sync, so the time covers the device work."""
-    import jax
-    t0 = time.time()
-    ts, m = epoch_fn(ts)
-    m = jax.device_get(m)
-    dt = time.time() - t0
-    probe = {k: m.pop(k) for k in list(m) if k.startswith("probe/")}
-    return ts, m, probe, dt
-
-
-def evaluation_due(config: Config, e: int, n_epochs: int, probe: dict, windows_seen: int) -> tuple:
-    """(source, windows_seen) after epoch index ``e``: source is "probe" where an inline-evaluation window
-    closed during the epoch (its returns are in ``probe``), "separate" where the separate evaluator runs
-    (every ``eval_every`` epochs, or only on the final policy under ``eval_inline``), else None. ``probe``
-    holds the epoch's ``probe/*`` metrics, with a leading member axis in a sweep (members share windows)."""
-    last = e + 1 == n_epochs
-    if config.eval_inline:
-        windows = int(np.asarray(probe["probe/windows"]).reshape(-1)[0])
-        if last:
-            return "separate", windows
-        return ("probe" if windows > windows_seen else None), windows
-    due = config.eval_every and ((e + 1) % config.eval_every == 0 or last)
-    return ("separate" if due else None), windows_seen
-
-
-def nonfinite_quantity(row: dict) -> Optional[str]:
-    """What is non-finite in an epoch's metrics row, in words, or None. training/return is NaN by design
-    in an epoch where no episode ended."""
-    for k, v in row.items():
-        if k.startswith("health/nonfinite_") and v > 0:
-            return f"{int(v)} non-finite {k[len('health/nonfinite_'):].replace('_', ' ')}"
-        if isinstance(v, float) and not np.isfinite(v) and k != "training/return":
-            return f"non-finite {k} = {v}"
-    return None
-
-
-def eta_text(seconds_left: float) -> str:
-    """'ETA 1h02m', 'ETA 4m05s' or 'ETA 12s'."""
-    s = int(round(seconds_left))
-    if s >= 3600:
-        return f"ETA {s // 3600}h{s % 3600 // 60:02d}m"
-    return f"ETA {s // 60}m{s % 60:02d}s" if s >= 60 else f"ETA {s}s"
+    return rows[0] if rows else {}
 
 
 # Flags that a config's choices make inert: (does the config ignore them, the fields, why).

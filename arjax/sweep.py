@@ -24,7 +24,6 @@ checkpoints under ``<out>/population/``; with several devices each chunk's membe
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shutil
@@ -37,7 +36,7 @@ import numpy as np
 from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.config import PRESETS, ConfigError, validate
-from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_requests_stop
+from arjax.stopping import STOPPED_EXIT_CODE, Stopped
 
 
 def parse_floats(text: str, name: str) -> List[float]:
@@ -211,7 +210,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
     from arjax.run_io import read_metrics, truncate_metrics
-    from arjax.runner import eta_text, evaluation_due, nonfinite_quantity, timed_epoch, write_run_config
+    from arjax.loop import Member, eta_text, jit_epoch_fn, jit_state_fn, placer, resume_state, train_epochs
+    from arjax.runner import write_run_config
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
 
@@ -267,20 +267,15 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     def epoch(ts):
         return trainer.epoch(ts)
 
-    if mesh is None:
-        start_v = jax.jit(jax.vmap(start))
-        epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0)
-        refill_v = jax.jit(jax.vmap(trainer.prefill), donate_argnums=0)
-        place = jax.device_put
-    else:
+    shardings = metric_shardings = None
+    if mesh is not None:  # each chunk's members split over the devices (arjax.sharding)
         shape = jax.eval_shape(jax.vmap(start), jnp.zeros((per_chunk, 2), jnp.uint32), jnp.zeros(per_chunk),
                                jnp.zeros((per_chunk, 3)), jnp.zeros(per_chunk, jnp.int32))
         shardings = population_shardings(shape, mesh)
-        start_v = jax.jit(jax.vmap(start), out_shardings=shardings)
-        epoch_v = jax.jit(jax.vmap(epoch), donate_argnums=0, out_shardings=(shardings, population_shardings(
-            jax.eval_shape(jax.vmap(epoch), shape)[1], mesh)))
-        refill_v = jax.jit(jax.vmap(trainer.prefill), donate_argnums=0, out_shardings=shardings)
-        place = lambda ts: jax.device_put(ts, shardings)
+        metric_shardings = population_shardings(jax.eval_shape(jax.vmap(epoch), shape)[1], mesh)
+    start_v = jit_state_fn(jax.vmap(start), shardings)
+    epoch_v = jit_epoch_fn(jax.vmap(epoch), shardings, metric_shardings)
+    refill_v = jit_state_fn(jax.vmap(trainer.prefill), shardings, donate=True)
     evaluate_v = jax.jit(trainer.evaluate_members)
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
     folders = {}
@@ -324,74 +319,32 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             ts, first = start_v(k_inits, alphas_arr, lrs_arr, ratios_arr), 0
         else:
             abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr, ratios_arr)
-            ts, first, had_buffer = checkpoint.restore(pop_dir, abstract, pop_digest)
-            ts = place(ts)
-            if not had_buffer:
-                progress(f"[sweep {tag}] chunk {chunk} resumed epoch {first} without replay buffers: "
-                         f"refilling each with {config.prefill_steps * config.num_envs} random-action steps")
-                ts = refill_v(ts)
-            else:
-                progress(f"[sweep {tag}] chunk {chunk} resumed from epoch {first}")
-        windows_seen = int(np.asarray(ts.probe.windows)[0]) if config.eval_inline else 0
-        best = {m: export.best_return(folders[key_of(*m)][0]) for m in part[:real]}
+            ts, first = resume_state(pop_dir, abstract, pop_digest, placer(shardings), refill_v, config, progress,
+                                     f"[sweep {tag}] chunk {chunk} ", stacked=True)
         group = (tracking or Tracking())._replace(group=os.path.basename(os.path.normpath(out)))
-        logs = {m: MetricsLog(folders[key_of(*m)][0], folders[key_of(*m)][1], kept_rows.get(m),
-                              group if group.project else Tracking()) for m in part[:real]}
-        with contextlib.ExitStack() as open_logs, sigterm_requests_stop() as stop_requested:
-            for log in logs.values():
-                open_logs.enter_context(log)
-            for e in range(first, n_epochs):
-                ts, m, probe, dt = timed_epoch(epoch_v, ts)
-                source, windows_seen = evaluation_due(config, e, config.epochs, probe, windows_seen)
-                returns = None
-                if source == "probe":
-                    returns = np.asarray(probe["probe/returns"])
-                elif source == "separate":
-                    returns = np.asarray(evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)))
-                sps = per_chunk * config.num_envs * config.steps_per_epoch / dt
-                env_steps, grad_steps = np.asarray(ts.env_steps), np.asarray(ts.grad_steps)
-                for i, entry in enumerate(part[:real]):
-                    row = {"epoch": e + 1, "env_steps": int(env_steps[i]), "grad_steps": int(grad_steps[i]),
-                           "wall_time": wall_before + time.time() - t_start,
-                           "steps_per_sec": config.num_envs * config.steps_per_epoch / dt}
-                    row.update({k: float(v[i]) for k, v in m.items()})
-                    if source == "probe":
-                        row["eval/env_steps"] = int(probe["probe/env_steps"][i])
-                    if returns is not None:
-                        row["eval/return"] = float(returns[i].mean())
-                        row["eval/return_std"] = float(returns[i].std())
-                    bad = nonfinite_quantity(row)
-                    if bad:
-                        raise FloatingPointError(f"member {name_of(*entry)}, epoch "
-                                                 f"{e + 1}: {bad}; stopping the sweep, the last good population "
-                                                 f"checkpoint in {pop_dir} is kept")
-                    logs[entry].append(row)
-                if source == "separate":  # probes evaluate a snapshot, not the members' current actors
-                    improved = [i for i, m in enumerate(part[:real]) if returns[i].mean() > best[m]]
-                    if improved:
-                        policies = jax.device_get((ts.actor, ts.obs_stats, ts.adversary))
-                    for i in improved:
-                        m = part[i]
-                        best[m] = float(returns[i].mean())
-                        folder, member_cfg = folders[key_of(*m)]
-                        actor, stats, adversary = jax.tree.map(lambda x: x[i], policies)
-                        export.export_policy(os.path.join(folder, export.BEST), actor, stats, member_cfg, e + 1,
-                                             best[m], adversary if config.uses_adversary else None)
-                line = f"epoch {e + 1:5d} | population {sps:>12,.0f} env steps/s"
-                epochs_left = (n_epochs - e - 1) + (n_chunks - chunk - 1) * n_epochs
-                if epochs_left:  # at this chunk's mean epoch time so far, set-up included
-                    line += f" | chunk {chunk + 1}/{n_chunks} {eta_text(epochs_left * (time.time() - t_start) / (e + 1 - first))}"
-                if returns is not None:
-                    means = returns[:real].mean(axis=1)
-                    line += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
-                progress(line)
-                stopping = stop_requested() and e + 1 < config.epochs
-                periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
-                if (periodic and e + 1 < config.epochs) or stopping:
-                    checkpoint.save(pop_dir, e + 1, jax.device_get(ts), pop_digest, include_buffer)
-                if stopping:
-                    raise Stopped(f"SIGTERM: stopped after epoch {e + 1}, the population checkpointed in "
-                                  f"{pop_dir}")
+        chunk_members = [Member(name_of(*m), *folders[key_of(*m)]) for m in part[:real]]
+        logs = [MetricsLog(mb.folder, mb.config, kept_rows.get(m), group if group.project else Tracking())
+                for mb, m in zip(chunk_members, part[:real])]
+
+        def save(epoch, ts, rows, reason):
+            if epoch < config.epochs:  # the final state goes into the members' own checkpoints below
+                checkpoint.save(pop_dir, epoch, jax.device_get(ts), pop_digest, include_buffer)
+
+        def line(e, rows, returns, seconds, epoch_seconds):
+            text = (f"epoch {e + 1:5d} | population "
+                    f"{per_chunk * config.num_envs * config.steps_per_epoch / seconds:>12,.0f} env steps/s")
+            epochs_left = (n_epochs - e - 1) + (n_chunks - chunk - 1) * n_epochs
+            if epochs_left:
+                text += f" | chunk {chunk + 1}/{n_chunks} {eta_text(epochs_left * epoch_seconds)}"
+            if returns is not None:
+                means = returns[:real].mean(axis=1)
+                text += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
+            return text
+
+        ts, _ = train_epochs(config, chunk_members, ts, epoch_v,
+                             lambda ts, e: evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)),
+                             first=first, n_epochs=n_epochs, stacked=True, logs=logs, save=save, progress_line=line,
+                             progress=progress, wall_before=wall_before, t_start=t_start, checkpoints=pop_dir)
         if n_epochs < config.epochs:
             continue
         host = jax.device_get(ts)

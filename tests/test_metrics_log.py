@@ -90,7 +90,8 @@ def test_track_without_wandb_is_one_line_before_any_run(monkeypatch):
 
 
 def test_progress_lines_give_an_eta():
-    from arjax.runner import _progress_line, eta_text
+    from arjax.loop import eta_text
+    from arjax.runner import _progress_line
     assert [eta_text(s) for s in (5, 125, 3725)] == ["ETA 5s", "ETA 2m05s", "ETA 1h02m"]
     row = {"epoch": 3, "env_steps": 1000, "steps_per_sec": 50.0, "training/critic_loss": 0.1, "wall_time": 12.0}
     assert _progress_line(row, epochs_left=7, epoch_seconds=2.0).endswith("| ETA 14s")

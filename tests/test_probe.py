@@ -89,7 +89,7 @@ def test_probes_leave_training_unchanged():
 def test_evaluation_due_takes_probe_windows_and_ends_with_a_separate_evaluation():
     """The host loop's choice (runner and sweep): a probe row whenever a window closed during the epoch, the
     separate evaluator on the final policy; without probes, every eval_every epochs and at the end."""
-    from arjax.runner import evaluation_due
+    from arjax.loop import evaluation_due
     windows_per_epoch = [0, 1, 1, 2, 2]  # windows closed by the end of each of 5 epochs (per member in a sweep)
     seen, sources = 0, []
     for e, w in enumerate(windows_per_epoch):

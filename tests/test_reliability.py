@@ -176,7 +176,7 @@ def test_nonfinite_stops_the_run_and_keeps_a_finite_checkpoint(poison, tmp_path,
 
 
 def test_epoch_counts_nonfinite_params_and_the_guard_names_them():
-    from arjax.runner import nonfinite_quantity
+    from arjax.loop import nonfinite_quantity
     trainer = make_trainer(TINY)
     ts = jax.jit(trainer.prefill)(jax.jit(trainer.init)(jax.random.PRNGKey(0)))
     epoch = jax.jit(trainer.epoch)
