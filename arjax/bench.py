@@ -25,8 +25,8 @@ import statistics
 import sys
 import time
 
-from arjax.cli import OneLineErrors, add_config_flags, config_overrides
-from arjax.config import PRESETS, ConfigError, validate
+from arjax.cli import OneLineErrors, add_config_flags, config_overrides, run_command
+from arjax.config import PRESETS, validate
 
 
 def _peak_bytes():
@@ -199,18 +199,19 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.learning is not None or args.learning_from:
         from arjax.learning_bench import main as learning_main
-        return learning_main(args)
+        return run_command(lambda: learning_main(args))
+    return run_command(lambda: throughput(args, p))
+
+
+def throughput(args, p) -> int:
+    """The throughput table: env-only floor against training, per batch size and method."""
     sizes = [int(x) for x in args.num_envs.split(",") if x]
     methods = [m for m in args.methods.split(",") if m]
     base = PRESETS[args.preset].replace(**config_overrides(args))
-    try:
-        configs = {(n, m): validate(base.replace(env=args.env, num_envs=n, method=m, steps_per_epoch=args.steps_per_epoch,
-                                                replay_capacity=max(base.replay_capacity, 4 * n),
-                                                param_groups=min(base.param_groups, n)))
-                   for n in sizes for m in methods}
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    configs = {(n, m): validate(base.replace(env=args.env, num_envs=n, method=m, steps_per_epoch=args.steps_per_epoch,
+                                            replay_capacity=max(base.replay_capacity, 4 * n),
+                                            param_groups=min(base.param_groups, n)))
+               for n in sizes for m in methods}
 
     if args.population < 0 or args.eval_seeds < 0 or any(n < 1 for n in sizes):
         p.error("--num-envs, --population and --eval-seeds must be positive")

@@ -140,6 +140,41 @@ def jax_backend() -> str:
                              if wanted else "check the jaxlib install")) from None
 
 
+# The errors every command reports as one `error:` line, and their exit status: 2 for bad input, 1 for a
+# run that failed (a damaged file, a full or read-only disk, a diverged loss). A class is looked up only
+# once its module is loaded, since an error of a module never imported cannot have been raised, and
+# importing orbax or JAX here would undo the early validation.
+EXIT_STATUS = (("arjax.config", "ConfigError", 2), ("arjax.grid", "EvaluationError", 2),
+               ("arjax.checkpoint", "CheckpointError", 1), ("arjax.export", "ExportError", 1),
+               ("arjax.render", "RenderError", 1), ("builtins", "FloatingPointError", 1), ("builtins", "OSError", 1))
+
+
+def exit_status(exc: BaseException) -> Optional[int]:
+    """The exit status of an error in EXIT_STATUS, or None for any other (a bug, which keeps its traceback)."""
+    for module, name, status in EXIT_STATUS:
+        cls = getattr(sys.modules.get(module), name, None)
+        if cls is not None and isinstance(exc, cls):
+            return status
+    return None
+
+
+def run_command(body: typing.Callable[[], int], stop_hint: str = "") -> int:
+    """``body()``'s exit status. An error of EXIT_STATUS ends as one line on stderr and its status; a SIGTERM
+    stop (arjax.stopping.Stopped) as its line, ``stop_hint`` where it can be resumed, and 143."""
+    from arjax.stopping import STOPPED_EXIT_CODE, Stopped
+    try:
+        return body()
+    except Stopped as exc:
+        print(f"{exc}{stop_hint if exc.resumable else ''}", file=sys.stderr)
+        return STOPPED_EXIT_CODE
+    except Exception as exc:
+        status = exit_status(exc)
+        if status is None:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return status
+
+
 COMMANDS = {"train": "arjax.runner", "sweep": "arjax.sweep", "evaluate": "arjax.evaluate", "render": "arjax.render",
             "bench": "arjax.bench"}
 USAGE = f"usage: arjax {{{','.join(COMMANDS)}}} [flags]   (arjax COMMAND --help lists a command's flags)"

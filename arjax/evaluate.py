@@ -45,6 +45,7 @@ import time
 
 import numpy as np
 
+from arjax.cli import run_command
 from arjax.grid import (GRIDS, MAX_PARALLEL_EPISODES, EvaluationError, call_size, grid_names, make_adversarial_policy, make_grid_evaluator, make_policy)
 from arjax.run_io import POLICIES, load_policies, load_runs, write_grid
 from arjax.stats import bootstrap_ci
@@ -345,29 +346,25 @@ def main(argv=None):
                    help="with --against-adversary: also train a fresh adversary against the frozen actor for "
                         "this many env steps and evaluate against it")
     args = p.parse_args(argv)
-    from arjax.checkpoint import CheckpointError
-    try:
-        for folder in args.runs:
-            if not os.path.isdir(folder):
-                raise EvaluationError(f"run folder {folder!r} does not exist")
-        if args.masses and any(m <= 0 for m in args.masses):
-            raise EvaluationError(f"masses must be > 0, got {args.masses}")
-        if args.noise_probs and any(not 0 <= q <= 1 for q in args.noise_probs):
-            raise EvaluationError(f"noise probabilities must be in [0, 1], got {args.noise_probs}")
-        if args.max_parallel < 1:
-            raise EvaluationError(f"max_parallel must be >= 1, got {args.max_parallel}")
-        bodies = tuple(b for b in args.bodies.split(",") if b) if args.bodies else None
-        evaluate_runs(args.runs, grid_names(args.grid), args.out, args.episodes, args.masses, args.noise_probs, args.seed,
-                      bodies=bodies, max_parallel=args.max_parallel, policy=args.policy)
-        if args.against_adversary:
-            evaluate_against_adversary(args.runs, args.out, args.episodes or 100, args.seed,
-                                       best_response_steps=args.best_response_steps)
-    except EvaluationError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except CheckpointError as exc:  # a truncated or altered checkpoint: one line, as train's resume says it
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    return run_command(lambda: _main(args))
+
+
+def _main(args) -> int:
+    for folder in args.runs:
+        if not os.path.isdir(folder):
+            raise EvaluationError(f"run folder {folder!r} does not exist")
+    if args.masses and any(m <= 0 for m in args.masses):
+        raise EvaluationError(f"masses must be > 0, got {args.masses}")
+    if args.noise_probs and any(not 0 <= q <= 1 for q in args.noise_probs):
+        raise EvaluationError(f"noise probabilities must be in [0, 1], got {args.noise_probs}")
+    if args.max_parallel < 1:
+        raise EvaluationError(f"max_parallel must be >= 1, got {args.max_parallel}")
+    bodies = tuple(b for b in args.bodies.split(",") if b) if args.bodies else None
+    evaluate_runs(args.runs, grid_names(args.grid), args.out, args.episodes, args.masses, args.noise_probs, args.seed,
+                  bodies=bodies, max_parallel=args.max_parallel, policy=args.policy)
+    if args.against_adversary:
+        evaluate_against_adversary(args.runs, args.out, args.episodes or 100, args.seed,
+                                   best_response_steps=args.best_response_steps)
     return 0
 
 

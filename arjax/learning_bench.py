@@ -331,16 +331,12 @@ def main(args) -> int:
     from arjax.sweep import parse_floats
     if args.learning_from:
         return merge(args.learning_from.split(","), args.figure, args.csv)
-    try:
-        if args.learning not in BRAX_ENVS:
-            raise ConfigError(f"learning={args.learning!r} must be one of {', '.join(BRAX_ENVS)}")
-        levers = [(spec, parse_lever(spec)) for spec in (args.lever or ["fast"])]
-        alphas = parse_floats(args.alphas, "alphas") if args.alphas else None
-        if args.seeds < 1 or args.seconds <= 0 or args.snapshot_every <= 0 or args.learning_episodes < 1:
-            raise ConfigError("seeds, seconds, snapshot-every and learning-episodes must be positive")
-    except ConfigError as exc:
-        print(f"error: {exc}")
-        return 2
+    if args.learning not in BRAX_ENVS:
+        raise ConfigError(f"learning={args.learning!r} must be one of {', '.join(BRAX_ENVS)}")
+    levers = [(spec, parse_lever(spec)) for spec in (args.lever or ["fast"])]
+    alphas = parse_floats(args.alphas, "alphas") if args.alphas else None
+    if args.seeds < 1 or args.seconds <= 0 or args.snapshot_every <= 0 or args.learning_episodes < 1:
+        raise ConfigError("seeds, seconds, snapshot-every and learning-episodes must be positive")
     t = time.time()
     import jax
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}; "

@@ -17,12 +17,12 @@ import time
 from typing import Optional, Sequence
 
 from arjax import __version__
-from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend
+from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend, run_command
 from arjax.config import PRESETS, Config, ConfigError, validate
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.run_io import read_metrics, truncate_metrics, write_json_atomic
 from arjax.loop import eta_text
-from arjax.stopping import STOPPED_EXIT_CODE, Stopped
+from arjax.stopping import Stopped
 
 CPU_WARNING = ("warning: no GPU found; MJX physics runs a few thousand env steps/s on 2 CPU cores (Hopper about "
                "2k), so this {env} run uses the CPU-sized preset '{preset}' and learns little (on Hopper a return "
@@ -258,7 +258,7 @@ def _progress_line(row: dict, epochs_left: int = 0, epoch_seconds: float = 0.0) 
 
 
 def _stopped_early(signum, frame):
-    raise Stopped(EARLY_STOP)
+    raise Stopped(EARLY_STOP, resumable=False)
 
 
 EARLY_STOP = "SIGTERM before the first epoch: stopped, nothing to resume yet"
@@ -270,49 +270,28 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     # imports, set-up or the first compile ends the run with a line saying so instead of silently.
     previous = signal.signal(signal.SIGTERM, _stopped_early)
     try:
-        return _main(argv)
-    except Stopped as exc:  # before the first epoch
-        print(str(exc), file=sys.stderr)
-        return STOPPED_EXIT_CODE
+        args = build_parser().parse_args(argv)
+        hint = "; run the same command again" if args.resume else "; continue with the same command plus --resume"
+        return run_command(lambda: _main(args), hint)
     finally:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _main(argv: Optional[Sequence[str]]) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def _main(args: argparse.Namespace) -> int:
     try:
         tracking = tracking_from_args(args)
     except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        platform = jax_backend()  # no compile: only asks which backend is present
-        preset_name = args.preset if args.preset != "auto" else ("fast" if platform != "cpu" else "cpu")
-        for note in unused_flag_notes(args, PRESETS[preset_name].replace(**config_overrides(args))):
-            print(note, file=sys.stderr)  # before validation, which may refuse another field
-        config, preset = config_from_args(args, platform)
-        if platform == "cpu" and args.preset == "auto":
-            print(CPU_WARNING.format(env=config.env, preset=preset), file=sys.stderr)
-
-        out = args.out or os.path.join("runs", f"{config.env}-{config.method}-a{config.alpha}-s{config.seed}")
-        check_devices(config, args.devices)
-        prepare_run_folder(out, config, args.resume)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    from arjax.checkpoint import CheckpointError
-    try:
-        run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint, devices=args.devices,
-            tracking=tracking)
-    except ConfigError as exc:  # another process holds the folder, or started the same run first
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (CheckpointError, FloatingPointError, OSError) as exc:  # OSError: a read-only or full disk
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except Stopped as exc:
-        hint = "run the same command again" if args.resume else "continue with the same command plus --resume"
-        print(str(exc) if str(exc) == EARLY_STOP else f"{exc}; {hint}", file=sys.stderr)
-        return STOPPED_EXIT_CODE
+        raise ConfigError(str(exc)) from None
+    platform = jax_backend()  # no compile: only asks which backend is present
+    preset_name = args.preset if args.preset != "auto" else ("fast" if platform != "cpu" else "cpu")
+    for note in unused_flag_notes(args, PRESETS[preset_name].replace(**config_overrides(args))):
+        print(note, file=sys.stderr)  # before validation, which may refuse another field
+    config, preset = config_from_args(args, platform)
+    if platform == "cpu" and args.preset == "auto":
+        print(CPU_WARNING.format(env=config.env, preset=preset), file=sys.stderr)
+    out = args.out or os.path.join("runs", f"{config.env}-{config.method}-a{config.alpha}-s{config.seed}")
+    check_devices(config, args.devices)
+    prepare_run_folder(out, config, args.resume)
+    run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint, devices=args.devices,
+        tracking=tracking)
     return 0

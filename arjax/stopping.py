@@ -15,7 +15,12 @@ STOPPED_EXIT_CODE = 128 + signal.SIGTERM
 
 
 class Stopped(Exception):
-    """Raised by a host loop after it checkpointed the epoch during which SIGTERM arrived."""
+    """Raised by a host loop after it checkpointed the epoch during which SIGTERM arrived (``resumable``), or
+    by a command stopped before its first epoch, which left nothing to resume."""
+
+    def __init__(self, message: str, resumable: bool = True):
+        super().__init__(message)
+        self.resumable = resumable
 
 
 @contextlib.contextmanager

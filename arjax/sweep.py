@@ -33,10 +33,9 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend
+from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend, run_command
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.config import PRESETS, ConfigError, validate
-from arjax.stopping import STOPPED_EXIT_CODE, Stopped
 
 
 def parse_floats(text: str, name: str) -> List[float]:
@@ -436,18 +435,17 @@ def members_by_ratio(folders):
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parse_args(argv)
+    return run_command(lambda: _main(args), "; continue with --resume")
+
+
+def _main(args) -> int:
     from arjax.folder_lock import lock_folder, unlock_folder
     try:
         tracking = tracking_from_args(args)
     except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        configs, alphas, seeds, learning_rates = build_configs(args, jax_backend())
-        lock = lock_folder(args.out)  # before sweep.json is written: one sweep per folder at a time
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        raise ConfigError(str(exc)) from None
+    configs, alphas, seeds, learning_rates = build_configs(args, jax_backend())
+    lock = lock_folder(args.out)  # before sweep.json is written: one sweep per folder at a time
     try:
         return _sweep_into(args, configs, alphas, seeds, learning_rates, tracking)
     finally:
@@ -456,28 +454,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking) -> int:
     """``main``'s body, with the sweep folder locked."""
-    try:
-        prepare_sweep_folder(args.out, configs, alphas, seeds, args.resume,
-                             learning_rates if len(learning_rates) > 1 else None)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    from arjax.checkpoint import CheckpointError
-    try:
-        folders = train_population(next(iter(configs.values())), alphas, seeds, args.out,
-                                   memory_fraction=args.memory_fraction, resume=args.resume,
-                                   include_buffer=not args.no_buffer_checkpoint, learning_rates=learning_rates,
-                                   ratios=list(configs), tracking=tracking)
-        all_folders = members_by_ratio(folders)
-    except ConfigError as exc:  # a member that cannot fit the device
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (CheckpointError, FloatingPointError, OSError) as exc:  # OSError: a read-only or full disk
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except Stopped as exc:
-        print(f"{exc}; continue with --resume", file=sys.stderr)
-        return STOPPED_EXIT_CODE
+    prepare_sweep_folder(args.out, configs, alphas, seeds, args.resume,
+                         learning_rates if len(learning_rates) > 1 else None)
+    folders = train_population(next(iter(configs.values())), alphas, seeds, args.out,
+                               memory_fraction=args.memory_fraction, resume=args.resume,
+                               include_buffer=not args.no_buffer_checkpoint, learning_rates=learning_rates,
+                               ratios=list(configs), tracking=tracking)
+    all_folders = members_by_ratio(folders)
     summary = summarise(all_folders, args.out)
     print(json.dumps(summary["ablation"], indent=1))
     for label, curve in summary["curves"].items():

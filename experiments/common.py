@@ -256,19 +256,7 @@ def grid_statistics(results: Dict[str, dict], label: str) -> dict:
 
 
 def main_guard(fn: Callable[[], int]) -> int:
-    """One `error:` line and exit status 2 for bad input, 1 for a failed run, as the other commands do;
-    after SIGTERM, one line and 143."""
-    from arjax.checkpoint import CheckpointError
-    from arjax.evaluate import EvaluationError
-    from arjax.stopping import STOPPED_EXIT_CODE, Stopped
-    try:
-        return fn()
-    except (ConfigError, EvaluationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (CheckpointError, FloatingPointError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except Stopped as exc:
-        print(f"{exc}; the same command continues from there", file=sys.stderr)
-        return STOPPED_EXIT_CODE
+    """One `error:` line and exit status 2 for bad input, 1 for a failed run, as the other commands do
+    (arjax.cli.run_command); after SIGTERM, one line and 143."""
+    from arjax.cli import run_command
+    return run_command(fn, "; the same command continues from there")

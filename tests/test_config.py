@@ -90,3 +90,33 @@ def test_help_groups_every_config_field_and_shows_its_default():
     text = build_parser().format_help()
     assert all(title + ":" in text for title in CONFIG_GROUPS)
     assert "default: fast 1024, cpu 32" in text and "default 0.99" in text  # num_envs, gamma
+
+
+def test_every_command_maps_errors_to_one_line_and_one_exit_status(capsys):
+    """arjax.cli.run_command: bad input 2, a failed run 1, SIGTERM 143 with the resume hint only where
+    there is something to resume; any other error is a bug and keeps its traceback."""
+    from arjax.checkpoint import CheckpointError
+    from arjax.cli import run_command
+    from arjax.config import ConfigError
+    from arjax.export import ExportError
+    from arjax.grid import EvaluationError
+    from arjax.stopping import Stopped
+
+    def raising(exc):
+        def body():
+            raise exc
+        return body
+
+    cases = [(ConfigError("bad field"), 2), (EvaluationError("bad grid"), 2), (CheckpointError("damaged"), 1),
+             (ExportError("truncated"), 1), (FloatingPointError("nan"), 1), (OSError(28, "No space left"), 1)]
+    for exc, status in cases:
+        assert run_command(raising(exc)) == status, exc
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("error: "), err
+    assert run_command(raising(Stopped("stopped after epoch 3")), "; resume") == 143
+    assert capsys.readouterr().err == "stopped after epoch 3; resume\n"
+    assert run_command(raising(Stopped("nothing yet", resumable=False)), "; resume") == 143
+    assert capsys.readouterr().err == "nothing yet\n"
+    with pytest.raises(KeyError):
+        run_command(raising(KeyError("a bug")))
+    assert run_command(lambda: 0) == 0

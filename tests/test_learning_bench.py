@@ -86,5 +86,5 @@ def test_bad_learning_input_fails_in_one_line_before_jax_compiles(capsys):
     assert main(["--learning", "hoper"]) == 2
     assert main(["--learning", "hopper", "--lever", "fast batch_size=-3"]) == 2
     assert main(["--learning", "hopper", "--seconds", "0"]) == 2
-    lines = [l for l in capsys.readouterr().out.splitlines() if l]
+    lines = [l for l in capsys.readouterr().err.splitlines() if l]
     assert len(lines) == 3 and all(l.startswith("error: ") for l in lines)
