@@ -24,11 +24,16 @@ from typing import List, NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from arjax.cli import OneLineErrors
+from arjax.cli import OneLineErrors, run_command
+from arjax.config import ConfigError
 
 FORMATS = (".html", ".gif", ".png", ".mp4")
 FILMSTRIP_FRAMES = 6  # frames per row of a .png still
 VIDEO_FPS = 30
+
+
+class RenderError(RuntimeError):
+    """What stops an episode from being rendered once the flags are valid, in one line."""
 
 
 class Frame(NamedTuple):
@@ -43,6 +48,11 @@ class Episode(NamedTuple):
     episode_return: float
     dt: float  # seconds of simulated time per frame
     sys: object  # the brax System (unscaled: the viewers need geometry only)
+
+
+class Rollout(NamedTuple):
+    play: object  # (mass, seed) -> Episode
+    sys: object  # the brax System, for the renderer
 
 
 def default_gl_backend() -> str:
@@ -73,42 +83,44 @@ def parse_args(argv):
 
 
 def check_args(args) -> List[float]:
-    """The masses; ValueError in one line for what cannot work, before JAX loads."""
+    """The masses; ConfigError in one line for what cannot work, before JAX loads."""
     ext = os.path.splitext(args.out)[1].lower()
     if ext not in FORMATS:
-        raise ValueError(f"--out {args.out!r} must end in one of {', '.join(FORMATS)}")
+        raise ConfigError(f"--out {args.out!r} must end in one of {', '.join(FORMATS)}")
     try:
         masses = [float(m) for m in args.mass.split(",")]
     except ValueError:
-        raise ValueError(f"--mass {args.mass!r} must be a number or a comma list of numbers") from None
+        raise ConfigError(f"--mass {args.mass!r} must be a number or a comma list of numbers") from None
     if not masses or any(not np.isfinite(m) or m <= 0 for m in masses):
-        raise ValueError(f"--mass {args.mass!r}: every mass must be finite and > 0")
+        raise ConfigError(f"--mass {args.mass!r}: every mass must be finite and > 0")
     if len(masses) > 1 and ext != ".png":
-        raise ValueError("several --mass values need a .png filmstrip (one row per mass)")
+        raise ConfigError("several --mass values need a .png filmstrip (one row per mass)")
     if not 0.0 <= args.noise_prob <= 1.0:
-        raise ValueError(f"--noise-prob {args.noise_prob} must be in [0, 1]")
+        raise ConfigError(f"--noise-prob {args.noise_prob} must be in [0, 1]")
     if args.steps is not None and args.steps < 1:
-        raise ValueError(f"--steps {args.steps} must be >= 1")
+        raise ConfigError(f"--steps {args.steps} must be >= 1")
     if min(args.height, args.width) < 16:
-        raise ValueError("--height and --width must be >= 16 pixels")
+        raise ConfigError("--height and --width must be >= 16 pixels")
     return masses
 
 
-def rollout(policy_file, mass: float, noise_prob: float = 0.0, adversary: bool = False, seed: int = 0,
-            steps: Optional[int] = None) -> Episode:
-    """One episode of the exported policy (``arjax.export.ExportedPolicy``), as the evaluation plays it."""
+def make_rollout(policy_file, noise_prob: float = 0.0, adversary: bool = False, steps: Optional[int] = None):
+    """``Rollout(play, sys)``: ``play(mass, seed) -> Episode`` plays an episode of the exported policy
+    (``arjax.export.ExportedPolicy``) as the evaluation plays it. The env is built and the episode compiled
+    once, for every mass and seed."""
     import jax
     import jax.numpy as jnp
 
     from arjax import normalizer, robust
-    from arjax.envs import make_vec_env, perturb_action
+    from arjax.envs import make_brax_env, make_vec_env, perturb_action
     from arjax.networks import networks_of
     c = policy_file.config
     if adversary and policy_file.adversary is None:
-        raise ValueError("--adversary: this policy file holds no adversary (a DDPG run, or one exported "
-                         "before adversaries were)")
+        raise RenderError("--adversary: this policy file holds no adversary (a DDPG run, or one exported "
+                          "before adversaries were)")
     length = min(steps or c.episode_length, c.episode_length)
     env = make_vec_env(c.env, c.resolved_backend, length, c.ls_iterations)
+    brax_env = make_brax_env(c.env, c.resolved_backend, c.ls_iterations)
     pi = networks_of(c, env.obs_size, env.action_size).policy_apply
 
     def act(obs, key):
@@ -118,9 +130,10 @@ def rollout(policy_file, mass: float, noise_prob: float = 0.0, adversary: bool =
             return robust.executed_action(c.method, c.alpha, a, pi(policy_file.adversary, x), key)
         return a
 
-    def episode(key):
+    @jax.jit
+    def episode(key, mass):
         k_reset, k_run = jax.random.split(key)
-        state = env.reset_single(k_reset, jnp.float32(mass))
+        state = env.reset_single(k_reset, mass)
 
         def body(state, k):
             k_act, k_noise = jax.random.split(k)
@@ -133,14 +146,22 @@ def rollout(policy_file, mass: float, noise_prob: float = 0.0, adversary: bool =
         _, (q, qd, x, reward, done) = jax.lax.scan(body, state, jax.random.split(k_run, length))
         return (first.q, first.qd, first.x), (q, qd, x, reward, done)
 
-    (q0, qd0, x0), (q, qd, x, reward, done) = jax.device_get(jax.jit(episode)(jax.random.PRNGKey(seed)))
-    ended = np.flatnonzero(np.asarray(done) > 0.5)
-    n = int(ended[0]) + 1 if ended.size else length  # the steps up to and including the first done
-    frames = [Frame(q0, qd0, x0)] + [Frame(q[i], qd[i], jax.tree.map(lambda v: v[i], x)) for i in range(n)]
-    from arjax.envs import make_brax_env
-    brax_env = make_brax_env(c.env, c.resolved_backend, c.ls_iterations)
-    return Episode(frames=frames, episode_return=float(np.sum(reward[:n])), dt=float(brax_env.dt),
-                   sys=brax_env.sys)
+    def play(mass: float, seed: int = 0) -> Episode:
+        (q0, qd0, x0), (q, qd, x, reward, done) = jax.device_get(
+            episode(jax.random.PRNGKey(seed), jnp.float32(mass)))
+        ended = np.flatnonzero(np.asarray(done) > 0.5)
+        n = int(ended[0]) + 1 if ended.size else length  # the steps up to and including the first done
+        frames = [Frame(q0, qd0, x0)] + [Frame(q[i], qd[i], jax.tree.map(lambda v: v[i], x)) for i in range(n)]
+        return Episode(frames=frames, episode_return=float(np.sum(reward[:n])), dt=float(brax_env.dt),
+                       sys=brax_env.sys)
+
+    return Rollout(play, brax_env.sys)
+
+
+def rollout(policy_file, mass: float, noise_prob: float = 0.0, adversary: bool = False, seed: int = 0,
+            steps: Optional[int] = None) -> Episode:
+    """One episode of the exported policy at relative mass ``mass`` (``make_rollout``)."""
+    return make_rollout(policy_file, noise_prob, adversary, steps).play(mass, seed)
 
 
 def write_html(path: str, ep: Episode) -> None:
@@ -156,19 +177,19 @@ def _camera(sys, name: Optional[str]):
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
     if name is not None:
         if name not in names:
-            raise ValueError(f"--camera {name!r} is not in this model; it has {names or 'no cameras'}")
+            raise RenderError(f"--camera {name!r} is not in this model; it has {names or 'no cameras'}")
         return name
     tracking = [n for n in names if n and "track" in n]
     return tracking[0] if tracking else (names[0] if names else -1)
 
 
 def open_renderer(sys, height: int, width: int):
-    """MuJoCo's offscreen renderer; RuntimeError in one line where no OpenGL backend works."""
+    """MuJoCo's offscreen renderer; RenderError in one line where no OpenGL backend works."""
     import mujoco
     try:
         return mujoco.Renderer(sys.mj_model, height=height, width=width)
     except Exception as exc:  # no usable GL backend: mujoco raises one of several types
-        raise RuntimeError(f"MuJoCo's renderer found no OpenGL backend (MUJOCO_GL="
+        raise RenderError(f"MuJoCo's renderer found no OpenGL backend (MUJOCO_GL="
                            f"{os.environ.get('MUJOCO_GL', 'unset')}: {type(exc).__name__}: "
                            f"{str(exc).splitlines()[0] if str(exc) else ''}); try MUJOCO_GL=egl or osmesa, or "
                            "--out x.html, which needs none") from None
@@ -219,7 +240,7 @@ def write_images(path: str, images: List[np.ndarray], fps: float) -> None:
             import imageio.v3 as iio
             iio.imwrite(tmp, np.stack(images), fps=fps, codec="libx264")
         except ImportError:
-            raise RuntimeError("--out .mp4 needs imageio with its ffmpeg plugin (pip install imageio "
+            raise RenderError("--out .mp4 needs imageio with its ffmpeg plugin (pip install imageio "
                                "imageio-ffmpeg); .gif needs nothing more") from None
     os.replace(tmp, path)
 
@@ -229,16 +250,15 @@ def render(folder: str, out: str, masses: Sequence[float] = (1.0,), which: str =
            camera: Optional[str] = None, progress=print) -> List[Episode]:
     """Render the episodes (one per mass) into ``out``; returns them."""
     from arjax import export
-    from arjax.envs import make_brax_env
     name = {"latest": export.LATEST, "best": export.BEST}[which]
     policy_file = export.load_exported(os.path.join(folder, name))
-    c = policy_file.config
+    rollouts = make_rollout(policy_file, noise_prob, adversary, steps)  # one env build, one compile for all masses
     ext = os.path.splitext(out)[1].lower()
     renderer = None
     if ext != ".html":  # a missing GL backend fails here, before the episodes compile
-        renderer = open_renderer(make_brax_env(c.env, c.resolved_backend, c.ls_iterations).sys, height, width)
+        renderer = open_renderer(rollouts.sys, height, width)
     try:
-        episodes = [rollout(policy_file, m, noise_prob, adversary, seed, steps) for m in masses]
+        episodes = [rollouts.play(m, seed) for m in masses]
         for m, ep in zip(masses, episodes):
             progress(f"mass {m:g}: return {ep.episode_return:.1f} over {len(ep.frames) - 1} steps")
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
@@ -259,20 +279,15 @@ def render(folder: str, out: str, masses: Sequence[float] = (1.0,), which: str =
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parse_args(argv)
-    try:
-        masses = check_args(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return run_command(lambda: _main(args))
+
+
+def _main(args) -> int:
+    masses = check_args(args)
     if "MUJOCO_GL" not in os.environ:  # read when mujoco is first imported, below
         os.environ["MUJOCO_GL"] = default_gl_backend()
-    from arjax.export import ExportError
-    try:
-        render(args.run, args.out, masses, args.policy, args.noise_prob, args.adversary, args.seed, args.steps,
-               args.height, args.width, args.camera)
-    except (ExportError, ValueError, RuntimeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    render(args.run, args.out, masses, args.policy, args.noise_prob, args.adversary, args.seed, args.steps,
+           args.height, args.width, args.camera)
     return 0
 
 
