@@ -252,7 +252,7 @@ PAPER = Config(num_envs=1, batch_size=64, hidden=(64, 64), activation="tanh", st
 # transitions, so the paper's batch of 64 would see each sample a fraction of a time: a 1024 batch and
 # wider ReLU nets with 3e-4 learning rates. Hopper learns per gradient update rather than per env step, so
 # 8 update rounds per step. An epoch adds 102,400 transitions, so the replay holds 4M rows: the paper's 1M
-# would keep only the last ten epochs. BENCHMARKS.md records the runs behind each choice.
+# would keep only the last ten epochs. docs/benchmarks-log.md records the runs behind each choice.
 FAST = Config(num_envs=1024, batch_size=1024, hidden=(256, 256), activation="relu", actor_lr=3e-4,
               adversary_lr=3e-4, critic_lr=3e-4, critic_weight_decay=0.0, tau=0.005, rounds_per_step=8,
               steps_per_epoch=100, learning_starts=20_000, total_steps=20_000_000, eval_envs=64,

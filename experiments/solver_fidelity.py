@@ -5,7 +5,7 @@
 
 MJX's constraint solver stops after ``iterations`` Newton/CG steps, each with up to ``ls_iterations``
 line-search steps. Hopper, Walker2d and HalfCheetah ship with 4 and 50; ``--ls-iterations 6`` made the
-Hopper floor 3.6x faster on a GPU (BENCHMARKS.md), so the question is what it costs in fidelity. Three
+Hopper floor 3.6x faster on a GPU (docs/benchmarks-log.md), so the question is what it costs in fidelity. Three
 measurements, each of the shipped settings (``default``) and of every K, all against a reference solve
 with 100 iterations of up to 100 line-search steps:
 

@@ -3,7 +3,7 @@ temp dir (so re-runs skip XLA compiles) and float64 available for the NumPy-refe
 
 The suite's time is XLA compiles, and the physics step is the largest part of every program. The tests of
 the trainer, sweep, evaluation and checkpoint logic, which hold whatever the dynamics, run InvertedPendulum
-on brax's spring pipeline: its programs compile in about half MJX's time on a CPU (BENCHMARKS.md). The env
+on brax's spring pipeline: its programs compile in about half MJX's time on a CPU (docs/benchmarks-log.md). The env
 tests, the learning test and the solver-fidelity tests keep MJX, the pipeline the project trains on."""
 
 import os
@@ -23,10 +23,8 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 # starts beside its worker.
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 * 2**30))
 os.environ.setdefault("MUJOCO_GL", "disable")
-# The tests step tiny batches a few times, so LLVM's optimisation of each program costs more than it saves:
-# without it one short run took 54 s instead of 74 s, and the suite makes dozens. XLA's newer CPU fusion
-# emitters cost compile time too: without them that run's compiles took 15 s instead of 26 s, and the
-# learning fixture (trained_pendulum) 127 s instead of 153 s (BENCHMARKS.md, the test suite sections).
+# The tests step tiny batches a few times, so LLVM's optimisation of each program and XLA's newer CPU fusion
+# emitters cost more compile time than they save (docs/benchmarks-log.md, the test suite sections).
 CHEAP_CODEGEN = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
                  "--xla_cpu_use_fusion_emitters=false")
 if CHEAP_CODEGEN not in os.environ.get("XLA_FLAGS", ""):  # the xdist workers inherit the controller's
