@@ -45,7 +45,8 @@ def test_domains_arms_summary_and_report(tmp_path):
     run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(runs), str(out),
                    ("mass", "noise"), episodes=1, progress=lines.append, command="test")
     assert sum("already finished" in line for line in lines) == 2
-    text = report.build(str(tmp_path / "results"), str(tmp_path / "RESULTS.md"))
+    text = report.build(str(tmp_path / "results"), str(tmp_path / "RESULTS.md"), smoke=True)
+    assert "summaries trained on a CPU are left out" in report.build(str(tmp_path / "results"), str(tmp_path / "R2.md"))
     assert "| PR a=0.1 N=10 |" in text and "eval_mass.png" in text
     assert f"## domains/inverted_pendulum (inverted_pendulum), {summary['total_steps']:,} env steps, cpu\n" in text
     updates = sorted({n for e in summary["arms"].values() for n in e["critic_updates"]})
@@ -54,7 +55,8 @@ def test_domains_arms_summary_and_report(tmp_path):
     assert f"{summary['total_steps']:,} steps x 2 seeds, {span} |" in text
     # The section says it too: an arm's env-step budget alone hides PR's extra updates.
     assert f"{summary['total_steps']:,} env steps per run, {span}, 4 envs" in text
-    assert "the paper, which reports PR below the baseline here" in text  # the InvertedPendulum claim is checked
+    # The InvertedPendulum claim is checked, or the check says that this tiny run's DDPG has not learned.
+    assert "the paper, which reports PR below the baseline here" in text or report.NOT_LEARNED in text
 
     # The same arms evaluated in separate calls and merged by experiments.assemble give the same summary:
     # every episode's key depends on the seed and the grid point alone (common random numbers).
@@ -300,7 +302,7 @@ def test_report_leaves_out_the_parts_an_assembled_summary_holds(tmp_path):
                       (tmp_path / "r" / "hopper-other", part)):
         folder.mkdir(parents=True)
         (folder / "summary.json").write_text(json.dumps(s))
-    text = build(str(tmp_path / "r"), str(tmp_path / "RESULTS.md"))
+    text = build(str(tmp_path / "r"), str(tmp_path / "RESULTS.md"), smoke=True)
     assert text.count("## domains/hopper (hopper)") == 2  # the assembled one and the sibling, not the part
     assert "Source: `" + str(tmp_path / "r" / "hopper" / "evaluate") not in text
 
@@ -315,3 +317,21 @@ def test_report_section_prints_a_summary_note(tmp_path):
     assert "NR stopped early" not in section(str(path), str(tmp_path / "RESULTS.md"))
     path.write_text(json.dumps({**summary, "note": "NR stopped early."}))
     assert "\nNR stopped early.\n" in section(str(path), str(tmp_path / "RESULTS.md"))
+
+
+def test_a_verdict_needs_a_baseline_that_learned():
+    """Below its domain's bar (experiments/report.py), DDPG has not learned, and PR beating it says nothing
+    about the paper: the check says so instead of agreeing."""
+    from experiments.report import BASELINE_LEARNED, domains_overview, paper_check
+    stat = lambda m: {"mean": m, "ci_low": m - 10, "ci_high": m + 10}
+
+    def summary(ddpg_nominal):
+        return {"experiment": "domains/hopper", "env": "hopper", "total_steps": 6_000_000, "seeds": [0, 1, 2],
+                "device": "gpu", "arms": {"PR a=0.1 N=10": {"mass_mean": stat(1600)},
+                                          "DDPG": {"mass_mean": stat(560), "nominal": stat(ddpg_nominal)}}}
+
+    bar = BASELINE_LEARNED["hopper"]
+    assert "not learned" in paper_check(summary(bar - 1)) and "agrees" not in paper_check(summary(bar - 1))
+    assert " agrees with" in paper_check(summary(bar + 500))
+    (row,) = [r for r in domains_overview([summary(bar - 1)]) if r.startswith("| hopper |")]
+    assert "not learned at this budget" in row and "agrees" not in row
