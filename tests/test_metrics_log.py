@@ -96,3 +96,18 @@ def test_progress_lines_give_an_eta():
     row = {"epoch": 3, "env_steps": 1000, "steps_per_sec": 50.0, "training/critic_loss": 0.1, "wall_time": 12.0}
     assert _progress_line(row, epochs_left=7, epoch_seconds=2.0).endswith("| ETA 14s")
     assert "ETA" not in _progress_line(row)  # the last epoch
+
+
+def test_tensorboards_own_reader_sees_the_scalars(tmp_path):
+    """TensorBoard's event reader (the one `tensorboard --logdir` runs) loads the files with every scalar at
+    its env step."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    with MetricsLog(str(tmp_path), Config()) as log:
+        for row in ROWS:
+            log.append(row)
+    acc = EventAccumulator(str(tmp_path / "tensorboard"), size_guidance={"scalars": 0})
+    acc.Reload()
+    assert {"eval/episode_reward", "training/sps", "training/critic_loss"} <= set(acc.Tags()["scalars"])
+    got = [(e.step, e.value) for e in acc.Scalars("eval/episode_reward")]
+    assert got == [(400, 10.0), (800, 20.0), (1200, 30.0)]
+    assert [e.value for e in acc.Scalars("training/critic_loss")] == pytest.approx([0.5, 0.25, 0.5 / 3])

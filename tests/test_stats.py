@@ -77,3 +77,30 @@ def test_poi_interval_resamples_both_sides():
     assert 0.0 <= est.lo <= est.value <= est.hi <= 1.0 and est.hi - est.lo > 0.05
     with pytest.raises(ValueError, match="runs, tasks"):
         stats.iqm(np.zeros((2, 2, 2)))
+
+
+def test_point_estimates_and_improvement_equal_rliables():
+    """rliable itself (Agarwal et al.'s package) as the reference: IQM, mean and the probability of
+    improvement agree to float precision, ties included."""
+    from rliable import metrics
+    for shape in [(5, 21), (3, 7), (10, 1)]:
+        x = RNG.normal(size=shape) * 100
+        y = RNG.normal(size=shape) * 100 + 20
+        assert stats.iqm(x) == pytest.approx(metrics.aggregate_iqm(x), rel=1e-12)
+        assert stats.mean(x) == pytest.approx(metrics.aggregate_mean(x), rel=1e-12)
+        assert stats.probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
+    ties = RNG.integers(0, 4, size=(5, 6)).astype(float), RNG.integers(0, 4, size=(5, 6)).astype(float)
+    assert stats.probability_of_improvement(*ties) == pytest.approx(metrics.probability_of_improvement(*ties))
+
+
+def test_interval_matches_rliables_stratified_bootstrap():
+    """rliable's stratified percentile bootstrap (arch's StratifiedBootstrap) draws other random numbers, so
+    the two 95% intervals agree only up to the Monte Carlo error of their ends: with 5000 draws each, well
+    under a tenth of the interval's width."""
+    from rliable import library, metrics
+    x = RNG.normal(size=(5, 21)) * 100 + np.linspace(0, 300, 21)
+    ours = stats.interval(x, stats.iqm, reps=5000)
+    _, cis = library.get_interval_estimates({"m": x}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=5000)
+    lo, hi = cis["m"][:, 0]
+    width = hi - lo
+    assert ours.lo == pytest.approx(lo, abs=0.1 * width) and ours.hi == pytest.approx(hi, abs=0.1 * width)
