@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from arjax.config import CPU, validate
 from arjax.stopping import Stopped
-from arjax.sweep import plan_chunks, seed_mean_curve, summarise, train_population
+from arjax.sweep import plan_chunks, train_population
+from arjax.sweep_summary import seed_mean_curve, summarise
 from arjax.train import make_trainer
 from test_metrics_log import read_events
 
@@ -218,3 +219,11 @@ def test_build_configs_applies_overrides_and_refuses_bad_ones():
     (c,) = configs.values()
     assert (c.tau, c.backbone, c.num_envs, c.param_groups, c.total_steps, c.obs_norm) == (0.05, "td3", 8, 8, 50_000,
                                                                                          False)
+
+
+def test_the_default_seed_count_is_named_before_anything_runs(capsys):
+    from arjax.sweep import DEFAULT_SEEDS, build_configs, parse_args
+    _, _, seeds, _ = build_configs(parse_args(["--out", "x"]), "gpu")
+    assert seeds == list(range(DEFAULT_SEEDS)) and f"--seeds not given: {DEFAULT_SEEDS} seeds" in capsys.readouterr().err
+    _, _, seeds, _ = build_configs(parse_args(["--out", "x", "--seeds", "2"]), "gpu")
+    assert seeds == [0, 1] and capsys.readouterr().err == ""
