@@ -1,6 +1,8 @@
 """``arjax train | sweep | evaluate | render | bench ...``: one console script over the modules' own command lines
-(``python -m arjax.train`` and the rest take the same flags), and the parser class they all use. It
-imports nothing heavy, so a command line can refuse bad input before JAX loads."""
+(``python -m arjax.train`` and the rest take the same flags), the parser class they all use, and the one
+mapping from errors to exit statuses (``run_command``). It imports nothing heavy, so a command line can
+refuse bad input before JAX loads: that is why the package imports JAX, orbax and brax inside functions
+rather than at the top of its modules."""
 
 from __future__ import annotations
 
