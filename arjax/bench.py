@@ -150,6 +150,27 @@ def tabular_timing(states=1000, actions=20, repeats=3):
     return dt, compile_s
 
 
+def normalizer_timing(rows=4096, dims=(11, 244), repeats=5, calls=200):
+    """Seconds per update and normalisation of ``rows`` observations, arjax.normalizer against brax's
+    running_statistics (the observation sizes of Hopper and Humanoid): {dim: {name: seconds}}."""
+    import jax
+    import jax.numpy as jnp
+    from brax.training.acme import running_statistics as rs
+
+    from arjax import normalizer
+    out = {}
+    for dim in dims:
+        batch = jax.random.normal(jax.random.PRNGKey(0), (rows, dim))
+        ours = jax.jit(lambda s, x: normalizer.normalize(normalizer.update(s, x), x, 10.0))
+        brax = jax.jit(lambda s, x: rs.normalize(x, rs.update(s, x), 10.0))
+        for name, fn, state in (("arjax", ours, normalizer.init(dim)),
+                                ("brax", brax, rs.init_state(jax.ShapeDtypeStruct((dim,), jnp.float32)))):
+            # many calls per timing: one call is microseconds, below the clock's resolution
+            _, dt, _ = _timed(lambda _: [fn(state, batch) for _ in range(calls)][-1], None, repeats)
+            out.setdefault(dim, {})[name] = dt / calls
+    return out
+
+
 POPULATION_ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
 
 
@@ -172,6 +193,8 @@ def main(argv=None):
     p.add_argument("--matmul-precision", default=None, choices=["bfloat16", "tensorfloat32", "float32"],
                    help="jax_default_matmul_precision for the networks (a speed lever; default: XLA's)")
     p.add_argument("--tabular", action="store_true", help="also time PR-PI for S=1000, A=20")
+    p.add_argument("--normalizer", action="store_true",
+                   help="also time the observation normaliser against brax's running_statistics")
     p.add_argument("--json", default=None, help="write the rows to this file too")
     g = p.add_argument_group("learning speed (--learning ENV; see arjax/learning_bench.py)")
     g.add_argument("--learning", default=None, metavar="ENV",
@@ -268,8 +291,15 @@ def throughput(args, p) -> int:
     if args.tabular:
         dt, compile_s = tabular_timing()
         rows.append({"tabular": "pr_policy_iteration S=1000 A=20 iters=20", "seconds": dt, "compile_s": compile_s})
+    if args.normalizer:
+        for dim, times in normalizer_timing().items():
+            rows.append({"normalizer": f"update + normalise, 4096 rows of {dim}",
+                         **{f"{k}_us": v * 1e6 for k, v in times.items()}})
     print(header)
     for r in rows:
+        if "normalizer" in r:
+            print(f"{r['normalizer']}: arjax {r['arjax_us']:.1f} us, brax running_statistics {r['brax_us']:.1f} us")
+            continue
         if "tabular" in r:
             print(f"{r['tabular']}: {r['seconds']:.3f} s after a {r['compile_s']:.1f} s compile")
             continue

@@ -16,3 +16,9 @@ def test_evaluation_timing_with_and_without_the_progress_callback():
     assert plain["episodes"] == reported["episodes"] == 2 * 21
     assert (plain["progress"], plain["progress_lines"]) == (False, 0)
     assert (reported["progress"], reported["progress_lines"]) == (True, 10)  # one line per tenth of the steps
+
+
+def test_normalizer_timing_times_both_normalisers():
+    from arjax.bench import normalizer_timing
+    got = normalizer_timing(rows=8, dims=(3,), repeats=1, calls=2)
+    assert set(got) == {3} and set(got[3]) == {"arjax", "brax"} and all(t > 0 for t in got[3].values())
