@@ -16,14 +16,15 @@ from arjax.config import ConfigError
 LOCK_NAME = ".lock"
 
 
-def lock_folder(folder: str, field: str = "out") -> int:
+def lock_folder(folder: str, field: str = "out", name: str = LOCK_NAME) -> int:
     """Create ``folder`` if needed and lock it for this process; returns the lock's file descriptor (keep it
-    open). Raises ConfigError, in one line, if another process holds the folder or it cannot be written."""
+    open). Raises ConfigError, in one line, if another process holds the folder or it cannot be written.
+    ``name`` is the lock file: the shards of one sweep each lock their own part of the folder."""
     if os.path.exists(folder) and not os.path.isdir(folder):
         raise ConfigError(f"{field}={folder!r} is an existing file, not a folder: choose another --{field}")
     try:
         os.makedirs(folder, exist_ok=True)
-        fd = os.open(os.path.join(folder, LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(os.path.join(folder, name), os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as exc:
         raise ConfigError(f"{field}={folder!r} cannot be written ({exc.strerror}): choose another --{field}")
     try:

@@ -59,6 +59,28 @@ def parse_floats(text: str, name: str) -> List[float]:
     return values
 
 
+def parse_shard(text: Optional[str]) -> Optional[tuple]:
+    """``"I/N"`` as (I, N) with 0 <= I < N, or None."""
+    if text is None:
+        return None
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"shard={text!r} must be I/N, e.g. 0/4") from None
+    if not 0 <= i < n:
+        raise ConfigError(f"shard={text!r} needs 0 <= I < N (shards count from 0)")
+    return i, n
+
+
+def shard_slice(items: list, shard: Optional[tuple]) -> list:
+    """The ``shard`` = (i, n)-th of n contiguous slices of ``items``, as equal as they can be."""
+    if shard is None:
+        return items
+    i, n = shard
+    bounds = [len(items) * k // n for k in range(n + 1)]
+    return items[bounds[i]:bounds[i + 1]]
+
+
 # The sweep's own axes: every other Config field is a flag as in `python -m arjax.train` (arjax.cli).
 SWEEP_AXES = ("alpha", "seed", "ratio", "actor_lr", "adversary_lr", "critic_lr")
 
@@ -86,6 +108,12 @@ def parse_args(argv):
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per mass-grid point (default 100)")
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
     p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")
+    p.add_argument("--shard", default=None, metavar="I/N",
+                   help="train only the I-th of N equal slices of the members (0-based), into the same --out: "
+                        "one task of a job array; --merge then summarises the sweep")
+    p.add_argument("--merge", action="store_true",
+                   help="no training: the summary, figures and mass grid of a sweep whose shards have all "
+                        "finished (needs only --out, and --no-eval or --eval-episodes)")
     add_tracking_flags(p)
     add_config_flags(p, skip=SWEEP_AXES)  # every member's config
     return p.parse_args(argv)
@@ -128,8 +156,10 @@ def build_configs(args, platform: str):
             learning_rate_grid(args, base))
 
 
-def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, learning_rates=None) -> None:
-    """sweep.json names the sweep; a folder holding another sweep, or any sweep without --resume, is refused."""
+def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, learning_rates=None,
+                         shard: Optional[tuple] = None) -> None:
+    """sweep.json names the sweep; a folder holding another sweep, or any sweep without --resume, is refused.
+    A shard accepts the same sweep written by another shard (its own member folders are checked apart)."""
     from arjax.run_io import write_json_atomic
     spec = {"alphas": [float(a) for a in alphas], "seeds": list(seeds),
             "configs": {str(r): c.digest() for r, c in configs.items()}}
@@ -139,9 +169,10 @@ def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, l
     if os.path.exists(path):
         with open(path) as f:
             old = json.load(f)
-        if not resume:
+        same = {k: old.get(k) for k in spec} == spec
+        if not resume and not (shard is not None and same):
             raise ConfigError(f"out={out!r} already holds a sweep; pass --resume to continue it or choose another --out")
-        if {k: old.get(k) for k in spec} != spec:
+        if not same:
             raise ConfigError(f"out={out!r} holds a different sweep (alphas, seeds or config); --resume needs the same one")
     os.makedirs(out, exist_ok=True)
     write_json_atomic(path, spec)
@@ -193,7 +224,7 @@ def population_trainer(config, members_per_device: int, ratio_varies: bool = Fal
 
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, trace_counter=None,
                      resume=False, max_epochs=None, devices=None, include_buffer=True, learning_rates=None,
-                     ratios=None, tracking=None):
+                     ratios=None, tracking=None, shard=None):
     """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders with
     their configs, keyed by (alpha, seed), extended by the (actor, adversary, critic) learning rates where
     ``learning_rates`` lists several such triples, and by N where ``ratios`` lists several (grid axes of
@@ -205,7 +236,9 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     skipped, and the result is bit-identical to an uninterrupted sweep. Without ``include_buffer`` the
     checkpoints leave the replay buffers out and a resume refills them as a single run's does (no longer
     bit-identical). ``max_epochs`` stops early (tests). ``tracking`` (arjax.metrics_log.Tracking) also logs
-    every member to Weights & Biases, one W&B run per member grouped by the sweep folder.
+    every member to Weights & Biases, one W&B run per member grouped by the sweep folder. ``shard`` (i, n)
+    trains only the i-th of n slices of the members (``shard_slice``), its population checkpoints apart from
+    the other shards'.
     """
     import jax
     import jax.numpy as jnp
@@ -226,7 +259,10 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     trainer = make_trainer(config, ratio_varies=several_ratios)
     grid = learning_rates or [(config.actor_lr, config.adversary_lr, config.critic_lr)]
     several_lrs = len(grid) > 1
-    members = [(a, s, tuple(lr), n) for n in ratios for lr in grid for a in alphas for s in seeds]
+    members = shard_slice([(a, s, tuple(lr), n) for n in ratios for lr in grid for a in alphas for s in seeds], shard)
+    if not members:
+        progress(f"[sweep] shard {shard[0]}/{shard[1]} has no members: there are fewer members than shards")
+        return {}
     key_of = lambda a, s, lr, n: (a, s) + ((lr,) if several_lrs else ()) + ((n,) if several_ratios else ())
     name_of = lambda a, s, lr, n: member_name(a, s, n, several_ratios, lr if several_lrs else None)
     tag = "baseline" if config.method == "baseline" else "N=" + ",".join(map(str, ratios))  # DDPG has no N
@@ -293,7 +329,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         alphas_arr = jnp.asarray([a for a, _, _, _ in part], jnp.float32)
         lrs_arr = jnp.asarray([lr for _, _, lr, _ in part], jnp.float32)
         ratios_arr = jnp.asarray([n for _, _, _, n in part], jnp.int32)
-        pop_dir = os.path.join(out, "population", f"N{'-'.join(map(str, ratios))}-chunk{chunk}")
+        pop_dir = os.path.join(out, "population", (f"shard{shard[0]}-of-{shard[1]}-" if shard else "")
+                               + f"N{'-'.join(map(str, ratios))}-chunk{chunk}")
         pop_digest = population_digest(config, part)
         finished = resume and all(
             checkpoint.latest_epoch(os.path.join(out, name_of(*m), "checkpoints")) == config.epochs
@@ -303,6 +340,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         kept_rows = {}
         for a, s, lr, n in part[:real]:
             folder = os.path.join(out, name_of(a, s, lr, n))
+            if not resume and os.path.exists(os.path.join(folder, "config.json")):
+                raise ConfigError(f"member folder {folder!r} already holds a run; pass --resume to continue it")
             os.makedirs(folder, exist_ok=True)
             member_cfg = config.replace(alpha=float(a), seed=int(s), actor_lr=float(lr[0]),
                                         adversary_lr=float(lr[1]), critic_lr=float(lr[2]), ratio=int(n))
@@ -385,34 +424,86 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 
 def _main(args) -> int:
-    from arjax.folder_lock import lock_folder, unlock_folder
+    from arjax.folder_lock import LOCK_NAME, lock_folder, unlock_folder
+    if args.merge:
+        lock = lock_folder(args.out)
+        try:
+            return report(merged_members(args.out), args)
+        finally:
+            unlock_folder(lock)
     try:
         tracking = tracking_from_args(args)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    shard = parse_shard(args.shard)
     configs, alphas, seeds, learning_rates = build_configs(args, jax_backend())
-    lock = lock_folder(args.out)  # before sweep.json is written: one sweep per folder at a time
+    # before sweep.json is written: one sweep per folder at a time, or one process per shard of it
+    lock = lock_folder(args.out, name=LOCK_NAME + (f"-shard{shard[0]}-of-{shard[1]}" if shard else ""))
     try:
-        return _sweep_into(args, configs, alphas, seeds, learning_rates, tracking)
+        return _sweep_into(args, configs, alphas, seeds, learning_rates, tracking, shard)
     finally:
         unlock_folder(lock)
 
 
-def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking) -> int:
-    """``main``'s body, with the sweep folder locked."""
+def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking, shard=None) -> int:
+    """``main``'s body, with the sweep folder (or this shard's part of it) locked."""
     prepare_sweep_folder(args.out, configs, alphas, seeds, args.resume,
-                         learning_rates if len(learning_rates) > 1 else None)
+                         learning_rates if len(learning_rates) > 1 else None, shard)
     folders = train_population(next(iter(configs.values())), alphas, seeds, args.out,
                                memory_fraction=args.memory_fraction, resume=args.resume,
                                include_buffer=not args.no_buffer_checkpoint, learning_rates=learning_rates,
-                               ratios=list(configs), tracking=tracking)
-    all_folders = members_by_ratio(folders)
+                               ratios=list(configs), tracking=tracking, shard=shard)
+    if shard is not None:
+        print(f"shard {shard[0]}/{shard[1]}: {len(folders)} member(s) trained in {args.out}; once every shard "
+              f"has finished, `python -m arjax.sweep --merge --out {args.out}` writes the summary")
+        return 0
+    return report(members_by_ratio(folders), args)
+
+
+def merged_members(out: str) -> dict:
+    """The members of the sweep in ``out``, grouped per N as ``members_by_ratio`` groups them, read back from
+    their run folders; ConfigError in one line naming a member that is missing or has not finished."""
+    from arjax import checkpoint
+    from arjax.config import Config
+    path = os.path.join(out, "sweep.json")
+    if not os.path.exists(path):
+        raise ConfigError(f"out={out!r} holds no sweep (no sweep.json) to merge")
+    with open(path) as f:
+        spec = json.load(f)
+    grid = [tuple(lr) for lr in spec["learning_rates"]] if spec.get("learning_rates") else [None]
+    several_ratios = len(spec["configs"]) > 1
+    groups, missing = {}, []
+    for ratio in sorted(int(r) for r in spec["configs"]):
+        for lr in grid:
+            for a in spec["alphas"]:
+                for seed in spec["seeds"]:
+                    folder = os.path.join(out, member_name(a, seed, ratio, several_ratios, lr))
+                    cfg_path = os.path.join(folder, "config.json")
+                    if not os.path.exists(cfg_path):
+                        missing.append(os.path.basename(folder))
+                        continue
+                    with open(cfg_path) as f:
+                        cfg = Config.from_dict(json.load(f)["config"])
+                    if checkpoint.latest_epoch(os.path.join(folder, "checkpoints")) != cfg.epochs:
+                        missing.append(os.path.basename(folder))
+                        continue
+                    key = (a, seed) + ((lr,) if lr is not None else ())
+                    groups.setdefault(ratio, {})[key] = (folder, cfg)
+    if missing:
+        raise ConfigError(f"{len(missing)} member(s) of the sweep in {out!r} have not finished ({', '.join(missing[:4])}"
+                          f"{', ...' if len(missing) > 4 else ''}): run their shards (with --resume) first")
+    return groups
+
+
+def report(all_folders: dict, args) -> int:
+    """summary.json, the figures and, unless --no-eval, the mass grid of every member; the paths are printed."""
     from arjax.sweep_summary import summarise
     summary = summarise(all_folders, args.out)
+    n_seeds = len({key[1] for folders in all_folders.values() for key in folders})
     print(json.dumps(summary["ablation"], indent=1))
     for label, curve in summary["curves"].items():
         b = curve["best"]
-        print(f"{label}: best mean over {len(seeds)} seeds {b['mean']:.1f} at {b['env_steps']:,} env steps "
+        print(f"{label}: best mean over {n_seeds} seeds {b['mean']:.1f} at {b['env_steps']:,} env steps "
               f"({b['wall_time']:.0f} s)")
     print(f"wrote {os.path.join(args.out, 'summary.json')}, alpha_ablation.png and learning_curves.png, and a "
           f"run folder per member in {args.out}")

@@ -227,3 +227,49 @@ def test_the_default_seed_count_is_named_before_anything_runs(capsys):
     assert seeds == list(range(DEFAULT_SEEDS)) and f"--seeds not given: {DEFAULT_SEEDS} seeds" in capsys.readouterr().err
     _, _, seeds, _ = build_configs(parse_args(["--out", "x", "--seeds", "2"]), "gpu")
     assert seeds == [0, 1] and capsys.readouterr().err == ""
+
+
+def test_shards_of_a_job_array_merge_into_the_whole_sweeps_summary(tmp_path):
+    """--shard 0/2 and 1/2 train one member each into one folder (their population checkpoints apart); a
+    merge before both finish names the missing member; after, it gives the members and the summary of the
+    same sweep trained whole, up to the float32 drift of vmaps of other sizes (as members against runs
+    alone, assert_member_matches_its_run_alone)."""
+    from arjax import checkpoint
+    from arjax.config import ConfigError
+    from arjax.sweep import members_by_ratio, merged_members, parse_shard, prepare_sweep_folder, shard_slice
+    quiet = lambda s: None
+    alphas, seeds = [0.0, 0.3], [0]
+    whole = members_by_ratio(train_population(TINY, alphas, seeds, str(tmp_path / "whole"), progress=quiet))
+    split = str(tmp_path / "split")
+    for shard in ((0, 2), (1, 2)):  # each task of the array writes the same sweep.json
+        prepare_sweep_folder(split, {TINY.ratio: TINY}, alphas, seeds, resume=False, shard=shard)
+    train_population(TINY, alphas, seeds, split, progress=quiet, shard=(0, 2))
+    with pytest.raises(ConfigError, match="a0.3-s0"):
+        merged_members(split)
+    train_population(TINY, alphas, seeds, split, progress=quiet, shard=(1, 2))
+    merged = merged_members(split)
+    assert set(merged[TINY.ratio]) == set(whole[TINY.ratio]) == {(0.0, 0), (0.3, 0)}
+    abstract = jax.eval_shape(make_trainer(TINY).init, jax.random.PRNGKey(0))
+    for key, (folder, cfg) in merged[TINY.ratio].items():
+        a, _, _ = checkpoint.restore(f"{folder}/checkpoints", abstract, cfg.digest())
+        b, _, _ = checkpoint.restore(f"{whole[TINY.ratio][key][0]}/checkpoints", abstract, cfg.digest())
+        for x, y in zip(jax.tree.leaves((a.actor, a.critic, a.adversary)), jax.tree.leaves((b.actor, b.critic, b.adversary))):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+    ours, theirs = summarise(merged, split), summarise(whole, str(tmp_path / "whole"))
+    assert set(ours["members"]) == set(theirs["members"])
+    for name, m in ours["members"].items():
+        assert m["final_eval"] == pytest.approx(theirs["members"][name]["final_eval"], rel=1e-3)
+    assert not os.path.exists(os.path.join(split, "population"))  # each shard removed its own when done
+    assert shard_slice(list(range(5)), (0, 2)) + shard_slice(list(range(5)), (1, 2)) == list(range(5))
+    assert shard_slice([1], (0, 2)) == [] and shard_slice([1], (1, 2)) == [1]  # more shards than members
+    for bad in ("2/2", "-1/2", "1", "a/b"):
+        with pytest.raises(ConfigError, match="shard"):
+            parse_shard(bad)
+
+
+def test_bad_shard_and_merge_of_no_sweep_are_one_line_errors(tmp_path, capsys):
+    from arjax.sweep import main
+    assert main(["--out", str(tmp_path / "a"), "--shard", "3/2"]) == 2
+    assert main(["--out", str(tmp_path / "b"), "--merge"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and "shard='3/2'" in err[0] and "no sweep.json" in err[1], err
