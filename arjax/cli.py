@@ -142,6 +142,37 @@ def jax_backend() -> str:
                              if wanted else "check the jaxlib install")) from None
 
 
+def add_distributed_flags(parser) -> None:
+    g = parser.add_argument_group("several processes (JAX's multi-controller runtime)")
+    g.add_argument("--distributed", action="store_true",
+                   help="start jax.distributed first: auto-detected under SLURM and Open MPI, else from the three "
+                        "flags below; a sweep then spreads its members over the processes")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's coordinator address")
+    g.add_argument("--num-processes", type=int, default=None)
+    g.add_argument("--process-id", type=int, default=None)
+
+
+def start_distributed(args) -> tuple:
+    """(this process's index, the process count), (0, 1) without --distributed. It must run before anything
+    asks JAX for a backend; ConfigError in one line where the runtime cannot start."""
+    from arjax.config import ConfigError
+    given = {k: v for k, v in (("coordinator_address", args.coordinator), ("num_processes", args.num_processes),
+                               ("process_id", args.process_id)) if v is not None}
+    if not args.distributed:
+        if given:
+            raise ConfigError("--coordinator, --num-processes and --process-id need --distributed")
+        return 0, 1
+    import jax
+    try:
+        jax.distributed.initialize(**given)
+    except (RuntimeError, ValueError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(f"--distributed: JAX's distributed runtime did not start ({detail}); under SLURM or "
+                          "Open MPI it needs no flags, elsewhere pass --coordinator, --num-processes and "
+                          "--process-id") from None
+    return jax.process_index(), jax.process_count()
+
+
 # The errors every command reports as one `error:` line, and their exit status: 2 for bad input, 1 for a
 # run that failed (a damaged file, a full or read-only disk, a diverged loss). A class is looked up only
 # once its module is loaded, since an error of a module never imported cannot have been raised, and

@@ -36,7 +36,7 @@ def device_memory_budget(fraction: float) -> Optional[int]:
     """``fraction`` of the first device's memory limit (a GPU's), or of the host's available memory on a CPU;
     None where neither is known."""
     import jax
-    stats = jax.devices()[0].memory_stats() or {}
+    stats = jax.local_devices()[0].memory_stats() or {}
     limit = stats.get("bytes_limit")
     if limit is None:
         try:

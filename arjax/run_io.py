@@ -14,7 +14,7 @@ from arjax.grid import EvaluationError
 
 
 def write_json_atomic(path: str, data) -> None:
-    tmp = path + ".tmp"
+    tmp = f"{path}.tmp{os.getpid()}"  # per process: the shards of a sweep write the same sweep.json at once
     with open(tmp, "w") as f:
         json.dump(data, f, indent=2, sort_keys=True)
         f.flush()

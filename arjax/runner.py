@@ -17,7 +17,8 @@ import time
 from typing import Optional, Sequence
 
 from arjax import __version__
-from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend, run_command
+from arjax.cli import (OneLineErrors, add_config_flags, add_distributed_flags, config_overrides, jax_backend,
+                       run_command, start_distributed)
 from arjax.config import PRESETS, Config, ConfigError, validate
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.run_io import read_metrics, truncate_metrics, write_json_atomic
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="leave the replay buffer out of checkpoints (resume refills it)")
     add_tracking_flags(p)
+    add_distributed_flags(p)
     add_config_flags(p)
     return p
 
@@ -70,15 +72,15 @@ def write_run_config(folder: str, config: Config, **extra) -> None:
     import jax
     write_json_atomic(os.path.join(folder, "config.json"), {
         "config": config.to_dict(), "digest": config.digest(), "versions": versions(),
-        "platform": jax.default_backend(), "devices": [str(d) for d in jax.devices()], **extra})
+        "platform": jax.default_backend(), "devices": [str(d) for d in jax.local_devices()], **extra})
 
 
 def check_devices(config: Config, devices: Optional[int]) -> None:
     """Sharding splits envs and replay rows evenly: refuse sizes the device count does not divide."""
     import jax
-    n = len(jax.devices()) if devices is None else devices
-    if devices is not None and not 1 <= devices <= len(jax.devices()):
-        raise ConfigError(f"devices={devices} must be in [1, {len(jax.devices())}] (the visible devices)")
+    n = len(jax.local_devices()) if devices is None else devices
+    if devices is not None and not 1 <= devices <= len(jax.local_devices()):
+        raise ConfigError(f"devices={devices} must be in [1, {len(jax.local_devices())}] (the visible devices)")
     # Inline-evaluation probes ride in the env batch, so they are split over the devices too.
     for name in ("num_envs", "replay_capacity") + (("eval_envs",) if config.eval_inline else ()):
         if n > 1 and getattr(config, name) % n:
@@ -282,6 +284,10 @@ def _main(args: argparse.Namespace) -> int:
         tracking = tracking_from_args(args)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    _, processes = start_distributed(args)  # before anything asks JAX for a backend
+    if processes > 1:
+        raise ConfigError(f"--distributed found {processes} processes: one run over several processes is not "
+                          "implemented; a sweep spreads its members over them (python -m arjax.sweep --distributed)")
     platform = jax_backend()  # no compile: only asks which backend is present
     preset_name = args.preset if args.preset != "auto" else ("fast" if platform != "cpu" else "cpu")
     for note in unused_flag_notes(args, PRESETS[preset_name].replace(**config_overrides(args))):

@@ -22,8 +22,9 @@ AXIS = "devices"
 
 
 def make_mesh(n_devices: Optional[int] = None) -> Optional[Mesh]:
-    """A 1-D mesh over the first ``n_devices`` devices (default all); None when only one would be used."""
-    devices = jax.devices()[: n_devices or len(jax.devices())]
+    """A 1-D mesh over the first ``n_devices`` of this process's devices (default all); None when only one
+    would be used. Under several processes (--distributed) each process meshes its own devices."""
+    devices = jax.local_devices()[: n_devices or len(jax.local_devices())]
     return Mesh(np.asarray(devices), (AXIS,)) if len(devices) > 1 else None
 
 

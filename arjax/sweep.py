@@ -33,7 +33,8 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from arjax.cli import OneLineErrors, add_config_flags, config_overrides, jax_backend, run_command
+from arjax.cli import (OneLineErrors, add_config_flags, add_distributed_flags, config_overrides, jax_backend,
+                       run_command, start_distributed)
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.config import PRESETS, ConfigError, validate
 
@@ -115,6 +116,7 @@ def parse_args(argv):
                    help="no training: the summary, figures and mass grid of a sweep whose shards have all "
                         "finished (needs only --out, and --no-eval or --eval-episodes)")
     add_tracking_flags(p)
+    add_distributed_flags(p)
     add_config_flags(p, skip=SWEEP_AXES)  # every member's config
     return p.parse_args(argv)
 
@@ -436,6 +438,11 @@ def _main(args) -> int:
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     shard = parse_shard(args.shard)
+    if args.distributed and shard is not None:
+        raise ConfigError("--shard and --distributed both split the members: pass one of them")
+    process, processes = start_distributed(args)  # before anything asks JAX for a backend
+    if processes > 1:  # each process trains its slice; process 0 merges once all have finished
+        shard = (process, processes)
     configs, alphas, seeds, learning_rates = build_configs(args, jax_backend())
     # before sweep.json is written: one sweep per folder at a time, or one process per shard of it
     lock = lock_folder(args.out, name=LOCK_NAME + (f"-shard{shard[0]}-of-{shard[1]}" if shard else ""))
@@ -453,6 +460,14 @@ def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking, shard=No
                                memory_fraction=args.memory_fraction, resume=args.resume,
                                include_buffer=not args.no_buffer_checkpoint, learning_rates=learning_rates,
                                ratios=list(configs), tracking=tracking, shard=shard)
+    if shard is not None and args.distributed:
+        from jax.experimental import multihost_utils
+        multihost_utils.sync_global_devices("arjax.sweep: every process has trained its members")
+        if shard[0] != 0:
+            print(f"process {shard[0]} of {shard[1]}: {len(folders)} member(s) trained in {args.out}; process 0 "
+                  "writes the summary")
+            return 0
+        return report(merged_members(args.out), args)
     if shard is not None:
         print(f"shard {shard[0]}/{shard[1]}: {len(folders)} member(s) trained in {args.out}; once every shard "
               f"has finished, `python -m arjax.sweep --merge --out {args.out}` writes the summary")
