@@ -59,3 +59,20 @@ def test_distributed_flags_need_distributed():
         start_distributed(args)
     assert start_distributed(SimpleNamespace(distributed=False, coordinator=None, num_processes=None,
                                              process_id=None)) == (0, 1)
+
+
+def test_a_run_under_one_distributed_process_is_the_run_without(tmp_path):
+    """`python -m arjax.train --distributed` with one process trains the same run as without the flag."""
+    import tiny_runner
+    from arjax.runner import run
+    from arjax.run_io import read_metrics
+    flags = cli_flags(tiny_runner.TINY) + ["--out", str(tmp_path / "d"), "--distributed", "--coordinator",
+                                           f"127.0.0.1:{free_port()}", "--num-processes", "1", "--process-id", "0"]
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    done = subprocess.run([sys.executable, "-m", "arjax.train"] + flags, cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    run(tiny_runner.TINY, str(tmp_path / "plain"), progress=lambda s: None)
+    ours, plain = (read_metrics(str(tmp_path / name / "metrics.jsonl")) for name in ("d", "plain"))
+    for key in ("eval/return", "training/critic_loss", "grad_steps", "env_steps"):
+        assert [r[key] for r in ours] == pytest.approx([r[key] for r in plain], rel=1e-6), key
