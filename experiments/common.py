@@ -16,6 +16,8 @@ summary.json::
      "preset_num_envs": int, "grids": [str], "episodes": {grid: int},
      "arms": {label: {"changes": {field: value}, "alpha": float, "runs": [folder],
                       "final_train_eval": [float] per seed,           # last eval/return in metrics.jsonl
+                      "critic_updates": [int] per seed,
+                      "curves": per seed [[env_steps, critic_updates, wall_time, eval_return], ...],
                       "nominal" | "mass_mean" | "mass_worst" | "noise_mean" | "noise_worst":
                           {"per_seed": [float], "mean": float, "ci_low": float, "ci_high": float}}}}
 
@@ -219,16 +221,19 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
 def arm_entry(a: Arm, alpha: float, runs: Sequence[str], results: Dict[str, dict], label: str) -> dict:
     """One arm's summary.json entry: its config changes, runs, training metrics and grid statistics."""
     from arjax.run_io import read_metrics
-    finals, updates = [], []
+    finals, updates, curves = [], [], []
     for f in runs:
         rows = read_metrics(os.path.join(f, "metrics.jsonl"))
         evals = [r for r in rows if "eval/return" in r]
         finals.append(evals[-1]["eval/return"] if evals else float("nan"))
         updates.append(rows[-1].get("grad_steps") if rows else None)
+        # the learning curve travels in the summary, so results/ needs no per-member files to plot it
+        curves.append([[r.get("eval/env_steps", r["env_steps"]), r.get("grad_steps"), r["wall_time"], r["eval/return"]]
+                       for r in evals])
     # Critic updates per run: env steps alone do not compare budgets across presets (the `fast`
     # preset's 1024 envs x 8 rounds make 64x fewer update rounds per env step than 8 envs x 4 rounds).
     entry = {"changes": dict(a.changes), "alpha": alpha, "runs": list(runs), "final_train_eval": finals,
-             "critic_updates": updates}
+             "critic_updates": updates, "curves": curves}
     entry.update(grid_statistics(results, label))
     return entry
 

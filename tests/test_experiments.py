@@ -38,6 +38,8 @@ def test_domains_arms_summary_and_report(tmp_path):
         with open(os.path.join(entry["runs"][0], "config.json")) as f:
             member_config = Config.from_dict(json.load(f)["config"])
         assert rows[-1]["grad_steps"] == member_config.critic_updates  # the count printed before training
+        evals = [r for r in rows if "eval/return" in r]  # the learning curve, in the summary itself
+        assert entry["curves"][0] == [[r["env_steps"], r["grad_steps"], r["wall_time"], r["eval/return"]] for r in evals]
     for name in ("summary.json", "eval_mass.png", "eval_noise.png", "eval_noise.npz"):
         assert (out / name).exists(), name
     # Re-running the command resumes: every member is finished, so nothing trains again.
@@ -79,7 +81,7 @@ def test_domains_arms_summary_and_report(tmp_path):
         for key in ("nominal", "mass_mean", "mass_worst", "noise_mean", "noise_worst"):
             # Separate calls batch fewer policies; XLA may round differently for another batch size.
             np.testing.assert_allclose(merged["arms"][label][key]["per_seed"], entry[key]["per_seed"], rtol=1e-5)
-        for key in ("final_train_eval", "critic_updates", "runs", "alpha", "changes"):
+        for key in ("final_train_eval", "critic_updates", "curves", "runs", "alpha", "changes"):
             assert merged["arms"][label][key] == entry[key], key
     joint, split = np.load(out / "eval_mass.npz"), np.load(merged_out / "eval_mass.npz")
     for j, label in enumerate(str(x) for x in split["labels"]):
