@@ -428,7 +428,7 @@ def test_a_second_process_on_a_folder_is_refused_in_one_line_naming_the_first(tm
     holder = subprocess.Popen([sys.executable, "-c", HOLDER, folder], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        for main, extra in ((runner.main, cli_flags(TINY)), (sweep.main, ["--preset", "cpu", "--alphas", "0.1"])):
+        for main, extra in ((runner.main, cli_flags(TINY)), (sweep.main, ["--preset", "cpu", "--alphas", "0.1", "--seeds", "1"])):
             assert main(extra + ["--out", folder, "--resume"]) == 2
             lines = [ln for ln in capsys.readouterr().err.splitlines() if ln]
             assert len(lines) == 1 and f"in use by process {holder.pid}" in lines[0], lines
