@@ -157,7 +157,6 @@ def train_epochs(config, members, ts, epoch_fn, evaluate, *, first: int, n_epoch
 
     from arjax import export
     t_start = time.time() if t_start is None else t_start
-    index = (lambda i: i) if stacked else (lambda i: None)
     windows_seen = int(np.asarray(ts.probe.windows).reshape(-1)[0]) if config.eval_inline else 0
     best = [export.best_return(m.folder) if m.folder else -np.inf for m in members]
     rows = []
@@ -196,7 +195,7 @@ def train_epochs(config, members, ts, epoch_fn, evaluate, *, first: int, n_epoch
                     policies = jax.device_get((ts.actor, ts.obs_stats, ts.adversary))
                 for i in improved:
                     best[i] = float(returns[i].mean())
-                    actor, stats, adversary = member_of(policies, index(i))
+                    actor, stats, adversary = member_of(policies, i if stacked else None)
                     cfg = members[i].config
                     export.export_policy(os.path.join(members[i].folder, export.BEST), actor, stats, cfg, e + 1,
                                          best[i], adversary if cfg.uses_adversary else None)

@@ -202,6 +202,17 @@ def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool, lrs=N
             + (f"-lr{exact_number(lrs[0])}-{exact_number(lrs[2])}" if lrs is not None else ""))
 
 
+def member_list(ratios, grid, alphas, seeds) -> list:
+    """Every (alpha, seed, learning rates, N) member of a sweep, in the order its chunks and shards take them."""
+    return [(a, s, lr, n) for n in ratios for lr in grid for a in alphas for s in seeds]
+
+
+def member_finished(folder: str, epochs: int) -> bool:
+    """Whether a member's own checkpoints hold its final epoch."""
+    from arjax import checkpoint
+    return checkpoint.latest_epoch(os.path.join(folder, "checkpoints")) == epochs
+
+
 def population_digest(config, members) -> str:
     """Names one chunk's population: the program's config (alpha, seed and learning rates aside; its
     ratio the largest N) and its (alpha, seed, learning rates, N) list."""
@@ -261,7 +272,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     trainer = make_trainer(config, ratio_varies=several_ratios)
     grid = learning_rates or [(config.actor_lr, config.adversary_lr, config.critic_lr)]
     several_lrs = len(grid) > 1
-    members = shard_slice([(a, s, tuple(lr), n) for n in ratios for lr in grid for a in alphas for s in seeds], shard)
+    members = shard_slice(member_list(ratios, [tuple(lr) for lr in grid], alphas, seeds), shard)
     if not members:
         progress(f"[sweep] shard {shard[0]}/{shard[1]} has no members: there are fewer members than shards")
         return {}
@@ -334,9 +345,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         pop_dir = os.path.join(out, "population", (f"shard{shard[0]}-of-{shard[1]}-" if shard else "")
                                + f"N{'-'.join(map(str, ratios))}-chunk{chunk}")
         pop_digest = population_digest(config, part)
-        finished = resume and all(
-            checkpoint.latest_epoch(os.path.join(out, name_of(*m), "checkpoints")) == config.epochs
-            for m in part[:real])
+        finished = resume and all(member_finished(os.path.join(out, name_of(*m)), config.epochs) for m in part[:real])
         done = checkpoint.latest_epoch(pop_dir) if resume else None
         wall_before = 0.0  # the members of a chunk share one clock
         kept_rows = {}
@@ -478,7 +487,6 @@ def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking, shard=No
 def merged_members(out: str) -> dict:
     """The members of the sweep in ``out``, grouped per N as ``members_by_ratio`` groups them, read back from
     their run folders; ConfigError in one line naming a member that is missing or has not finished."""
-    from arjax import checkpoint
     from arjax.config import Config
     path = os.path.join(out, "sweep.json")
     if not os.path.exists(path):
@@ -488,22 +496,18 @@ def merged_members(out: str) -> dict:
     grid = [tuple(lr) for lr in spec["learning_rates"]] if spec.get("learning_rates") else [None]
     several_ratios = len(spec["configs"]) > 1
     groups, missing = {}, []
-    for ratio in sorted(int(r) for r in spec["configs"]):
-        for lr in grid:
-            for a in spec["alphas"]:
-                for seed in spec["seeds"]:
-                    folder = os.path.join(out, member_name(a, seed, ratio, several_ratios, lr))
-                    cfg_path = os.path.join(folder, "config.json")
-                    if not os.path.exists(cfg_path):
-                        missing.append(os.path.basename(folder))
-                        continue
-                    with open(cfg_path) as f:
-                        cfg = Config.from_dict(json.load(f)["config"])
-                    if checkpoint.latest_epoch(os.path.join(folder, "checkpoints")) != cfg.epochs:
-                        missing.append(os.path.basename(folder))
-                        continue
-                    key = (a, seed) + ((lr,) if lr is not None else ())
-                    groups.setdefault(ratio, {})[key] = (folder, cfg)
+    for a, seed, lr, ratio in member_list(sorted(int(r) for r in spec["configs"]), grid, spec["alphas"],
+                                          spec["seeds"]):
+        folder = os.path.join(out, member_name(a, seed, ratio, several_ratios, lr))
+        cfg_path = os.path.join(folder, "config.json")
+        cfg = None
+        if os.path.exists(cfg_path):
+            with open(cfg_path) as f:
+                cfg = Config.from_dict(json.load(f)["config"])
+        if cfg is None or not member_finished(folder, cfg.epochs):
+            missing.append(os.path.basename(folder))
+            continue
+        groups.setdefault(ratio, {})[(a, seed) + ((lr,) if lr is not None else ())] = (folder, cfg)
     if missing:
         raise ConfigError(f"{len(missing)} member(s) of the sweep in {out!r} have not finished ({', '.join(missing[:4])}"
                           f"{', ...' if len(missing) > 4 else ''}): run their shards (with --resume) first")
