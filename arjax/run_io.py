@@ -1,5 +1,6 @@
 """Run folders on disk: metrics.jsonl, JSON written atomically, the grouping of run folders into methods,
-their policies (exported, or restored from a checkpoint), and the evaluation's result files.
+their policies (exported, or restored from a checkpoint), the evaluation's result files, and a sweep's
+members gathered into one file for results/.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
     ``labels`` ({folder: label}) names a method after its first folder instead of its config."""
     from arjax import export
     from arjax.config import Config
-    groups = {}
+    runs = []
     for folder in folders:
         path = os.path.join(folder, "config.json")
         exported = os.path.join(folder, export.LATEST)
@@ -79,6 +80,14 @@ def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
             config = _exported(exported).config
         else:
             raise EvaluationError(f"run folder {folder!r} has no config.json nor {export.LATEST}")
+        runs.append((folder, config))
+    return group_runs(runs, labels)
+
+
+def group_runs(runs: Sequence[tuple], labels: Optional[dict] = None):
+    """{label: [(folder, config)]} of (folder, config) pairs, as ``load_runs`` groups them."""
+    groups = {}
+    for folder, config in runs:
         key = json.dumps({k: v for k, v in config.to_dict().items() if k not in ("seed", "total_steps")},
                          sort_keys=True, default=str)
         groups.setdefault(key, []).append((folder, config))
@@ -153,3 +162,64 @@ def write_grid(out: str, results: dict, arrays: dict) -> None:
     os.replace(tmp, os.path.join(out, f"eval_{name}.npz"))
     write_json_atomic(os.path.join(out, f"eval_{name}.json"), results)
     plot_grid(results, os.path.join(out, f"eval_{name}.png"))
+
+
+GATHERED = "members.json"
+# What a finished member folder holds once its checkpoints are gone; anything else keeps it a folder.
+MEMBER_FILES = {"config.json", "metrics.jsonl", "curve.png", "train.log"}
+
+
+def gather_members(sweep: str) -> list:
+    """Fold the member folders of ``sweep`` (each a finished run of config.json, metrics.jsonl and perhaps
+    curve.png and train.log) into one ``members.json`` beside them, {name: {"config": config.json's
+    contents, "metrics": [rows], "log": train.log or ""}}, and remove them: results/ then holds one file
+    per sweep, not several per member. The per-member curve.png is dropped (the sweep's learning curves
+    draw the same rows). A folder holding anything else (checkpoints, an exported policy) is left as it
+    is, since a run can be resumed or evaluated only from its folder. Returns the names gathered."""
+    import shutil
+    path = os.path.join(sweep, GATHERED)
+    gathered = {}
+    if os.path.isfile(path):
+        with open(path) as f:
+            gathered = json.load(f)
+    names = []
+    for name in sorted(os.listdir(sweep)):
+        folder = os.path.join(sweep, name)
+        if not os.path.isdir(folder):
+            continue
+        files = set(os.listdir(folder))
+        if not {"config.json", "metrics.jsonl"} <= files or not files <= MEMBER_FILES:
+            continue
+        if name in gathered:
+            raise EvaluationError(f"{path!r} already holds a member {name!r}; {folder!r} is another")
+        with open(os.path.join(folder, "config.json")) as f:
+            record = {"config": json.load(f), "metrics": read_metrics(os.path.join(folder, "metrics.jsonl"))}
+        log = os.path.join(folder, "train.log")
+        record["log"] = open(log).read() if os.path.isfile(log) else ""
+        gathered[name] = record
+        names.append(name)
+    if names:
+        write_json_atomic(path, gathered)  # written before anything is removed: a kill loses nothing
+        for name in names:
+            shutil.rmtree(os.path.join(sweep, name))
+    return names
+
+
+def sweep_members(sweep: str) -> list:
+    """[(folder, config, metrics rows)] of every member of ``sweep``: its member folders, and those that
+    ``gather_members`` folded into members.json (named by the folder they came from)."""
+    from arjax.config import Config
+    members = []
+    path = os.path.join(sweep, GATHERED)
+    if os.path.isfile(path):
+        with open(path) as f:
+            for name, record in json.load(f).items():
+                members.append((os.path.join(sweep, name), Config.from_dict(record["config"]["config"]),
+                                record["metrics"]))
+    for name in sorted(os.listdir(sweep)) if os.path.isdir(sweep) else []:
+        folder = os.path.join(sweep, name)
+        if os.path.isfile(os.path.join(folder, "config.json")) and os.path.isfile(os.path.join(folder, "metrics.jsonl")):
+            with open(os.path.join(folder, "config.json")) as f:
+                config = Config.from_dict(json.load(f)["config"])
+            members.append((folder, config, read_metrics(os.path.join(folder, "metrics.jsonl"))))
+    return sorted(members, key=lambda m: m[0])

@@ -16,7 +16,7 @@ call's. So the parts must agree on the env, the grid points, the episodes, the s
 seed, and no label may appear twice.
 
 ``--training`` names sweep folders holding the members (``config.json`` and ``metrics.jsonl`` each, as
-``arjax.sweep`` lays them out); their configs name the arm, as ``arjax.evaluate`` names its methods,
+``arjax.sweep`` lays them out, or gathered into one ``members.json`` by ``experiments.gather``); their configs name the arm, as ``arjax.evaluate`` names its methods,
 and each must be one of the experiment's arms, trained with the seeds that were evaluated. So the
 experiment's arms must be one alpha each, named as ``arjax.evaluate`` names methods: ``domains``'s,
 ``baselines``'s and ``deeper``'s are, and a test holds them to it. The summary's
@@ -68,15 +68,16 @@ def merge_grid(parts: Sequence[dict], npzs: Sequence[dict]) -> tuple:
     return merged, arrays
 
 
-def training_members(folders: Sequence[str]) -> Dict[str, list]:
-    """{label: [(member folder, config)]} over the member folders of the given sweep folders."""
+def training_members(folders: Sequence[str]) -> tuple:
+    """({label: [(member folder, config)]}, {member folder: metrics rows}) over the members of the given
+    sweep folders, in member folders or gathered into members.json (arjax.run_io.gather_members)."""
     from arjax.grid import EvaluationError
-    from arjax.run_io import load_runs
-    members = sorted({os.path.dirname(p) for f in folders for p in glob.glob(os.path.join(f, "*", "config.json"))})
+    from arjax.run_io import group_runs, sweep_members
+    members = [m for f in folders for m in sweep_members(f)]
     if not members:
-        raise ConfigError(f"no member folders (with config.json) under {', '.join(folders)}")
+        raise ConfigError(f"no members (folders with config.json, or members.json) under {', '.join(folders)}")
     try:
-        return load_runs(members)
+        return group_runs([(f, c) for f, c, _ in members]), {f: rows for f, _, rows in members}
     except EvaluationError as exc:
         raise ConfigError(str(exc)) from exc
 
@@ -116,7 +117,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
                 parts.append(json.load(f))
                 npzs.append(dict(z))
         results[grid], arrays[grid] = merge_grid(parts, npzs)
-    members = training_members(training)
+    members, metrics = training_members(training)
     evaluated = results[grids[0]]["methods"]
     unknown = sorted(set(evaluated) - set(arms))
     if unknown:
@@ -141,7 +142,8 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         if [c.seed for _, c in runs] != sorted(entry["seeds"]) or entry["seeds"] != sorted(entry["seeds"]):
             raise ConfigError(f"{label}: trained seeds {[c.seed for _, c in runs]}, evaluated {entry['seeds']}")
         a = arms[label]
-        summary["arms"][label] = arm_entry(a, a.alphas[0], [f for f, _ in runs], results, label)
+        folders = [f for f, _ in runs]
+        summary["arms"][label] = arm_entry(a, a.alphas[0], folders, [metrics[f] for f in folders], results, label)
     os.makedirs(out, exist_ok=True)
     for grid, merged in results.items():
         write_grid(out, merged, arrays[grid])

@@ -181,7 +181,7 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
                    progress: Callable = print, command: str = "") -> dict:
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
-    from arjax.run_io import write_json_atomic
+    from arjax.run_io import read_metrics, write_json_atomic
     from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
 
     labels, members = {}, {}
@@ -212,18 +212,19 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
                "preset_num_envs": base.num_envs, "grids": list(grids),
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
     for label, (a, alpha, runs) in members.items():
-        summary["arms"][label] = arm_entry(a, alpha, runs, results, label)
+        metrics = [read_metrics(os.path.join(f, "metrics.jsonl")) for f in runs]
+        summary["arms"][label] = arm_entry(a, alpha, runs, metrics, results, label)
     write_json_atomic(os.path.join(out, "summary.json"), summary)
     progress(f"[{name}] wrote {os.path.join(out, 'summary.json')}")
     return summary
 
 
-def arm_entry(a: Arm, alpha: float, runs: Sequence[str], results: Dict[str, dict], label: str) -> dict:
-    """One arm's summary.json entry: its config changes, runs, training metrics and grid statistics."""
-    from arjax.run_io import read_metrics
+def arm_entry(a: Arm, alpha: float, runs: Sequence[str], metrics: Sequence[list], results: Dict[str, dict],
+              label: str) -> dict:
+    """One arm's summary.json entry: its config changes, runs, training metrics (``metrics``, the rows of
+    each run's metrics.jsonl) and grid statistics."""
     finals, updates, curves = [], [], []
-    for f in runs:
-        rows = read_metrics(os.path.join(f, "metrics.jsonl"))
+    for rows in metrics:
         evals = [r for r in rows if "eval/return" in r]
         finals.append(evals[-1]["eval/return"] if evals else float("nan"))
         updates.append(rows[-1].get("grad_steps") if rows else None)

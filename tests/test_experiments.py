@@ -63,6 +63,7 @@ def test_domains_arms_summary_and_report(tmp_path):
     # The same arms evaluated in separate calls and merged by experiments.assemble give the same summary:
     # every episode's key depends on the seed and the grid point alone (common random numbers).
     from arjax.evaluate import evaluate_runs
+    from arjax.run_io import MEMBER_FILES, gather_members
     from experiments.assemble import assemble
     from experiments.common import select_arms
     parts = [str(tmp_path / "parts" / label.split()[0]) for label in summary["arms"]]
@@ -88,9 +89,30 @@ def test_domains_arms_summary_and_report(tmp_path):
         i = [str(x) for x in joint["labels"]].index(label)
         np.testing.assert_allclose(split[f"returns_{j}"], joint[f"returns_{i}"], rtol=1e-5)
     assert (merged_out / "eval_noise.png").exists()
+    # Members gathered into one members.json per sweep (as results/ keeps them) assemble the same summary.
+    import shutil
+    copies = []
+    for d in arm_dirs:
+        copy = tmp_path / "gathered" / os.path.basename(d)
+        shutil.copytree(d, copy)
+        copies.append(str(copy))
+    with_checkpoints = [n for n in os.listdir(copies[0]) if os.path.isdir(os.path.join(copies[0], n, "checkpoints"))]
+    assert with_checkpoints and gather_members(copies[0]) == []  # a resumable folder is left as it is
+    for copy in copies:
+        for member in [n for n in os.listdir(copy) if os.path.isdir(os.path.join(copy, n))]:
+            # what results/ keeps of a finished member: no checkpoints, policies or event files
+            for name in set(os.listdir(os.path.join(copy, member))) - MEMBER_FILES:
+                path = os.path.join(copy, member, name)
+                shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+        assert gather_members(copy) and not [n for n in os.listdir(copy) if os.path.isdir(os.path.join(copy, n))]
+    again = assemble("domains", parts[::-1], copies, str(tmp_path / "again"), "cpu", "test", note="two calls")
+    for label, entry in merged["arms"].items():
+        assert again["arms"][label]["runs"] == [
+            str(tmp_path / "gathered" / os.path.basename(os.path.dirname(f)) / os.path.basename(f)) for f in entry["runs"]]
+        for key in ("final_train_eval", "critic_updates", "curves", "nominal", "mass_worst", "noise_mean"):
+            assert again["arms"][label][key] == entry[key], key
     with pytest.raises(ConfigError, match="more than one part"):
         assemble("domains", [parts[0], parts[0]], arm_dirs, str(tmp_path / "dup"), "cpu", "test")
-    import shutil
     shutil.copytree(parts[0], tmp_path / "two")
     two = json.loads((tmp_path / "two" / "eval_mass.json").read_text())
     (tmp_path / "two" / "eval_mass.json").write_text(json.dumps({**two, "episodes": 2}))
@@ -150,9 +172,10 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
 
 def test_every_command_describes_itself_in_whole_sentences(capsys):
     # --help's description is the docstring's first paragraph, not its first line, which can stop mid-sentence
-    from experiments import (assemble, baselines, deeper, domains, hopper_ablation, report, solver_fidelity,
+    from experiments import (assemble, baselines, deeper, domains, gather, hopper_ablation, report, solver_fidelity,
                              tabular_cliff)
-    for module in (assemble, baselines, deeper, domains, hopper_ablation, report, solver_fidelity, tabular_cliff):
+    for module in (assemble, baselines, deeper, domains, gather, hopper_ablation, report, solver_fidelity,
+                   tabular_cliff):
         with pytest.raises(SystemExit):
             module.main(["--help"])
         # compared without whitespace: argparse re-wraps the text, also after a hyphen
