@@ -205,13 +205,22 @@ def _same_shape_groups(methods):
     return list(groups.values())
 
 
-def best_response(folder, steps, seed=0, progress=print):
-    """Freeze a run's actor, give it a fresh adversary, and train adversary and critic for ``steps`` env
-    steps under the run's criterion and alpha. Returns the resulting train state (its adversary is the
-    best response found)."""
+def restored_state(folder, config, trainer):
+    """The TrainState of a run folder's newest checkpoint."""
     import jax
 
     from arjax import checkpoint
+    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(config.seed))
+    return checkpoint.restore(os.path.join(folder, "checkpoints"), abstract, config.digest())[0]
+
+
+def best_response(folder, steps, seed=0, progress=print, state=None):
+    """Freeze a run's actor, give it a fresh adversary, and train adversary and critic for ``steps`` env
+    steps under the run's criterion and alpha. ``state`` is the run's restored TrainState, where the
+    caller holds it already. Returns the resulting train state (its adversary is the best response found)
+    and the run's config."""
+    import jax
+
     from arjax.config import Config
     from arjax.loop import Member, train_epochs
     from arjax.train import make_trainer
@@ -220,8 +229,7 @@ def best_response(folder, steps, seed=0, progress=print):
     if config.method == "baseline":
         raise EvaluationError(f"{folder}: a best response needs a criterion (pr or nr), not the DDPG baseline")
     trainer = make_trainer(config)
-    abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(config.seed))
-    ts, _, _ = checkpoint.restore(os.path.join(folder, "checkpoints"), abstract, config.digest())
+    ts = restored_state(folder, config, trainer) if state is None else state
     br_config = config.replace(freeze_actor=True, exploration="none", off_policy=False, eval_every=0,
                                eval_inline=False, checkpoint_every=0,
                                total_steps=int(steps) + config.prefill_steps * config.num_envs)
@@ -245,7 +253,6 @@ def evaluate_against_adversary(folders, out, episodes=100, seed=0, progress=prin
     import jax
     import jax.numpy as jnp
 
-    from arjax import checkpoint
     from arjax.grid import make_batch_return
     from arjax.run_io import write_json_atomic
     from arjax.train import make_trainer
@@ -263,12 +270,11 @@ def evaluate_against_adversary(folders, out, episodes=100, seed=0, progress=prin
         keys = jax.random.split(jax.random.PRNGKey(seed), int(episodes))
         alpha = jnp.float32(config.alpha)
         for folder, cfg in runs:
-            abstract = jax.eval_shape(trainer.init, jax.random.PRNGKey(cfg.seed))
-            ts, _, _ = checkpoint.restore(os.path.join(folder, "checkpoints"), abstract, cfg.digest())
+            ts = restored_state(folder, cfg, trainer)
             nominal.append(float(np.mean(run_clean((ts.actor, ts.obs_stats), keys))))
             attacked.append(float(np.mean(run_joint((ts.actor, ts.adversary, ts.obs_stats, alpha), keys))))
             if best_response_steps:
-                br, _ = best_response(folder, best_response_steps, seed, progress)
+                br, _ = best_response(folder, best_response_steps, seed, progress, state=ts)
                 best.append(float(np.mean(run_joint((ts.actor, br.adversary, ts.obs_stats, alpha), keys))))
         entry = {"runs": [f for f, _ in runs], "seeds": [c.seed for _, c in runs], "alpha": config.alpha,
                  "criterion": config.method, "per_seed_nominal": nominal, "per_seed_vs_adversary": attacked}

@@ -135,9 +135,11 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     also logs the rows to Weights & Biases."""
     from arjax.folder_lock import lock_folder, unlock_folder
     validate(config)
+    check_devices(config, devices)
     prepare_run_folder(out, config, resume)  # the file and read-only cases before the lock file is made
     lock = lock_folder(out)
     try:
+        prepare_run_folder(out, config, resume)  # again under the lock: a run that ended meanwhile is kept
         return _train_into(config, out, resume, include_buffer, progress, max_epochs, devices, on_epoch, tracking)
     finally:
         unlock_folder(lock)
@@ -145,8 +147,8 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
 
 def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, progress,
                 max_epochs: Optional[int], devices: Optional[int], on_epoch, tracking) -> dict:
-    """``run``'s body, with the folder locked: a population of one member whose state is not stacked
-    (arjax.loop)."""
+    """``run``'s body, with the config checked and the folder locked: a population of one member whose
+    state is not stacked (arjax.loop)."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
 
@@ -157,9 +159,6 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     from arjax.sharding import make_mesh, train_state_shardings
     from arjax.train import make_trainer
 
-    validate(config)
-    check_devices(config, devices)
-    prepare_run_folder(out, config, resume)
     ckpt_dir = os.path.join(out, "checkpoints")
     metrics_path = os.path.join(out, "metrics.jsonl")
     write_run_config(out, config)
@@ -296,8 +295,6 @@ def _main(args: argparse.Namespace) -> int:
     if platform == "cpu" and args.preset == "auto":
         print(CPU_WARNING.format(env=config.env, preset=preset), file=sys.stderr)
     out = args.out or os.path.join("runs", f"{config.env}-{config.method}-a{config.alpha}-s{config.seed}")
-    check_devices(config, args.devices)
-    prepare_run_folder(out, config, args.resume)
     run(config, out, resume=args.resume, include_buffer=not args.no_buffer_checkpoint, devices=args.devices,
         tracking=tracking)
     return 0

@@ -21,6 +21,15 @@ N, at the cost of the largest N's chain for every member.
 
 from __future__ import annotations
 
+if __name__ == "__main__":
+    # ``python -m arjax.train`` is arjax.runner's CLI, and runner imports this module as arjax.train:
+    # handing over before any definition keeps one copy of the trainer in the process, not two.
+    import sys
+
+    from arjax.runner import main
+
+    sys.exit(main())
+
 from typing import Any, NamedTuple
 
 import jax
@@ -480,10 +489,3 @@ from arjax.api import make_module_callable  # noqa: E402
 
 make_module_callable(__name__, "train")
 
-
-if __name__ == "__main__":
-    import sys
-
-    from arjax.runner import main
-
-    sys.exit(main())
