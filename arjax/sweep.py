@@ -112,6 +112,9 @@ def parse_args(argv):
     p.add_argument("--shard", default=None, metavar="I/N",
                    help="train only the I-th of N equal slices of the members (0-based), into the same --out: "
                         "one task of a job array; --merge then summarises the sweep")
+    p.add_argument("--plan", action="store_true",
+                   help="print the plan (members, chunks, critic updates, memory per member) and stop, before "
+                        "anything is compiled or written")
     p.add_argument("--merge", action="store_true",
                    help="no training: the summary, figures and mass grid of a sweep whose shards have all "
                         "finished (needs only --out, and --no-eval or --eval-episodes)")
@@ -237,7 +240,7 @@ def population_trainer(config, members_per_device: int, ratio_varies: bool = Fal
 
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, trace_counter=None,
                      resume=False, max_epochs=None, devices=None, include_buffer=True, learning_rates=None,
-                     ratios=None, tracking=None, shard=None):
+                     ratios=None, tracking=None, shard=None, plan_only=False):
     """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders with
     their configs, keyed by (alpha, seed), extended by the (actor, adversary, critic) learning rates where
     ``learning_rates`` lists several such triples, and by N where ``ratios`` lists several (grid axes of
@@ -251,7 +254,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     bit-identical). ``max_epochs`` stops early (tests). ``tracking`` (arjax.metrics_log.Tracking) also logs
     every member to Weights & Biases, one W&B run per member grouped by the sweep folder. ``shard`` (i, n)
     trains only the i-th of n slices of the members (``shard_slice``), its population checkpoints apart from
-    the other shards'.
+    the other shards'. ``plan_only`` prints the plan (members, chunks, updates, memory) and returns {}
+    before anything is compiled or written.
     """
     import jax
     import jax.numpy as jnp
@@ -296,10 +300,13 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     progress(f"[sweep {tag}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds"
              + (f" x {len(grid)} learning-rate triples" if several_lrs else "")
              + (f" x {len(ratios)} ratios, one program scanning N={ratios[-1]}" if several_ratios else "") + "), "
-             f"{config.epochs} epochs, "
+             f"{config.epochs} epochs ({config.epochs * config.steps_per_epoch * config.num_envs:,} env steps), "
              f"{'/'.join(f'{config.replace(ratio=r).critic_updates:,}' for r in ratios)} critic updates and "
              f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}"
-             + (f", split over {n_dev} devices" if n_dev > 1 else ""))
+             + (f", split over {n_dev} devices" if n_dev > 1 else "")
+             + ("" if plan_only else "; each epoch's line ends with the time left for the whole sweep"))
+    if plan_only:
+        return {}
 
     def counted(fn):
         def wrapped(*args):
@@ -453,6 +460,12 @@ def _main(args) -> int:
     if processes > 1:  # each process trains its slice; process 0 merges once all have finished
         shard = (process, processes)
     configs, alphas, seeds, learning_rates = build_configs(args, jax_backend())
+    if args.plan:
+        train_population(next(iter(configs.values())), alphas, seeds, args.out,
+                         memory_fraction=args.memory_fraction, learning_rates=learning_rates, ratios=list(configs),
+                         shard=shard, plan_only=True)
+        print(f"--plan: nothing was trained or written; the same command without --plan starts it in {args.out}")
+        return 0
     # before sweep.json is written: one sweep per folder at a time, or one process per shard of it
     lock = lock_folder(args.out, name=LOCK_NAME + (f"-shard{shard[0]}-of-{shard[1]}" if shard else ""))
     try:

@@ -273,3 +273,13 @@ def test_bad_shard_and_merge_of_no_sweep_are_one_line_errors(tmp_path, capsys):
     assert main(["--out", str(tmp_path / "b"), "--merge"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and "shard='3/2'" in err[0] and "no sweep.json" in err[1], err
+
+
+def test_plan_prints_the_members_and_writes_nothing(tmp_path, capsys):
+    from arjax.sweep import main
+    out = tmp_path / "sweep"
+    assert main(["--out", str(out), "--plan", "--env", "inverted_pendulum", "--preset", "cpu", "--alphas", "0,0.1",
+                 "--seeds", "3", "--steps", "2000", "--backend", "spring"]) == 0
+    text = capsys.readouterr().out
+    assert "6 members (2 alphas x 3 seeds)" in text and "env steps)" in text and "nothing was trained" in text, text
+    assert not out.exists()
