@@ -171,6 +171,76 @@ def normalizer_timing(rows=4096, dims=(11, 244), repeats=5, calls=200):
     return out
 
 
+COLLECTIVES = ("all-gather", "all-reduce", "all-to-all", "collective-permute", "reduce-scatter")
+
+
+def collective_counts(compiled_text: str) -> dict:
+    """How many collectives of each kind a compiled program's HLO holds (async ones as their start)."""
+    return {c: compiled_text.count(f" {c}(") + compiled_text.count(f" {c}-start(") for c in COLLECTIVES}
+
+
+def replay_layout_timing(num_envs=1024, capacity=1 << 20, row_floats=27, batch=1024, repeats=5, calls=100):
+    """The replay buffer split over every visible device, two layouts: arjax.replay's ring of ``capacity``
+    rows split along its rows (today's layout under arjax.sharding), and slots x envs, each env's rows
+    on the device that steps it. Per layout: seconds per insert of ``num_envs`` env-split rows and per
+    sample of ``batch`` rows, and the collectives XLA compiled into each. Rows of 27 float32 are
+    Hopper's transition (obs, action, reward, next obs, discount)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    from arjax import replay
+    from arjax.config import ConfigError
+    devices = jax.devices()
+    if len(devices) < 2 or num_envs % len(devices) or capacity % num_envs:
+        raise ConfigError(f"--replay-layout needs 2 or more devices dividing num_envs={num_envs} (found "
+                          f"{len(devices)}; on a CPU: XLA_FLAGS=--xla_force_host_platform_device_count=4)")
+    mesh = Mesh(np.asarray(devices), ("d",))
+    by_env, rows_split = NamedSharding(mesh, PartitionSpec("d")), NamedSharding(mesh, PartitionSpec(None, "d"))
+    rows = jax.device_put(jnp.ones((num_envs, row_floats)), by_env)
+    ring = replay.init(jnp.zeros(row_floats), capacity)
+    ring = ring._replace(data=jax.device_put(ring.data, by_env))
+    slots = jax.device_put(jnp.zeros((capacity // num_envs, num_envs, row_floats)), rows_split)
+
+    def slot_insert(data, step, new):
+        return jax.lax.dynamic_update_index_in_dim(data, new, step % data.shape[0], 0)
+
+    def slot_sample(data, key):
+        i = jax.random.randint(key, (batch,), 0, capacity)
+        return data[i // num_envs, i % num_envs]
+
+    layouts = {"ring, split along rows": (ring, jax.jit(replay.insert, donate_argnums=0),
+                                          jax.jit(lambda b, k: replay.sample(b, k, batch))),
+               "slots x envs, split along envs": (slots, jax.jit(slot_insert, donate_argnums=0),
+                                                  jax.jit(slot_sample))}
+    out = {}
+    for name, (buffer, insert, sample) in layouts.items():
+        step = jnp.int32(0)
+        args = (buffer, rows) if name.startswith("ring") else (buffer, step, rows)
+        insert_hlo = insert.lower(*args).compile().as_text()
+        key = jax.random.PRNGKey(0)
+        sample_hlo = sample.lower(buffer, key).compile().as_text()
+
+        # Each call waits for the last: many collective programs in flight can deadlock the CPU backend's
+        # forced devices on a machine of fewer cores, and the latency of one call is what is compared.
+        def inserts(state):
+            for k in range(calls):
+                state = jax.block_until_ready(insert(state, rows) if name.startswith("ring")
+                                              else insert(state, jnp.int32(k), rows))
+            return state
+
+        def samples(_):
+            return [jax.block_until_ready(sample(buffer, jax.random.PRNGKey(k))) for k in range(calls)][-1]
+        _, insert_s, buffer = _timed(inserts, buffer, repeats)
+        _, sample_s, _ = _timed(samples, None, repeats)
+        out[name] = {"insert_us": 1e6 * insert_s / calls, "sample_us": 1e6 * sample_s / calls,
+                     "insert_collectives": collective_counts(insert_hlo),
+                     "sample_collectives": collective_counts(sample_hlo), "devices": len(devices),
+                     "device": devices[0].device_kind, "num_envs": num_envs, "capacity": capacity, "batch": batch}
+    return out
+
+
 POPULATION_ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
 
 
@@ -193,6 +263,9 @@ def main(argv=None):
     p.add_argument("--matmul-precision", default=None, choices=["bfloat16", "tensorfloat32", "float32"],
                    help="jax_default_matmul_precision for the networks (a speed lever; default: XLA's)")
     p.add_argument("--tabular", action="store_true", help="also time PR-PI for S=1000, A=20")
+    p.add_argument("--replay-layout", action="store_true",
+                   help="time the replay buffer's insert and sample split over every device, in today's ring "
+                        "layout and in slots x envs, with the collectives each compiles to (2+ devices)")
     p.add_argument("--normalizer", action="store_true",
                    help="also time the observation normaliser against brax's running_statistics")
     p.add_argument("--json", default=None, help="write the rows to this file too")
@@ -291,12 +364,23 @@ def throughput(args, p) -> int:
     if args.tabular:
         dt, compile_s = tabular_timing()
         rows.append({"tabular": "pr_policy_iteration S=1000 A=20 iters=20", "seconds": dt, "compile_s": compile_s})
+    if args.replay_layout:
+        for name, r in replay_layout_timing().items():
+            rows.append({"replay_layout": name, **r})
     if args.normalizer:
         for dim, times in normalizer_timing().items():
             rows.append({"normalizer": f"update + normalise, 4096 rows of {dim}",
                          **{f"{k}_us": v * 1e6 for k, v in times.items()}})
-    print(header)
+    if any("floor_steps_per_s" in r and "method" in r for r in rows):
+        print(header)
     for r in rows:
+        if "replay_layout" in r:
+            named = lambda counts: ", ".join(f"{v} {k}" for k, v in counts.items() if v) or "none"  # noqa: E731
+            print(f"replay {r['replay_layout']} over {r['devices']} devices ({r['num_envs']} envs, "
+                  f"{r['capacity']:,} rows): insert {r['insert_us']:.1f} us (collectives: "
+                  f"{named(r['insert_collectives'])}), sample {r['batch']} {r['sample_us']:.1f} us (collectives: "
+                  f"{named(r['sample_collectives'])})")
+            continue
         if "normalizer" in r:
             print(f"{r['normalizer']}: arjax {r['arjax_us']:.1f} us, brax running_statistics {r['brax_us']:.1f} us")
             continue
