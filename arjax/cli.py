@@ -173,6 +173,20 @@ def start_distributed(args) -> tuple:
     return jax.process_index(), jax.process_count()
 
 
+# The processes of a sweep train slices that can differ by hours; a barrier of days waits for them all.
+BARRIER_TIMEOUT_S = 30 * 24 * 3600
+
+
+def wait_for_every_process(name: str) -> None:
+    """Block until every process of the distributed runtime has reached the barrier ``name``; at once with
+    one process. It waits through the coordination service, not through a collective: a collective's
+    context gives up after 30 s, and a process whose members train longer would be taken for lost."""
+    from jax._src import distributed  # the client JAX and orbax wait on; jax.distributed does not export it
+    client = distributed.global_state.client
+    if client is not None:
+        client.wait_at_barrier(name, BARRIER_TIMEOUT_S * 1000)
+
+
 # The errors every command reports as one `error:` line, and their exit status: 2 for bad input, 1 for a
 # run that failed (a damaged file, a full or read-only disk, a diverged loss). A class is looked up only
 # once its module is loaded, since an error of a module never imported cannot have been raised, and

@@ -1,9 +1,11 @@
 """A sweep on JAX's multi-controller runtime: two processes on localhost under jax.distributed, each training
-its slice of the members (the slicing and the merge are those of --shard, tests/test_sweep.py), process 0
-writing the summary once both have finished."""
+its slice of the members (the slicing and the merge are those of --shard, tests/test_sweep.py), surviving
+a SIGKILL of one of them through --resume, process 0 writing the summary once both have finished."""
 
+import glob
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -32,25 +34,72 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_processes_split_a_sweep_and_process_0_writes_the_summary(tmp_path):
-    out = str(tmp_path / "sweep")
+# Loaded by every Python process started with this folder on PYTHONPATH (the trainer a sweep process
+# starts too): with ARJAX_TEST_DIE_AFTER_EPOCH_1 set, the process SIGKILLs itself right after a population
+# checkpoint of epoch 1 is written.
+SITECUSTOMIZE = r"""
+import os
+if os.environ.get("ARJAX_TEST_DIE_AFTER_EPOCH_1"):
+    import signal
+    from arjax import checkpoint
+    real_save = checkpoint.save
+    def save(directory, epoch, *args, **kwargs):
+        real_save(directory, epoch, *args, **kwargs)
+        if epoch == 1 and "population" in directory:
+            os.kill(os.getpid(), signal.SIGKILL)
+    checkpoint.save = save
+"""
+
+KILLABLE = TINY.replace(total_steps=112, checkpoint_every=1)  # 4 epochs, a population checkpoint after each
+
+
+def launch_both(out, hooks, resume, die=None):
     port = free_port()
-    base = [sys.executable, "-m", "arjax.sweep"] + sweep_flags(TINY) + [
-        "--alphas", "0,0.3", "--seeds", "1", "--no-eval", "--out", out,
-        "--distributed", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
-    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    procs = [subprocess.Popen(base + ["--process-id", str(i)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for i in (0, 1)]
-    results = [p.communicate(timeout=600) for p in procs]
-    for p, (stdout, stderr) in zip(procs, results):
+    flags = sweep_flags(KILLABLE) + ["--alphas", "0,0.3", "--seeds", "1", "--no-eval", "--out", out,
+                                     "--distributed", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([hooks, ROOT, os.environ.get("PYTHONPATH", "")]))
+    return [subprocess.Popen([sys.executable, "-m", "arjax.sweep"] + flags + ["--process-id", str(i)]
+                             + (["--resume"] if resume else []), cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True,
+                             env=dict(env, ARJAX_TEST_DIE_AFTER_EPOCH_1="1") if i == die else env) for i in (0, 1)]
+
+
+def test_two_processes_split_a_sweep_survive_a_kill_and_process_0_writes_the_summary(tmp_path):
+    """Process 1's trainer is SIGKILLed after its population checkpoint of epoch 1, and process 1 ends
+    with its status; then process 0 is killed too. Both relaunched with --resume finish, process 1 from
+    epoch 1, and every member equals the same member trained alone."""
+    from arjax import checkpoint
+    from arjax.sweep import train_population
+    out, hooks = str(tmp_path / "sweep"), tmp_path / "hooks"
+    hooks.mkdir()
+    (hooks / "sitecustomize.py").write_text(SITECUSTOMIZE)
+    first = launch_both(out, str(hooks), resume=False, die=1)
+    # Process 1 ends with its trainer's status. The runtime would end process 0 after its heartbeat timeout
+    # (100 s); the test ends it at once, its trainer with it.
+    _, err = first[1].communicate(timeout=600)
+    assert first[1].returncode == 128 + signal.SIGKILL and "ended with status 137" in err, err[-3000:]
+    first[0].kill()
+    first[0].communicate(timeout=60)
+    population = glob.glob(os.path.join(out, "population", "shard1-of-2-*"))
+    assert len(population) == 1 and checkpoint.latest_epoch(population[0]) == 1, population
+    again = launch_both(out, str(hooks), resume=True)
+    results = [p.communicate(timeout=600) for p in again]
+    for p, (stdout, stderr) in zip(again, results):
         assert p.returncode == 0, stderr[-3000:]
-    assert "process 1 of 2: 1 member(s) trained" in results[1][0], results[1][0]
+    assert "resumed from epoch 1" in results[1][0] and "process 1 of 2: its members are trained" in results[1][0], \
+        results[1][0]
     assert "wrote " + os.path.join(out, "summary.json") in results[0][0], results[0][0]
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert set(summary["members"]) == {"a0-s0", "a0.3-s0"}
-    for name, member in summary["members"].items():  # each member's own last evaluation
+    for alpha, name in ((0.0, "a0-s0"), (0.3, "a0.3-s0")):
+        # A member alone is a population of one, the program each process ran for its slice.
+        train_population(KILLABLE, [alpha], [0], str(tmp_path / f"alone-{name}"), progress=lambda s: None)
+        alone = [json.loads(line) for line in open(tmp_path / f"alone-{name}" / name / "metrics.jsonl")]
         rows = [json.loads(line) for line in open(os.path.join(out, name, "metrics.jsonl"))]
-        assert member["final_eval"] == rows[-1]["eval/return"] and rows[-1]["epoch"] == TINY.epochs
+        assert [r["epoch"] for r in rows] == list(range(1, KILLABLE.epochs + 1))
+        assert summary["members"][name]["final_eval"] == rows[-1]["eval/return"]
+        for key in ("eval/return", "training/critic_loss", "training/actor_loss", "grad_steps", "env_steps"):
+            assert [r.get(key) for r in rows] == [r.get(key) for r in alone], (name, key)
 
 
 def test_distributed_flags_need_distributed():
