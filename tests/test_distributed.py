@@ -53,15 +53,35 @@ if os.environ.get("ARJAX_TEST_DIE_AFTER_EPOCH_1"):
 KILLABLE = TINY.replace(total_steps=112, checkpoint_every=1)  # 4 epochs, a population checkpoint after each
 
 
+class Process:
+    """A sweep process whose output goes to files: pipes that nobody drains while the test waits on the
+    other process would fill up and stop it (and its trainer, which writes to the same output)."""
+
+    def __init__(self, command, env, logs):
+        self.out, self.err = open(f"{logs}.out", "w+"), open(f"{logs}.err", "w+")
+        self.popen = subprocess.Popen(command, cwd=ROOT, env=env, stdout=self.out, stderr=self.err, text=True)
+
+    def finish(self, timeout=600):
+        """(exit status, stdout, stderr) once the process has ended."""
+        status = self.popen.wait(timeout=timeout)
+        texts = []
+        for f in (self.out, self.err):
+            f.seek(0)
+            texts.append(f.read())
+            f.close()
+        return status, texts[0], texts[1]
+
+
 def launch_both(out, hooks, resume, die=None):
     port = free_port()
     flags = sweep_flags(KILLABLE) + ["--alphas", "0,0.3", "--seeds", "1", "--no-eval", "--out", out,
                                      "--distributed", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([hooks, ROOT, os.environ.get("PYTHONPATH", "")]))
-    return [subprocess.Popen([sys.executable, "-m", "arjax.sweep"] + flags + ["--process-id", str(i)]
-                             + (["--resume"] if resume else []), cwd=ROOT, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True,
-                             env=dict(env, ARJAX_TEST_DIE_AFTER_EPOCH_1="1") if i == die else env) for i in (0, 1)]
+    return [Process([sys.executable, "-m", "arjax.sweep"] + flags + ["--process-id", str(i)]
+                    + (["--resume"] if resume else []),
+                    dict(env, ARJAX_TEST_DIE_AFTER_EPOCH_1="1") if i == die else env,
+                    os.path.join(os.path.dirname(out), f"{'resumed' if resume else 'first'}-process{i}"))
+            for i in (0, 1)]
 
 
 def test_two_processes_split_a_sweep_survive_a_kill_and_process_0_writes_the_summary(tmp_path):
@@ -76,19 +96,19 @@ def test_two_processes_split_a_sweep_survive_a_kill_and_process_0_writes_the_sum
     first = launch_both(out, str(hooks), resume=False, die=1)
     # Process 1 ends with its trainer's status. The runtime would end process 0 after its heartbeat timeout
     # (100 s); the test ends it at once, its trainer with it.
-    _, err = first[1].communicate(timeout=600)
-    assert first[1].returncode == 128 + signal.SIGKILL and "ended with status 137" in err, err[-3000:]
-    first[0].kill()
-    first[0].communicate(timeout=60)
+    status, _, err = first[1].finish()
+    assert status == 128 + signal.SIGKILL and "ended with status 137" in err, err[-3000:]
+    first[0].popen.kill()
+    first[0].finish(timeout=60)
     population = glob.glob(os.path.join(out, "population", "shard1-of-2-*"))
     assert len(population) == 1 and checkpoint.latest_epoch(population[0]) == 1, population
     again = launch_both(out, str(hooks), resume=True)
-    results = [p.communicate(timeout=600) for p in again]
-    for p, (stdout, stderr) in zip(again, results):
-        assert p.returncode == 0, stderr[-3000:]
-    assert "resumed from epoch 1" in results[1][0] and "process 1 of 2: its members are trained" in results[1][0], \
-        results[1][0]
-    assert "wrote " + os.path.join(out, "summary.json") in results[0][0], results[0][0]
+    results = [p.finish() for p in again]
+    for status, _, stderr in results:
+        assert status == 0, stderr[-3000:]
+    assert "resumed from epoch 1" in results[1][1] and "process 1 of 2: its members are trained" in results[1][1], \
+        results[1][1]
+    assert "wrote " + os.path.join(out, "summary.json") in results[0][1], results[0][1]
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert set(summary["members"]) == {"a0-s0", "a0.3-s0"}
     for alpha, name in ((0.0, "a0-s0"), (0.3, "a0.3-s0")):
