@@ -145,3 +145,11 @@ def test_a_run_under_one_distributed_process_is_the_run_without(tmp_path):
     ours, plain = (read_metrics(str(tmp_path / name / "metrics.jsonl")) for name in ("d", "plain"))
     for key in ("eval/return", "training/critic_loss", "grad_steps", "env_steps"):
         assert [r[key] for r in ours] == pytest.approx([r[key] for r in plain], rel=1e-6), key
+
+
+def test_the_trainer_of_a_distributed_process_gets_the_flags_less_the_runtime_ones():
+    from arjax.sweep_processes import without_distributed_flags
+    argv = ["--alphas", "0,0.1", "--distributed", "--coordinator", "h:1", "--num-processes=2", "--process-id", "1",
+            "--out", "o", "--resume"]
+    assert without_distributed_flags(argv) == ["--alphas", "0,0.1", "--out", "o", "--resume"]
+    assert without_distributed_flags(["--dist", "--coord=h:1", "--seeds", "2"]) == ["--seeds", "2"]
