@@ -57,16 +57,9 @@ def _abstract_flat(abstract) -> dict:
 
 
 def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
-    # Every checkpoint is one process's own (a sweep under --distributed gives each process its members):
-    # this process alone saves and reads it, with no barrier that the other processes would have to join.
-    if jax.process_count() == 1:
-        options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
-    else:
-        me = jax.process_index()
-        local = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me},
-                                                   barrier_sync_key_prefix=f"arjax-process{me}")
-        os.makedirs(directory, exist_ok=True)  # orbax refuses create=True with active_processes
-        options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=False, multiprocessing_options=local)
+    # One process's own checkpoints: a distributed sweep trains each slice in a one-process trainer
+    # (arjax.sweep_processes), since orbax inside a multi-process runtime writes host arrays from process 0.
+    options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
     return ocp.CheckpointManager(os.path.abspath(directory), options=options)
 
 

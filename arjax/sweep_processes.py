@@ -1,7 +1,8 @@
 """A sweep over the processes of JAX's multi-controller runtime (``python -m arjax.sweep --distributed``).
 
 Each process trains its slice of the members (``--shard i/n``) in a one-process trainer that it starts,
-waits for the others through the runtime's coordination service, and process 0 then writes the summary.
+waits for the others through the runtime's coordination service, and process 0 then writes the summary
+(``--merge``), also in a one-process child.
 """
 
 from __future__ import annotations
@@ -24,12 +25,12 @@ def without_distributed_flags(argv: Sequence[str]) -> list:
     return p.parse_known_args(list(argv))[1]
 
 
-# Set by a distributed sweep's process for the trainer it starts (``train_shard_in_child``): its PID.
+# Set by a distributed sweep's process for the sweep it starts (``run_child``): its PID.
 PARENT_PID = "ARJAX_SWEEP_PARENT_PID"
 
 
 def die_with_parent() -> None:
-    """In a trainer started by a distributed sweep's process: have the kernel SIGKILL it when that process
+    """In a sweep started by a distributed sweep's process: have the kernel SIGKILL it when that process
     dies (Linux), so a killed process leaves no trainer running on, holding the devices and the lock."""
     import ctypes
     import signal
@@ -44,17 +45,16 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-def train_shard_in_child(argv: Sequence[str], shard: tuple) -> int:
-    """Train this process's slice of a distributed sweep as ``--shard i/n`` in a child process; returns its
-    exit status (128 + the signal where a signal ended it). The child is a one-process JAX program: its
-    checkpoints are its own, which orbax writes only outside a multi-process runtime (there it writes host
-    arrays from process 0 alone and refuses process-local device arrays). A SIGTERM is passed on to it, so
-    it stops at the end of its epoch in flight with a checkpoint, as a sweep does."""
+def run_child(sweep_flags: Sequence[str]) -> int:
+    """``python -m arjax.sweep`` with ``sweep_flags`` as a one-process JAX program of its own, dying with this
+    process; returns its exit status (128 + the signal where a signal ended it). Its checkpoints are its
+    own, which orbax writes only outside a multi-process runtime: there it writes host arrays from process
+    0 alone, refuses arrays local to one process, and its checkpoint managers wait for every process. A
+    SIGTERM is passed on to it, so a trainer stops at the end of its epoch in flight with a checkpoint."""
     import signal
     import subprocess
-    command = [sys.executable, "-m", "arjax.sweep"] + without_distributed_flags(argv) + [
-        "--shard", f"{shard[0]}/{shard[1]}"]
-    child = subprocess.Popen(command, env=dict(os.environ, **{PARENT_PID: str(os.getpid())}))
+    child = subprocess.Popen([sys.executable, "-m", "arjax.sweep"] + list(sweep_flags),
+                             env=dict(os.environ, **{PARENT_PID: str(os.getpid())}))
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: child.send_signal(signal.SIGTERM))
     try:
         status = child.wait()
@@ -65,25 +65,26 @@ def train_shard_in_child(argv: Sequence[str], shard: tuple) -> int:
 
 def distributed_sweep(args, argv, shard) -> int:
     """One process of a sweep under JAX's multi-controller runtime: its slice of the members trained in a
-    child (``train_shard_in_child``), then a barrier of every process through the coordination service,
-    then process 0 writes the summary. This process asks JAX for no backend: the child holds the devices.
-    A process that fails or is killed ends the others through the runtime, and ``--resume`` on every
-    process continues from the checkpoints."""
-    status = train_shard_in_child(argv, shard)
+    child (``--shard i/n``, ``run_child``), then a barrier of every process through the coordination service,
+    then process 0 writes the summary in a child too (``--merge``). This process asks JAX for no backend:
+    the children hold the devices. A process that fails or is killed ends the others through the runtime,
+    and ``--resume`` on every process continues from the checkpoints."""
+    status = run_child(without_distributed_flags(argv) + ["--shard", f"{shard[0]}/{shard[1]}"])
+    if status == 0:
+        wait_for_every_process("arjax.sweep: every process has trained its members")
+        if shard[0] == 0:
+            status = run_child(["--merge", "--out", args.out] + (["--no-eval"] if args.no_eval else [])
+                               + ([] if args.eval_episodes is None else ["--eval-episodes", str(args.eval_episodes)]))
+        else:
+            print(f"process {shard[0]} of {shard[1]}: its members are trained in {args.out}; process 0 writes "
+                  "the summary")
     if status:
-        print(f"error: the trainer of process {shard[0]} of {shard[1]} ended with status {status}; the runtime "
-              "ends the other processes, and the same command with --resume on every process continues",
-              file=sys.stderr, flush=True)
+        print(f"error: process {shard[0]} of {shard[1]}: `python -m arjax.sweep` ended with status {status}; "
+              "the runtime ends the other processes, and the same command with --resume on every process "
+              "continues", file=sys.stderr, flush=True)
         sys.stdout.flush()
         # Without JAX's shutdown barrier, which would wait minutes for processes that are still training.
         os._exit(status)
-    wait_for_every_process("arjax.sweep: every process has trained its members")
-    if shard[0] == 0:
-        from arjax.sweep import merged_members, report
-        report(merged_members(args.out), args)
-    else:
-        print(f"process {shard[0]} of {shard[1]}: its members are trained in {args.out}; process 0 writes the "
-              "summary")
     # Every process leaves together: JAX's shutdown barrier would give up on one still summarising.
     wait_for_every_process("arjax.sweep: process 0 has written the summary")
     return 0
