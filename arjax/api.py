@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import types
@@ -59,11 +58,9 @@ def _folder(run: Union[Run, str]) -> str:
 
 def load_run(folder: str) -> Run:
     """A Run from its folder (config.json and metrics.jsonl)."""
-    from arjax.run_io import read_metrics
-    with open(os.path.join(folder, "config.json")) as f:
-        config = Config.from_dict(json.load(f)["config"])
+    from arjax.run_io import read_config, read_metrics
     path = os.path.join(folder, "metrics.jsonl")
-    return Run(folder=folder, config=config, metrics=read_metrics(path) if os.path.exists(path) else [])
+    return Run(folder=folder, config=read_config(folder), metrics=read_metrics(path) if os.path.exists(path) else [])
 
 
 def load_policy(run: Union[Run, str], which: str = "latest") -> Policy:

@@ -203,6 +203,9 @@ def replay_layout_timing(num_envs=1024, capacity=1 << 20, row_floats=27, batch=1
     ring = ring._replace(data=jax.device_put(ring.data, by_env))
     slots = jax.device_put(jnp.zeros((capacity // num_envs, num_envs, row_floats)), rows_split)
 
+    def ring_insert(buffer, step, new):  # the ring keeps its own write pointer
+        return replay.insert(buffer, new)
+
     def slot_insert(data, step, new):
         return jax.lax.dynamic_update_index_in_dim(data, new, step % data.shape[0], 0)
 
@@ -210,24 +213,20 @@ def replay_layout_timing(num_envs=1024, capacity=1 << 20, row_floats=27, batch=1
         i = jax.random.randint(key, (batch,), 0, capacity)
         return data[i // num_envs, i % num_envs]
 
-    layouts = {"ring, split along rows": (ring, jax.jit(replay.insert, donate_argnums=0),
+    layouts = {"ring, split along rows": (ring, jax.jit(ring_insert, donate_argnums=0),
                                           jax.jit(lambda b, k: replay.sample(b, k, batch))),
                "slots x envs, split along envs": (slots, jax.jit(slot_insert, donate_argnums=0),
                                                   jax.jit(slot_sample))}
     out = {}
     for name, (buffer, insert, sample) in layouts.items():
-        step = jnp.int32(0)
-        args = (buffer, rows) if name.startswith("ring") else (buffer, step, rows)
-        insert_hlo = insert.lower(*args).compile().as_text()
-        key = jax.random.PRNGKey(0)
-        sample_hlo = sample.lower(buffer, key).compile().as_text()
+        insert_hlo = insert.lower(buffer, jnp.int32(0), rows).compile().as_text()
+        sample_hlo = sample.lower(buffer, jax.random.PRNGKey(0)).compile().as_text()
 
         # Each call waits for the last: many collective programs in flight can deadlock the CPU backend's
         # forced devices on a machine of fewer cores, and the latency of one call is what is compared.
         def inserts(state):
             for k in range(calls):
-                state = jax.block_until_ready(insert(state, rows) if name.startswith("ring")
-                                              else insert(state, jnp.int32(k), rows))
+                state = jax.block_until_ready(insert(state, jnp.int32(k), rows))
             return state
 
         def samples(_):

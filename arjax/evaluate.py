@@ -38,7 +38,6 @@ at a grid point, averaged over the grid points, with its stratified bootstrap in
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -221,11 +220,10 @@ def best_response(folder, steps, seed=0, progress=print, state=None):
     and the run's config."""
     import jax
 
-    from arjax.config import Config
     from arjax.loop import Member, train_epochs
+    from arjax.run_io import read_config
     from arjax.train import make_trainer
-    with open(os.path.join(folder, "config.json")) as f:
-        config = Config.from_dict(json.load(f)["config"])
+    config = read_config(folder)
     if config.method == "baseline":
         raise EvaluationError(f"{folder}: a best response needs a criterion (pr or nr), not the DDPG baseline")
     trainer = make_trainer(config)

@@ -47,6 +47,13 @@ def read_metrics(path: str) -> list:
     return rows
 
 
+def read_config(folder: str):
+    """The Config a run folder's config.json holds."""
+    from arjax.config import Config
+    with open(os.path.join(folder, "config.json")) as f:
+        return Config.from_dict(json.load(f)["config"])
+
+
 def method_label(config) -> str:
     """The name a method gets from its config when no label is given. The training variants are named
     too, as the experiments name their arms, so runs evaluated in separate calls can be told apart."""
@@ -68,14 +75,11 @@ def load_runs(folders: Sequence[str], labels: Optional[dict] = None):
     """Group run folders into methods (same config but the seed). Returns {label: [(folder, config)]}.
     ``labels`` ({folder: label}) names a method after its first folder instead of its config."""
     from arjax import export
-    from arjax.config import Config
     runs = []
     for folder in folders:
-        path = os.path.join(folder, "config.json")
         exported = os.path.join(folder, export.LATEST)
-        if os.path.isfile(path):
-            with open(path) as f:
-                config = Config.from_dict(json.load(f)["config"])
+        if os.path.isfile(os.path.join(folder, "config.json")):
+            config = read_config(folder)
         elif os.path.isfile(exported):  # a folder that holds only the exported policy
             config = _exported(exported).config
         else:
@@ -195,7 +199,10 @@ def gather_members(sweep: str) -> list:
         with open(os.path.join(folder, "config.json")) as f:
             record = {"config": json.load(f), "metrics": read_metrics(os.path.join(folder, "metrics.jsonl"))}
         log = os.path.join(folder, "train.log")
-        record["log"] = open(log).read() if os.path.isfile(log) else ""
+        record["log"] = ""
+        if os.path.isfile(log):
+            with open(log) as f:
+                record["log"] = f.read()
         gathered[name] = record
         names.append(name)
     if names:
@@ -219,7 +226,5 @@ def sweep_members(sweep: str) -> list:
     for name in sorted(os.listdir(sweep)) if os.path.isdir(sweep) else []:
         folder = os.path.join(sweep, name)
         if os.path.isfile(os.path.join(folder, "config.json")) and os.path.isfile(os.path.join(folder, "metrics.jsonl")):
-            with open(os.path.join(folder, "config.json")) as f:
-                config = Config.from_dict(json.load(f)["config"])
-            members.append((folder, config, read_metrics(os.path.join(folder, "metrics.jsonl"))))
+            members.append((folder, read_config(folder), read_metrics(os.path.join(folder, "metrics.jsonl"))))
     return sorted(members, key=lambda m: m[0])

@@ -496,7 +496,7 @@ def _sweep_into(args, configs, alphas, seeds, learning_rates, tracking, shard=No
 def merged_members(out: str) -> dict:
     """The members of the sweep in ``out``, grouped per N as ``members_by_ratio`` groups them, read back from
     their run folders; ConfigError in one line naming a member that is missing or has not finished."""
-    from arjax.config import Config
+    from arjax.run_io import read_config
     path = os.path.join(out, "sweep.json")
     if not os.path.exists(path):
         raise ConfigError(f"out={out!r} holds no sweep (no sweep.json) to merge")
@@ -508,11 +508,7 @@ def merged_members(out: str) -> dict:
     for a, seed, lr, ratio in member_list(sorted(int(r) for r in spec["configs"]), grid, spec["alphas"],
                                           spec["seeds"]):
         folder = os.path.join(out, member_name(a, seed, ratio, several_ratios, lr))
-        cfg_path = os.path.join(folder, "config.json")
-        cfg = None
-        if os.path.exists(cfg_path):
-            with open(cfg_path) as f:
-                cfg = Config.from_dict(json.load(f)["config"])
+        cfg = read_config(folder) if os.path.exists(os.path.join(folder, "config.json")) else None
         if cfg is None or not member_finished(folder, cfg.epochs):
             missing.append(os.path.basename(folder))
             continue
