@@ -2,7 +2,10 @@
 
 A checkpoint is one orbax step folder holding three items: ``state`` (the TrainState without its
 buffer), ``buffer`` (when kept) and ``meta`` (JSON: the config digest, the package version, the epoch,
-and a sha256 of the saved arrays, checked on restore).
+and the arrays' fingerprint (arjax.fingerprint), checked on restore).
+A state may be host arrays or jax.Arrays sharded over the devices of several processes (a run under
+--distributed): orbax then writes each process's shards, and every process must call ``save`` and
+``restore`` together.
 orbax writes each step into a temporary folder and renames it when complete, so a kill during a save
 leaves the previous checkpoint as the latest usable one.
 """
@@ -11,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import hashlib
 import os
 import shutil
 import sys
@@ -23,6 +25,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from arjax import __version__
+from arjax.fingerprint import fingerprint_and_finite
 
 
 class CheckpointError(RuntimeError):
@@ -32,17 +35,13 @@ class CheckpointError(RuntimeError):
 def _flat(tree) -> dict:
     """Leaves by position. orbax refuses zero-size arrays (MJX data has some), so those are left out
     and recreated from the abstract structure on restore."""
-    return {f"{i:05d}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(tree)) if np.size(x) > 0}
+    return {f"{i:05d}": x if isinstance(x, jax.Array) else np.asarray(x)
+            for i, x in enumerate(jax.tree.leaves(tree)) if np.size(x) > 0}
 
 
-def _checksum(*flats: dict) -> str:
-    """sha256 over every saved array's bytes: orbax detects a truncated file, this also a changed one."""
-    h = hashlib.sha256()
-    for flat in flats:
-        for k in sorted(flat):
-            h.update(k.encode())
-            h.update(np.ascontiguousarray(flat[k]).tobytes())
-    return h.hexdigest()
+def _items(flat_state: dict, flat_buffer: dict) -> dict:
+    """The saved arrays under one name each, as the fingerprint covers them."""
+    return {**{f"state/{k}": x for k, x in flat_state.items()}, **{f"buffer/{k}": x for k, x in flat_buffer.items()}}
 
 
 def _unflat(flat: dict, abstract):
@@ -51,9 +50,14 @@ def _unflat(flat: dict, abstract):
     return jax.tree.unflatten(treedef, out)
 
 
-def _abstract_flat(abstract) -> dict:
-    return {f"{i:05d}": jax.ShapeDtypeStruct(a.shape, a.dtype)
-            for i, a in enumerate(jax.tree.leaves(abstract)) if int(np.prod(a.shape)) > 0}
+def _abstract_flat(abstract, shardings=None) -> dict:
+    """What orbax restores into: jax.Arrays laid out as ``shardings`` (a tree like ``abstract``) where given,
+    else on this process's first device (which the caller fetches), however many devices wrote them."""
+    leaves = jax.tree.leaves(abstract)
+    places = ([jax.sharding.SingleDeviceSharding(jax.local_devices()[0])] * len(leaves) if shardings is None
+              else jax.tree.leaves(shardings))
+    return {f"{i:05d}": jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s)
+            for i, (a, s) in enumerate(zip(leaves, places)) if int(np.prod(a.shape)) > 0}
 
 
 def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
@@ -64,15 +68,16 @@ def _manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
 
 
 def save(directory: str, epoch: int, state, digest: str, include_buffer: bool = True) -> None:
-    leaves = jax.tree.leaves(state if include_buffer else state._replace(buffer=None))
-    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating)):
-        raise CheckpointError(f"refusing to save epoch {epoch}: the train state holds non-finite values")
+    """Write ``state`` (host arrays or jax.Arrays) as checkpoint ``epoch``; a state holding non-finite
+    values is refused (CheckpointError), as is a full disk, which leaves the older checkpoints as they were."""
     flat_state = _flat(state._replace(buffer=None))
     flat_buffer = _flat(state.buffer) if include_buffer else {}
+    fingerprint, finite = fingerprint_and_finite(_items(flat_state, flat_buffer))
+    if not finite:
+        raise CheckpointError(f"refusing to save epoch {epoch}: the train state holds non-finite values")
     items = {"state": ocp.args.StandardSave(flat_state),
              "meta": ocp.args.JsonSave({"digest": digest, "version": __version__, "epoch": int(epoch),
-                                        "has_buffer": bool(include_buffer),
-                                        "sha256": _checksum(flat_state, flat_buffer)})}
+                                        "has_buffer": bool(include_buffer), "fingerprint": fingerprint})}
     if include_buffer:
         items["buffer"] = ocp.args.StandardSave(flat_buffer)
     try:
@@ -145,8 +150,10 @@ def latest_epoch(directory: str) -> Optional[int]:
         return mgr.latest_step()
 
 
-def restore(directory: str, abstract_state, digest: str, epoch: Optional[int] = None) -> Tuple[object, int, bool]:
-    """Restore into the structure of ``abstract_state`` (e.g. ``jax.eval_shape(trainer.init, key)``).
+def restore(directory: str, abstract_state, digest: str, epoch: Optional[int] = None,
+            shardings=None) -> Tuple[object, int, bool]:
+    """Restore into the structure of ``abstract_state`` (e.g. ``jax.eval_shape(trainer.init, key)``): host
+    arrays, or jax.Arrays laid out as ``shardings`` (a tree like it) where given.
 
     Returns (state, epoch, had_buffer). Without a saved buffer the abstract buffer's zeros come back and
     the caller refills it. A checkpoint from another config or version raises CheckpointError.
@@ -164,17 +171,19 @@ def restore(directory: str, abstract_state, digest: str, epoch: Optional[int] = 
             raise CheckpointError(
                 f"checkpoint {directory}/{epoch} was written by config {meta.get('digest')} / arjax "
                 f"{meta.get('version')}, not this run's config {digest} / arjax {__version__}")
-        items = {"state": ocp.args.StandardRestore(_abstract_flat(abstract_state._replace(buffer=None)))}
+        placed = (None, None) if shardings is None else (shardings._replace(buffer=None), shardings.buffer)
+        items = {"state": ocp.args.StandardRestore(_abstract_flat(abstract_state._replace(buffer=None), placed[0]))}
         if meta["has_buffer"]:
-            items["buffer"] = ocp.args.StandardRestore(_abstract_flat(abstract_state.buffer))
+            items["buffer"] = ocp.args.StandardRestore(_abstract_flat(abstract_state.buffer, placed[1]))
         try:
             got = mgr.restore(epoch, args=ocp.args.Composite(**items))
         except Exception as exc:
             raise CheckpointError(f"checkpoint {directory}/{epoch} is corrupt or truncated: "
                                   f"{str(exc).splitlines()[0][:300]}") from exc
-    got = {k: {i: np.asarray(x) for i, x in v.items()} for k, v in got.items()}
-    if _checksum(got["state"], got.get("buffer", {})) != meta.get("sha256"):
-        raise CheckpointError(f"checkpoint {directory}/{epoch} is corrupt: its arrays do not match the checksum "
+    if shardings is None:
+        got = {k: {i: np.asarray(x) for i, x in v.items()} for k, v in got.items()}
+    if fingerprint_and_finite(_items(got["state"], got.get("buffer", {})))[0] != meta.get("fingerprint"):
+        raise CheckpointError(f"checkpoint {directory}/{epoch} is corrupt: its arrays do not match the fingerprint "
                               "written with them")
     state = _unflat(got["state"], abstract_state._replace(buffer=None))
     if meta["has_buffer"]:
@@ -184,11 +193,13 @@ def restore(directory: str, abstract_state, digest: str, epoch: Optional[int] = 
     return state._replace(buffer=buffer), int(epoch), bool(meta["has_buffer"])
 
 
-def restore_newest_intact(directory: str, abstract_state, digest: str, warn=print) -> Tuple[object, int, bool]:
+def restore_newest_intact(directory: str, abstract_state, digest: str, warn=print,
+                          shardings=None) -> Tuple[object, int, bool]:
     """``restore`` of the newest checkpoint that verifies. A damaged newer one (unreadable, truncated, or
-    failing its checksum) is moved aside to ``<directory>-damaged/<epoch>``, and ``warn`` says so in one
+    failing its fingerprint) is moved aside to ``<directory>-damaged/<epoch>``, and ``warn`` says so in one
     line, once an older one has restored; if none does, nothing is moved and the newest one's error is
-    raised. A checkpoint of another config or version is not damage: it is refused as ``restore`` does."""
+    raised. A checkpoint of another config or version is not damage: it is refused as ``restore`` does.
+    Under several processes, process 0 alone moves folders."""
     with _manager(directory) as mgr:
         epochs = sorted(mgr.all_steps(), reverse=True)
     if not epochs:
@@ -196,7 +207,7 @@ def restore_newest_intact(directory: str, abstract_state, digest: str, warn=prin
     damaged = []
     for epoch in epochs:
         try:
-            result = restore(directory, abstract_state, digest, epoch)
+            result = restore(directory, abstract_state, digest, epoch, shardings)
         except CheckpointError as exc:
             if "was written by config" in str(exc):
                 raise
@@ -204,8 +215,9 @@ def restore_newest_intact(directory: str, abstract_state, digest: str, warn=prin
             continue
         aside = directory.rstrip("/") + "-damaged"
         for bad, exc in damaged:
-            os.makedirs(aside, exist_ok=True)
-            os.replace(os.path.join(directory, str(bad)), os.path.join(aside, str(bad)))
+            if jax.process_index() == 0:
+                os.makedirs(aside, exist_ok=True)
+                os.replace(os.path.join(directory, str(bad)), os.path.join(aside, str(bad)))
             warn(f"checkpoint of epoch {bad} is damaged ({str(exc).split(': ', 1)[-1][:120]}); moved it to "
                  f"{aside}/{bad} and resumed from epoch {epoch}, the newest that verifies")
         return result

@@ -146,7 +146,8 @@ def add_distributed_flags(parser) -> None:
     g = parser.add_argument_group("several processes (JAX's multi-controller runtime)")
     g.add_argument("--distributed", action="store_true",
                    help="start jax.distributed first: auto-detected under SLURM and Open MPI, else from the three "
-                        "flags below; a sweep then spreads its members over the processes")
+                        "flags below; a run is then sharded over every process's devices, a sweep's "
+                        "members are spread over the processes")
     g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's coordinator address")
     g.add_argument("--num-processes", type=int, default=None)
     g.add_argument("--process-id", type=int, default=None)

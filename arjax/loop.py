@@ -51,12 +51,13 @@ def placer(shardings=None):
 
 
 def resume_state(ckpt_dir: str, abstract, digest: str, place, refill, config, progress, label: str = "",
-                 stacked: bool = False):
+                 stacked: bool = False, shardings=None):
     """(state, epoch) restored from the newest checkpoint in ``ckpt_dir`` that verifies
-    (arjax.checkpoint.restore_newest_intact), placed on the device; a checkpoint without a replay buffer is
+    (arjax.checkpoint.restore_newest_intact), placed on the device (straight into ``shardings`` where
+    given, which a state spread over several processes needs); a checkpoint without a replay buffer is
     refilled by ``refill`` with random-action steps, as a fresh start's prefill does, and the line says so."""
     from arjax import checkpoint
-    ts, epoch, had_buffer = checkpoint.restore_newest_intact(ckpt_dir, abstract, digest, progress)
+    ts, epoch, had_buffer = checkpoint.restore_newest_intact(ckpt_dir, abstract, digest, progress, shardings)
     ts = place(ts)
     if not had_buffer:
         buffers = "replay buffers: refilling each" if stacked else "a replay buffer: refilling it"
@@ -156,6 +157,7 @@ def train_epochs(config, members, ts, epoch_fn, evaluate, *, first: int, n_epoch
     import jax
 
     from arjax import export
+    from arjax.sharding import any_process
     t_start = time.time() if t_start is None else t_start
     windows_seen = int(np.asarray(ts.probe.windows).reshape(-1)[0]) if config.eval_inline else 0
     best = [export.best_return(m.folder) if m.folder else -np.inf for m in members]
@@ -199,7 +201,7 @@ def train_epochs(config, members, ts, epoch_fn, evaluate, *, first: int, n_epoch
                     cfg = members[i].config
                     export.export_policy(os.path.join(members[i].folder, export.BEST), actor, stats, cfg, e + 1,
                                          best[i], adversary if cfg.uses_adversary else None)
-            stopping = stop_requested() and e + 1 < n_epochs
+            stopping = any_process(stop_requested()) and e + 1 < n_epochs
             periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
             reason = "stop" if stopping else "last" if e + 1 == n_epochs else "periodic" if periodic else None
             if reason and save is not None:

@@ -78,7 +78,10 @@ def write_run_config(folder: str, config: Config, **extra) -> None:
 def check_devices(config: Config, devices: Optional[int]) -> None:
     """Sharding splits envs and replay rows evenly: refuse sizes the device count does not divide."""
     import jax
-    n = len(jax.local_devices()) if devices is None else devices
+    if jax.process_count() > 1 and devices is not None:
+        raise ConfigError(f"devices={devices}: under {jax.process_count()} processes a run is sharded over every "
+                          "process's devices; leave --devices out")
+    n = jax.device_count() if jax.process_count() > 1 else len(jax.local_devices()) if devices is None else devices
     if devices is not None and not 1 <= devices <= len(jax.local_devices()):
         raise ConfigError(f"devices={devices} must be in [1, {len(jax.local_devices())}] (the visible devices)")
     # Inline-evaluation probes ride in the env batch, so they are split over the devices too.
@@ -130,13 +133,21 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
         tracking=None) -> dict:
     """Train ``config`` into run folder ``out``; return the last epoch's metrics. With more than one
     device (all visible ones, or the first ``devices``) the envs and the replay buffer are sharded. The
-    folder is locked for the whole run: a second process on it is refused (ConfigError). ``on_epoch(row)``
+    folder is locked for the whole run: a second process on it is refused (ConfigError). Under several
+    processes (--distributed) every process calls ``run`` alike, the run is sharded over all their devices
+    and process 0 locks and writes the folder (arjax.sharding). ``on_epoch(row)``
     is called with each epoch's metrics row once it is written. ``tracking`` (arjax.metrics_log.Tracking)
     also logs the rows to Weights & Biases."""
+    from arjax.cli import wait_for_every_process
     from arjax.folder_lock import lock_folder, unlock_folder
+    from arjax.sharding import writes_files
     validate(config)
     check_devices(config, devices)
     prepare_run_folder(out, config, resume)  # the file and read-only cases before the lock file is made
+    wait_for_every_process(f"arjax-run-checked:{os.path.abspath(out)}")  # before process 0 writes there
+    if not writes_files():
+        return _train_into(config, out, resume, include_buffer, lambda line: None, max_epochs, devices, on_epoch,
+                           tracking)
     lock = lock_folder(out)
     try:
         prepare_run_folder(out, config, resume)  # again under the lock: a run that ended meanwhile is kept
@@ -148,7 +159,7 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
 def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, progress,
                 max_epochs: Optional[int], devices: Optional[int], on_epoch, tracking) -> dict:
     """``run``'s body, with the config checked and the folder locked: a population of one member whose
-    state is not stacked (arjax.loop)."""
+    state is not stacked (arjax.loop). A process other than process 0 writes only its checkpoint shards."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
 
@@ -156,12 +167,14 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     from arjax.loop import Member, jit_epoch_fn, jit_state_fn, placer, resume_state, train_epochs
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
-    from arjax.sharding import make_mesh, train_state_shardings
+    from arjax.sharding import make_mesh, train_state_shardings, writes_files
     from arjax.train import make_trainer
 
     ckpt_dir = os.path.join(out, "checkpoints")
     metrics_path = os.path.join(out, "metrics.jsonl")
-    write_run_config(out, config)
+    writer = writes_files()
+    if writer:
+        write_run_config(out, config)
 
     t_start = time.time()
     trainer = make_trainer(config)
@@ -175,20 +188,21 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     replicated = None if mesh is None else NamedSharding(mesh, PartitionSpec())
     init, prefill = jit_state_fn(trainer.init, shardings), jit_state_fn(trainer.prefill, shardings)
     epoch_fn = jit_epoch_fn(trainer.epoch, shardings, replicated)
-    evaluate = jax.jit(trainer.evaluate)
+    # replicated returns: every process reads them
+    evaluate = jax.jit(trainer.evaluate, **({} if mesh is None else {"out_shardings": replicated}))
 
-    start_epoch, wall_before = 0, 0.0
+    start_epoch, wall_before, kept_rows = 0, 0.0, None
     if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
         ts, start_epoch = resume_state(ckpt_dir, abstract, config.digest(), placer(shardings), prefill, config,
-                                       progress)
+                                       progress, shardings=shardings)
         if start_epoch >= config.epochs:
             progress(f"already finished at epoch {start_epoch}: the results are in {out} "
                      f"(metrics.jsonl, curve.png, {export.LATEST}, checkpoints/)")
-        wall_before = truncate_metrics(metrics_path, start_epoch)
-        kept_rows = read_metrics(metrics_path)
+        if writer:
+            wall_before = truncate_metrics(metrics_path, start_epoch)
+            kept_rows = read_metrics(metrics_path)
     else:
         ts = prefill(init(k_init))
-        kept_rows = None
     jax.block_until_ready(ts)
     progress(f"[{config.env} {config.method} alpha={config.alpha} N={config.ratio} {config.exploration}] "
              f"{config.num_envs} envs, {config.epochs} epochs of {config.steps_per_epoch} steps, "
@@ -199,22 +213,24 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
 
     def save(epoch, ts, rows, reason):
-        host = jax.device_get(ts)
-        checkpoint.save(ckpt_dir, epoch, host, config.digest(), include_buffer)
-        export.export_policy(os.path.join(out, export.LATEST), host.actor, host.obs_stats, config, epoch,
-                             rows[0].get("eval/return"), host.adversary if config.uses_adversary else None)
+        checkpoint.save(ckpt_dir, epoch, ts, config.digest(), include_buffer)  # orbax fetches what it writes
+        if writer:
+            actor, obs_stats, adversary = jax.device_get((ts.actor, ts.obs_stats, ts.adversary))
+            export.export_policy(os.path.join(out, export.LATEST), actor, obs_stats, config, epoch,
+                                 rows[0].get("eval/return"), adversary if config.uses_adversary else None)
 
     def line(e, rows, returns, seconds, epoch_seconds):
         return _progress_line(rows[0], n_epochs - e - 1, epoch_seconds)
 
-    log = MetricsLog(out, config, kept_rows, tracking or Tracking())
-    _, rows = train_epochs(config, [Member("", out, config)], ts, epoch_fn,
+    logs = [MetricsLog(out, config, kept_rows, tracking or Tracking())] if writer else None
+    _, rows = train_epochs(config, [Member("", out if writer else None, config)], ts, epoch_fn,
                            lambda ts, e: evaluate(ts, jax.random.fold_in(k_eval, e)), first=start_epoch,
-                           n_epochs=n_epochs, stacked=False, logs=[log], save=save, progress_line=line,
+                           n_epochs=n_epochs, stacked=False, logs=logs, save=save, progress_line=line,
                            progress=progress, wall_before=wall_before, t_start=t_start, checkpoints=ckpt_dir,
                            on_epoch=on_epoch)
-    plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
-               title=f"{config.env} {config.method} alpha={config.alpha}")
+    if writer:
+        plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
+                   title=f"{config.env} {config.method} alpha={config.alpha}")
     return rows[0] if rows else {}
 
 
@@ -283,10 +299,7 @@ def _main(args: argparse.Namespace) -> int:
         tracking = tracking_from_args(args)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    _, processes = start_distributed(args)  # before anything asks JAX for a backend
-    if processes > 1:
-        raise ConfigError(f"--distributed found {processes} processes: one run over several processes is not "
-                          "implemented; a sweep spreads its members over them (python -m arjax.sweep --distributed)")
+    start_distributed(args)  # before anything asks JAX for a backend
     platform = jax_backend()  # no compile: only asks which backend is present
     preset_name = args.preset if args.preset != "auto" else ("fast" if platform != "cpu" else "cpu")
     for note in unused_flag_notes(args, PRESETS[preset_name].replace(**config_overrides(args))):

@@ -1,6 +1,7 @@
-"""A sweep on JAX's multi-controller runtime: two processes on localhost under jax.distributed, each training
-its slice of the members (the slicing and the merge are those of --shard, tests/test_sweep.py), surviving
-a SIGKILL of one of them through --resume, process 0 writing the summary once both have finished."""
+"""JAX's multi-controller runtime: two processes on localhost under jax.distributed, with one CPU device each.
+A sweep: each process trains its slice of the members (the slicing and the merge are those of --shard,
+tests/test_sweep.py), process 0 writes the summary once both have finished. A single run: its envs and
+replay are sharded over both processes' devices. Both survive a SIGKILL of one process through --resume."""
 
 import glob
 import json
@@ -9,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from types import SimpleNamespace
 
 import pytest
@@ -35,18 +37,19 @@ def free_port() -> int:
 
 
 # Loaded by every Python process started with this folder on PYTHONPATH (the trainer a sweep process
-# starts too): with ARJAX_TEST_DIE_AFTER_EPOCH_1 set, the process SIGKILLs itself right after a population
-# checkpoint of epoch 1 is written.
+# starts too): with ARJAX_TEST_SIGNAL_AFTER="SIGNAL EPOCH FOLDER", the process sends itself SIGNAL right
+# after it has written its part of a checkpoint of EPOCH into a folder named FOLDER.
 SITECUSTOMIZE = r"""
 import os
-if os.environ.get("ARJAX_TEST_DIE_AFTER_EPOCH_1"):
+if os.environ.get("ARJAX_TEST_SIGNAL_AFTER"):
     import signal
     from arjax import checkpoint
+    name, at, folder = os.environ["ARJAX_TEST_SIGNAL_AFTER"].split()
     real_save = checkpoint.save
     def save(directory, epoch, *args, **kwargs):
         real_save(directory, epoch, *args, **kwargs)
-        if epoch == 1 and "population" in directory:
-            os.kill(os.getpid(), signal.SIGKILL)
+        if epoch == int(at) and folder in directory.split(os.sep):
+            os.kill(os.getpid(), getattr(signal, name))
     checkpoint.save = save
 """
 
@@ -72,16 +75,21 @@ class Process:
         return status, texts[0], texts[1]
 
 
-def launch_both(out, hooks, resume, die=None):
-    port = free_port()
-    flags = sweep_flags(KILLABLE) + ["--alphas", "0,0.3", "--seeds", "1", "--no-eval", "--out", out,
-                                     "--distributed", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
+def launch_both(module, flags, out, hooks, resume, signal_after=None):
+    """``python -m module flags`` as processes 0 and 1 of a fresh runtime; with ``signal_after`` (process,
+    "SIGNAL EPOCH FOLDER") that process signals itself as SITECUSTOMIZE says."""
+    flags = flags + ["--out", out, "--distributed", "--coordinator", f"127.0.0.1:{free_port()}",
+                     "--num-processes", "2"]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([hooks, ROOT, os.environ.get("PYTHONPATH", "")]))
-    return [Process([sys.executable, "-m", "arjax.sweep"] + flags + ["--process-id", str(i)]
-                    + (["--resume"] if resume else []),
-                    dict(env, ARJAX_TEST_DIE_AFTER_EPOCH_1="1") if i == die else env,
+    return [Process([sys.executable, "-m", module] + flags + ["--process-id", str(i)] + (["--resume"] if resume else []),
+                    dict(env, ARJAX_TEST_SIGNAL_AFTER=signal_after[1]) if signal_after and i == signal_after[0] else env,
                     os.path.join(os.path.dirname(out), f"{'resumed' if resume else 'first'}-process{i}"))
             for i in (0, 1)]
+
+
+def launch_sweep(out, hooks, resume, die=None):
+    flags = sweep_flags(KILLABLE) + ["--alphas", "0,0.3", "--seeds", "1", "--no-eval"]
+    return launch_both("arjax.sweep", flags, out, hooks, resume, die and (die, "SIGKILL 1 population"))
 
 
 def test_two_processes_split_a_sweep_survive_a_kill_and_process_0_writes_the_summary(tmp_path):
@@ -93,7 +101,7 @@ def test_two_processes_split_a_sweep_survive_a_kill_and_process_0_writes_the_sum
     out, hooks = str(tmp_path / "sweep"), tmp_path / "hooks"
     hooks.mkdir()
     (hooks / "sitecustomize.py").write_text(SITECUSTOMIZE)
-    first = launch_both(out, str(hooks), resume=False, die=1)
+    first = launch_sweep(out, str(hooks), resume=False, die=1)
     # Process 1 ends with its trainer's status. The runtime would end process 0 after its heartbeat timeout
     # (100 s); the test ends it at once, its trainer with it.
     status, _, err = first[1].finish()
@@ -102,7 +110,7 @@ def test_two_processes_split_a_sweep_survive_a_kill_and_process_0_writes_the_sum
     first[0].finish(timeout=60)
     population = glob.glob(os.path.join(out, "population", "shard1-of-2-*"))
     assert len(population) == 1 and checkpoint.latest_epoch(population[0]) == 1, population
-    again = launch_both(out, str(hooks), resume=True)
+    again = launch_sweep(out, str(hooks), resume=True)
     results = [p.finish() for p in again]
     for status, _, stderr in results:
         assert status == 0, stderr[-3000:]
@@ -130,10 +138,20 @@ def test_distributed_flags_need_distributed():
                                              process_id=None)) == (0, 1)
 
 
-def test_a_run_under_one_distributed_process_is_the_run_without(tmp_path):
+@pytest.fixture(scope="module")
+def plain_run(tmp_path_factory):
+    """tiny_runner.TINY trained in this process, on one device: (folder, its metrics rows)."""
+    import tiny_runner
+    from arjax.run_io import read_metrics
+    from arjax.runner import run
+    folder = str(tmp_path_factory.mktemp("plain") / "run")
+    run(tiny_runner.TINY, folder, progress=lambda s: None)
+    return folder, read_metrics(os.path.join(folder, "metrics.jsonl"))
+
+
+def test_a_run_under_one_distributed_process_is_the_run_without(tmp_path, plain_run):
     """`python -m arjax.train --distributed` with one process trains the same run as without the flag."""
     import tiny_runner
-    from arjax.runner import run
     from arjax.run_io import read_metrics
     flags = cli_flags(tiny_runner.TINY) + ["--out", str(tmp_path / "d"), "--distributed", "--coordinator",
                                            f"127.0.0.1:{free_port()}", "--num-processes", "1", "--process-id", "0"]
@@ -141,10 +159,60 @@ def test_a_run_under_one_distributed_process_is_the_run_without(tmp_path):
     done = subprocess.run([sys.executable, "-m", "arjax.train"] + flags, cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
-    run(tiny_runner.TINY, str(tmp_path / "plain"), progress=lambda s: None)
-    ours, plain = (read_metrics(str(tmp_path / name / "metrics.jsonl")) for name in ("d", "plain"))
+    ours = read_metrics(str(tmp_path / "d" / "metrics.jsonl"))
     for key in ("eval/return", "training/critic_loss", "grad_steps", "env_steps"):
-        assert [r[key] for r in ours] == pytest.approx([r[key] for r in plain], rel=1e-6), key
+        assert [r[key] for r in ours] == pytest.approx([r[key] for r in plain_run[1]], rel=1e-6), key
+
+
+def test_one_run_over_two_processes_survives_a_kill_and_equals_the_run_in_one(tmp_path, plain_run):
+    """tiny_runner.TINY (4 epochs, a checkpoint after each) sharded over two processes. Process 1 is
+    SIGKILLed after its part of the epoch-1 checkpoint, then process 0 too. Both relaunched with --resume go
+    on from epoch 1, until a SIGTERM reaches process 1 alone during epoch 2's checkpoint: both stop after
+    epoch 3 (a resume after a SIGTERM: tests/test_reliability.py). Process 0 alone wrote the folder's
+    files; the epoch-3 state, restored here in one process, equals the run trained in one process on one
+    device."""
+    import jax
+    import numpy as np
+    import tiny_runner
+    from arjax import checkpoint
+    from arjax.run_io import read_metrics
+    from arjax.train import make_trainer
+    out, hooks = str(tmp_path / "run"), tmp_path / "hooks"
+    hooks.mkdir()
+    (hooks / "sitecustomize.py").write_text(SITECUSTOMIZE)
+    flags = cli_flags(tiny_runner.TINY)
+    first = launch_both("arjax.train", flags, out, str(hooks), resume=False, signal_after=(1, "SIGKILL 1 checkpoints"))
+    status, _, err = first[1].finish()
+    assert status == -signal.SIGKILL, err[-3000:]
+    ckpt = os.path.join(out, "checkpoints")
+    for _ in range(600):  # process 0 renames the finished checkpoint into place
+        if checkpoint.latest_epoch(ckpt) == 1:
+            break
+        time.sleep(0.1)
+    first[0].popen.kill()
+    first[0].finish(timeout=60)
+    assert checkpoint.latest_epoch(ckpt) == 1
+    again = launch_both("arjax.train", flags, out, str(hooks), resume=True, signal_after=(1, "SIGTERM 2 checkpoints"))
+    (status0, said0, err0), (status1, said1, err1) = (p.finish() for p in again)
+    assert status0 == status1 == 143 and "stopped after epoch 3" in err0 and "stopped after epoch 3" in err1, \
+        (err0[-3000:], err1[-3000:])
+    assert "resumed from epoch 1" in said0 and "sharded over 2 devices" in said0, said0
+    assert "epoch" not in said1, said1  # process 1 prints no progress and writes no file of its own
+    assert checkpoint.latest_epoch(ckpt) == 3
+    rows, plain = read_metrics(os.path.join(out, "metrics.jsonl")), plain_run[1][:3]
+    assert [r["epoch"] for r in rows] == [r["epoch"] for r in plain] == [1, 2, 3]
+    for key in ("grad_steps", "env_steps"):
+        assert [r[key] for r in rows] == [r[key] for r in plain], key
+    # Two devices change only the order of float additions (the gradient all-reduce), which RL feeds back
+    # into its data: float32-level drift after these few updates (as in tests/test_sharding.py).
+    assert [r["training/critic_loss"] for r in rows] == pytest.approx([r["training/critic_loss"] for r in plain],
+                                                                      rel=1e-4)
+    abstract = jax.eval_shape(make_trainer(tiny_runner.TINY).init, jax.random.PRNGKey(0))
+    ours, _, _ = checkpoint.restore(ckpt, abstract, tiny_runner.TINY.digest(), 3)
+    ref, _, _ = checkpoint.restore(os.path.join(plain_run[0], "checkpoints"), abstract, tiny_runner.TINY.digest(), 3)
+    for x, y in zip(jax.tree.leaves((ours.actor, ours.critic, ours.adversary, ours.obs_stats)),
+                    jax.tree.leaves((ref.actor, ref.critic, ref.adversary, ref.obs_stats))):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
 
 
 def test_the_trainer_of_a_distributed_process_gets_the_flags_less_the_runtime_ones():

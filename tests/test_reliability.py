@@ -361,7 +361,7 @@ def test_damaged_checkpoint_is_refused(saved, damage):
         if damage == "truncate":
             with open(f, "r+b") as h:
                 h.truncate(size // 2)
-        else:  # same length, different bytes: only the checksum can tell
+        else:  # same length, different bytes: only the fingerprint can tell
             with open(f, "r+b") as h:
                 data = bytearray(h.read())
                 data[size // 2] ^= 0xFF
