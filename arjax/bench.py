@@ -174,6 +174,39 @@ def normalizer_timing(rows=4096, dims=(11, 244), repeats=5, calls=200):
 COLLECTIVES = ("all-gather", "all-reduce", "all-to-all", "collective-permute", "reduce-scatter")
 
 
+def checkpoint_timing(config, repeats=3) -> dict:
+    """Seconds to save and to restore the whole train state of ``config`` (replay buffer included) through
+    arjax.checkpoint, the median of ``repeats``, into a temporary folder beside the current one; the state
+    is freshly initialised, since only its size counts."""
+    import shutil
+    import tempfile
+
+    import jax
+
+    from arjax import checkpoint
+    from arjax.train import make_trainer
+    trainer = make_trainer(config)
+    key = jax.random.PRNGKey(config.seed)
+    ts = jax.block_until_ready(jax.jit(trainer.init)(key))
+    abstract = jax.eval_shape(trainer.init, key)
+    folder = tempfile.mkdtemp(prefix="arjax-bench-checkpoint-", dir=".")
+    saves, restores = [], []
+    try:
+        for r in range(repeats + 1):  # the first save and restore compile the fingerprint
+            t0 = time.time()
+            checkpoint.save(folder, r + 1, ts, config.digest())
+            saves.append(time.time() - t0)
+            t0 = time.time()
+            checkpoint.restore(folder, abstract, config.digest())
+            restores.append(time.time() - t0)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    size = sum(x.nbytes for x in jax.tree.leaves(ts))
+    return {"state_mib": size / 2**20, "replay_mib": sum(x.nbytes for x in jax.tree.leaves(ts.buffer)) / 2**20,
+            "save_s": statistics.median(saves[1:]), "restore_s": statistics.median(restores[1:]),
+            "first_save_s": saves[0]}
+
+
 def collective_counts(compiled_text: str) -> dict:
     """How many collectives of each kind a compiled program's HLO holds (async ones as their start)."""
     return {c: compiled_text.count(f" {c}(") + compiled_text.count(f" {c}-start(") for c in COLLECTIVES}
@@ -265,6 +298,8 @@ def main(argv=None):
     p.add_argument("--replay-layout", action="store_true",
                    help="time the replay buffer's insert and sample split over every device, in today's ring "
                         "layout and in slots x envs, with the collectives each compiles to (2+ devices)")
+    p.add_argument("--checkpoint", type=int, default=0, metavar="NUM_ENVS",
+                   help="also time saving and restoring the train state (replay included) at this many envs")
     p.add_argument("--normalizer", action="store_true",
                    help="also time the observation normaliser against brax's running_statistics")
     p.add_argument("--json", default=None, help="write the rows to this file too")
@@ -308,8 +343,8 @@ def throughput(args, p) -> int:
                                             param_groups=min(base.param_groups, n)))
                for n in sizes for m in methods}
 
-    if args.population < 0 or args.eval_seeds < 0 or any(n < 1 for n in sizes):
-        p.error("--num-envs, --population and --eval-seeds must be positive")
+    if args.population < 0 or args.eval_seeds < 0 or args.checkpoint < 0 or any(n < 1 for n in sizes):
+        p.error("--num-envs, --population, --eval-seeds and --checkpoint must be positive")
     import jax
     if args.matmul_precision:
         jax.config.update("jax_default_matmul_precision", args.matmul_precision)
@@ -366,6 +401,14 @@ def throughput(args, p) -> int:
     if args.replay_layout:
         for name, r in replay_layout_timing().items():
             rows.append({"replay_layout": name, **r})
+    if args.checkpoint:
+        cfg = validate(base.replace(env=args.env, num_envs=args.checkpoint, steps_per_epoch=args.steps_per_epoch,
+                                    param_groups=min(base.param_groups, args.checkpoint),
+                                    replay_capacity=max(base.replay_capacity, 4 * args.checkpoint)))
+        r = checkpoint_timing(cfg, args.repeats)
+        rows.append({"checkpoint": args.env, "num_envs": cfg.num_envs, "replay_capacity": cfg.replay_capacity,
+                     "checkpoint_every": cfg.checkpoint_every, **r})
+        _dump(args.json, rows)
     if args.normalizer:
         for dim, times in normalizer_timing().items():
             rows.append({"normalizer": f"update + normalise, 4096 rows of {dim}",
@@ -379,6 +422,11 @@ def throughput(args, p) -> int:
                   f"{r['capacity']:,} rows): insert {r['insert_us']:.1f} us (collectives: "
                   f"{named(r['insert_collectives'])}), sample {r['batch']} {r['sample_us']:.1f} us (collectives: "
                   f"{named(r['sample_collectives'])})")
+            continue
+        if "checkpoint" in r:
+            print(f"checkpoint {r['checkpoint']} {r['num_envs']} envs, {r['replay_capacity']:,}-row replay: "
+                  f"{r['state_mib']:.0f} MiB ({r['replay_mib']:.0f} of it replay), save {r['save_s']:.2f} s, "
+                  f"restore {r['restore_s']:.2f} s (first save {r['first_save_s']:.2f} s)")
             continue
         if "normalizer" in r:
             print(f"{r['normalizer']}: arjax {r['arjax_us']:.1f} us, brax running_statistics {r['brax_us']:.1f} us")

@@ -33,13 +33,21 @@ def _host_words(x: np.ndarray) -> np.ndarray:
     raise TypeError(f"no fingerprint for {x.dtype} arrays: a train state holds 32-bit and smaller dtypes only")
 
 
+CHUNK = 1 << 18  # words per step of the host sums: the multipliers and temporaries stay in cache
+
+
 def _host_sums(x: np.ndarray) -> tuple:
     w = _host_words(x).reshape(-1)
-    i = np.arange(w.size, dtype=np.uint32)
-    with np.errstate(over="ignore"):
-        s1 = np.sum(w * (np.uint32(A) * i + np.uint32(1)), dtype=np.uint32)
-        s2 = np.sum((w ^ (w >> np.uint32(15))) * (np.uint32(B) * i + np.uint32(B0)), dtype=np.uint32)
-    return int(s1), int(s2)
+    j = np.arange(min(CHUNK, w.size), dtype=np.uint32)
+    m1, m2 = np.uint32(A) * j + np.uint32(1), np.uint32(B) * j + np.uint32(B0)
+    s1 = s2 = 0
+    for start in range(0, w.size, CHUNK):
+        c = w[start:start + CHUNK]
+        # the multipliers of words start + j: A * start + m1[j] and B * start + m2[j], all mod 2**32
+        k1, k2 = np.uint32(A * start % 2**32), np.uint32(B * start % 2**32)
+        s1 += int(np.dot(c, m1[:c.size] + k1))  # uint32 dot: wraps mod 2**32
+        s2 += int(np.dot(c ^ (c >> np.uint32(15)), m2[:c.size] + k2))
+    return s1 % 2**32, s2 % 2**32
 
 
 def _device_words(x):

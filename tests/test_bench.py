@@ -49,3 +49,21 @@ def test_replay_layout_on_one_device_is_a_one_line_error(capsys):
     from arjax.bench import main
     assert main(["--num-envs", "", "--replay-layout"]) == 2
     assert "needs 2 or more devices" in capsys.readouterr().err
+
+
+def test_checkpoint_timing_saves_and_restores_the_whole_state(tmp_path, monkeypatch):
+    import jax
+    import numpy as np
+
+    from arjax.bench import checkpoint_timing
+    from arjax.train import make_trainer
+    monkeypatch.chdir(tmp_path)
+    config = validate(CPU.replace(env="inverted_pendulum", backend="spring", num_envs=4, batch_size=32,
+                                  hidden=(16, 16), replay_capacity=1000, eval_envs=2, param_groups=2))
+    r = checkpoint_timing(config, repeats=1)
+    abstract = jax.eval_shape(make_trainer(config).init, jax.random.PRNGKey(0))
+    size = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(abstract))
+    replay = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(abstract.buffer))
+    assert r["state_mib"] * 2**20 == size and r["replay_mib"] * 2**20 == replay
+    assert 0 < r["save_s"] and 0 < r["restore_s"]
+    assert os.listdir(tmp_path) == []  # its temporary checkpoints are removed

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from arjax import fingerprint
 from arjax.fingerprint import fingerprint_and_finite
 
 M = 2 ** 32
@@ -39,7 +40,10 @@ def arrays(seed=0) -> dict:
             "scalar": np.float32(-2.5), "empty": np.zeros((0, 3), np.float32)}
 
 
-def test_host_and_device_match_the_reference():
+@pytest.mark.parametrize("chunk", [4, None])  # 4: the arrays span several steps of the host sums
+def test_host_and_device_match_the_reference(chunk, monkeypatch):
+    if chunk:
+        monkeypatch.setattr(fingerprint, "CHUNK", chunk)
     host = arrays()
     want = reference(host)
     assert fingerprint_and_finite(host) == (want, True)

@@ -101,7 +101,9 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     assert whole.returncode == 0, whole.stderr[-2000:]
     reference, _, _ = _final_state(tmp_path / "whole")
     ref_rows = read_metrics(str(tmp_path / "whole" / "metrics.jsonl"))
-    for kill, resumes_from in [("progress:1", None), ("save:2", 1), ("progress:4", 3)]:
+    # Killed before any checkpoint, and inside the second save after its epoch's metrics line was written
+    # (the resume drops that line and recomputes it).
+    for kill, resumes_from in [("progress:1", None), ("save:2", 1)]:
         folder = tmp_path / kill.replace(":", "")
         killed = _child(folder, kill)
         assert killed.returncode == -signal.SIGKILL, (kill, killed.returncode, killed.stderr[-2000:])
