@@ -172,7 +172,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
 
     ckpt_dir = os.path.join(out, "checkpoints")
     metrics_path = os.path.join(out, "metrics.jsonl")
-    writer = writes_files()
+    writer, spread = writes_files(), jax.process_count() > 1
     if writer:
         write_run_config(out, config)
 
@@ -194,7 +194,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     start_epoch, wall_before, kept_rows = 0, 0.0, None
     if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
         ts, start_epoch = resume_state(ckpt_dir, abstract, config.digest(), placer(shardings), prefill, config,
-                                       progress, shardings=shardings)
+                                       progress, shardings=shardings if spread else None)
         if start_epoch >= config.epochs:
             progress(f"already finished at epoch {start_epoch}: the results are in {out} "
                      f"(metrics.jsonl, curve.png, {export.LATEST}, checkpoints/)")
@@ -213,7 +213,9 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
 
     def save(epoch, ts, rows, reason):
-        checkpoint.save(ckpt_dir, epoch, ts, config.digest(), include_buffer)  # orbax fetches what it writes
+        # A state spread over processes is saved as it lies, each process writing its shards; one process's
+        # state is fetched first, so that its fingerprint is NumPy's and needs no compile.
+        checkpoint.save(ckpt_dir, epoch, ts if spread else jax.device_get(ts), config.digest(), include_buffer)
         if writer:
             actor, obs_stats, adversary = jax.device_get((ts.actor, ts.obs_stats, ts.adversary))
             export.export_policy(os.path.join(out, export.LATEST), actor, obs_stats, config, epoch,
