@@ -221,3 +221,19 @@ def test_the_trainer_of_a_distributed_process_gets_the_flags_less_the_runtime_on
             "--out", "o", "--resume"]
     assert without_distributed_flags(argv) == ["--alphas", "0,0.1", "--out", "o", "--resume"]
     assert without_distributed_flags(["--dist", "--coord=h:1", "--seeds", "2"]) == ["--seeds", "2"]
+
+
+def test_devices_under_several_processes_is_a_one_line_error(monkeypatch):
+    """Under several processes a run spans every process's devices: --devices, which picks among one
+    process's, is refused before anything compiles; so are env counts the total device count does not divide."""
+    import jax
+    import tiny_runner
+    from arjax.runner import check_devices
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    with pytest.raises(ConfigError, match="devices=1: under 2 processes a run is sharded over every process's"):
+        check_devices(tiny_runner.TINY, 1)
+    monkeypatch.setattr(jax, "device_count", lambda: 3)
+    with pytest.raises(ConfigError, match="num_envs=4 must be a multiple of the 3 devices"):
+        check_devices(tiny_runner.TINY, None)
+    monkeypatch.setattr(jax, "device_count", lambda: 2)
+    check_devices(tiny_runner.TINY, None)
