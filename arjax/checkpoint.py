@@ -26,6 +26,7 @@ import orbax.checkpoint as ocp
 
 from arjax import __version__
 from arjax.fingerprint import fingerprint_and_finite
+from arjax.sharding import writes_files
 
 
 class CheckpointError(RuntimeError):
@@ -215,7 +216,7 @@ def restore_newest_intact(directory: str, abstract_state, digest: str, warn=prin
             continue
         aside = directory.rstrip("/") + "-damaged"
         for bad, exc in damaged:
-            if jax.process_index() == 0:
+            if writes_files():
                 os.makedirs(aside, exist_ok=True)
                 os.replace(os.path.join(directory, str(bad)), os.path.join(aside, str(bad)))
             warn(f"checkpoint of epoch {bad} is damaged ({str(exc).split(': ', 1)[-1][:120]}); moved it to "
