@@ -175,9 +175,9 @@ COLLECTIVES = ("all-gather", "all-reduce", "all-to-all", "collective-permute", "
 
 
 def checkpoint_timing(config, repeats=3) -> dict:
-    """Seconds to save and to restore the whole train state of ``config`` (replay buffer included) through
-    arjax.checkpoint, the median of ``repeats``, into a temporary folder beside the current one; the state
-    is freshly initialised, since only its size counts."""
+    """Seconds to save and to restore the whole train state of ``config`` (replay buffer included) as a
+    one-process run does (fetched to the host, then arjax.checkpoint), the median of ``repeats``, into a
+    temporary folder beside the current one; the state is freshly initialised, since only its size counts."""
     import shutil
     import tempfile
 
@@ -192,9 +192,9 @@ def checkpoint_timing(config, repeats=3) -> dict:
     folder = tempfile.mkdtemp(prefix="arjax-bench-checkpoint-", dir=".")
     saves, restores = [], []
     try:
-        for r in range(repeats + 1):  # the first save and restore compile the fingerprint
+        for r in range(repeats + 1):  # the first save and restore warm orbax up
             t0 = time.time()
-            checkpoint.save(folder, r + 1, ts, config.digest())
+            checkpoint.save(folder, r + 1, jax.device_get(ts), config.digest())
             saves.append(time.time() - t0)
             t0 = time.time()
             checkpoint.restore(folder, abstract, config.digest())
