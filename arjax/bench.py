@@ -2,7 +2,7 @@
 
     python -m arjax.bench --env hopper --num-envs 1024,4096 --methods pr,nr [--population 25]
         [--eval-seeds 5 [--eval-progress]] [--matmul-precision bfloat16]
-    python -m arjax.bench --learning hopper --lever fast --lever "turbo backbone=ddpg" --seeds 3 --seconds 130
+    python -m arjax.bench --learning hopper --lever fast --lever "fast tau=0.02" --seeds 3 --seconds 130 --peer sac
 
 Columns: env-only steps/s (random actions, a 100-step scan: the floor), training env-steps/s, their
 ratio, gradient (critic) updates/s, compile time of the first epoch, and peak device memory so far.
@@ -317,6 +317,12 @@ def main(argv=None):
     g.add_argument("--stable-from", type=float, default=2500.0,
                    help="the return after which a seed's fall below its best is reported")
     g.add_argument("--no-floor", action="store_true", help="skip the env-only floor at each lever's batch")
+    g.add_argument("--peer", default=None, choices=["sac"],
+                   help="also train brax's SAC with its published settings, timed by the same clock")
+    g.add_argument("--peer-seeds", type=int, default=None, help="seeds of the peer, one after another "
+                                                               "(default: --seeds)")
+    g.add_argument("--peer-eval-every", type=int, default=50_000,
+                   help="env steps between the peer's evaluations (brax evaluates inside its loop)")
     g.add_argument("--csv", default=None, help="learning curves in long format")
     g.add_argument("--export", default=None, metavar="DIR",
                    help="write each member's last and best snapshot as DIR/<lever>/a<alpha>-s<seed>/policy*.npz")

@@ -1,7 +1,7 @@
 """Learning per second: how fast a config's deterministic return rises against wall time, compile included.
 
-    python -m arjax.bench --learning hopper --lever fast --lever turbo --lever "turbo backbone=ddpg" \
-        --seeds 3 --seconds 130 [--alphas 0,0.1] [--json out.json --csv out.csv --figure out.png]
+    python -m arjax.bench --learning hopper --lever fast --lever "fast tau=0.02" --lever "fast backbone=td3" \
+        --seeds 3 --seconds 130 [--alphas 0,0.1] [--peer sac] [--json out.json --csv out.csv --figure out.png]
 
 Each ``--lever`` is a preset name followed by ``field=value`` overrides of its Config (the flags of
 ``python -m arjax.train`` without dashes). A lever's seeds (and alphas) train as one vmapped program
@@ -15,6 +15,9 @@ worth counting, and once the clock has stopped every snapshot of every member is
 batched call: the return at time t is exactly that of the policy that existed at time t. Evaluation
 runs the default physics at nominal mass, whatever the lever trains with (``ls_iterations`` say).
 Every snapshot meets the same episode starts (common random numbers), so curves differ by the policy.
+
+``--peer sac`` adds brax's own SAC with its published settings as a reference row, timed by the same
+clock after the levers (arjax/brax_peer.py).
 
 ``--learning-from a.json,b.json`` prints the table of earlier runs together (and ``--figure``, ``--csv``),
 so levers timed in separate jobs on the same card can be shown side by side.
@@ -51,7 +54,7 @@ class Snapshot(NamedTuple):
 
 
 def parse_lever(spec: str):
-    """'turbo backbone=ddpg hidden=256,256' -> a validated Config (ConfigError on a bad name or value)."""
+    """'fast backbone=td3 hidden=256,256' -> a validated Config (ConfigError on a bad name or value)."""
     import argparse
     import dataclasses
 
@@ -244,7 +247,8 @@ def table(records: List[dict]) -> str:
             lines.append(f"{r['lever'][:50]:50s} {a:>5s} {tt} {e['final_mean']:7.0f} {e['best_mean']:7.0f} {fall} "
                          f"{r['updates_per_s']:7,.0f} {r['env_steps_per_s']:10,.0f} "
                          + (f"{floor:10,.0f} {r['env_steps_per_s'] / floor:5.2f}" if floor else f"{'-':>10s} {'-':>5s}")
-                         + f" {r['phases']['ready_s']:7.1f}")
+                         + (f" {r['phases']['ready_s']:7.1f}" if r["phases"].get("ready_s") is not None
+                            else f" {'-':>7s}"))
     return "\n".join(lines)
 
 
@@ -337,11 +341,31 @@ def main(args) -> int:
     alphas = parse_floats(args.alphas, "alphas") if args.alphas else None
     if args.seeds < 1 or args.seconds <= 0 or args.snapshot_every <= 0 or args.learning_episodes < 1:
         raise ConfigError("seeds, seconds, snapshot-every and learning-episodes must be positive")
+    peer_seeds = args.seeds if args.peer_seeds is None else args.peer_seeds
+    if args.peer:
+        from arjax.brax_peer import PUBLISHED_SAC
+        if args.learning not in PUBLISHED_SAC:
+            raise ConfigError(f"--peer {args.peer}: brax publishes SAC settings only for "
+                              f"{', '.join(sorted(PUBLISHED_SAC))}, not {args.learning}")
+        if peer_seeds < 1 or args.peer_eval_every < 1:
+            raise ConfigError("peer-seeds and peer-eval-every must be positive")
     t = time.time()
     import jax
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}; "
           f"backend start {time.time() - t:.1f} s", flush=True)
     records = []
+
+    def write(records):
+        if args.json:
+            tmp = args.json + ".tmp"
+            with open(tmp, "w") as f:
+                json.dump(records, f, indent=1)
+            os.replace(tmp, args.json)
+        if args.csv:
+            write_csv(args.csv, records)
+        if args.figure:
+            plot(args.figure, records, f"{args.learning}, {args.seeds} seeds, {records[0]['device']}")
+
     for spec, config in levers:
         lever_alphas = alphas or [config.alpha]
         print(f"[{spec}] {args.learning} {config.method} alphas {lever_alphas} x {args.seeds} seeds, "
@@ -356,14 +380,14 @@ def main(args) -> int:
         records.append(r)
         print(f"  evaluated {len(r['walls'])} snapshots in {r['eval_s']:.1f} s", flush=True)
         print(table([r]), flush=True)
-        if args.json:
-            tmp = args.json + ".tmp"
-            with open(tmp, "w") as f:
-                json.dump(records, f, indent=1)
-            os.replace(tmp, args.json)
-        if args.csv:
-            write_csv(args.csv, records)
-        if args.figure:
-            plot(args.figure, records, f"{args.learning}, {args.seeds} seeds, {records[0]['device']}")
+        write(records)
+    if args.peer:  # after the levers, so it is not the one that pays the process's CUDA start-up
+        from arjax.brax_peer import sac_record
+        r = sac_record(args.learning, list(range(peer_seeds)), args.seconds, args.snapshot_every,
+                       args.peer_eval_every)
+        add_stability(r, args.stable_from)
+        records.append(r)
+        print(table([r]), flush=True)
+        write(records)
     print(table(records))
     return 0

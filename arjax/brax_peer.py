@@ -1,0 +1,144 @@
+"""brax's own SAC as the reference row of the learning benchmark: a stock peer timed by the same clock.
+
+    python -m arjax.bench --learning hopper --lever fast --peer sac [--peer-seeds 3]
+
+The peer trains with the settings brax's training notebook publishes for the env (Hopper: 128 envs, 64
+updates of batch 512 per vectorised step, reward scale 30, gamma 0.997, learning rate 6e-4), on the same
+unwrapped env arjax trains on, for the same wall-time budget counted from before its env is built.
+
+Its clock leaves evaluation out, as arjax's snapshots do: brax evaluates inside its loop (a deterministic
+1000-step rollout of 128 episodes at every ``eval_every`` env steps), so the peer's time at an evaluation is
+the wall time since its start less brax's own cumulative evaluation time (``eval/walltime``, which holds the
+evaluation's first compile too). brax cannot be stopped between evaluations, so the run ends at the first
+evaluation past the budget. The table's "ready" column stays empty for the peer: brax's first training epoch
+cannot be seen from outside, only its start-up to the initial evaluation (``initial_eval_s``). Seeds train one after another (brax trains one seed a call) and their curves meet
+on a common grid of wall times, each seed's return at time t being that of its last evaluation at or before t.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+# brax's training notebook, its Hopper and Walker2d SAC cells (the other envs' cells train PPO).
+PUBLISHED_SAC = {
+    "hopper": dict(num_timesteps=6_553_600, reward_scaling=30, episode_length=1000, normalize_observations=True,
+                   action_repeat=1, discounting=0.997, learning_rate=6e-4, num_envs=128, batch_size=512,
+                   grad_updates_per_step=64, max_devices_per_host=1, max_replay_size=1_048_576,
+                   min_replay_size=8192),
+    "walker2d": dict(num_timesteps=6_553_600, reward_scaling=5, episode_length=1000, normalize_observations=True,
+                     action_repeat=1, discounting=0.997, learning_rate=6e-4, num_envs=128, batch_size=128,
+                     grad_updates_per_step=32, max_devices_per_host=1, max_replay_size=1_048_576,
+                     min_replay_size=8192),
+}
+
+
+class PeerStopped(Exception):
+    """Raised from brax's progress callback once the budget is spent: brax has no other way to stop."""
+
+
+@contextlib.contextmanager
+def replicated_stand_in():
+    """brax's pmap trainers call ``jax.device_put_replicated``, which jax >= 0.10 removed. For the duration
+    of the block, a stand-in that returns what it did: one copy per device, stacked on a new leading axis and
+    sharded along it. Nothing is touched where jax still has the function."""
+    import jax
+    import jax.numpy as jnp
+    if hasattr(jax, "device_put_replicated"):
+        yield
+        return
+
+    def device_put_replicated(tree, devices):
+        devices = list(devices)
+        sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(devices, ("d",)), jax.sharding.PartitionSpec("d"))
+        return jax.tree.map(lambda x: jax.device_put(jnp.stack([jnp.asarray(x)] * len(devices)), sharding), tree)
+
+    jax.device_put_replicated = device_put_replicated
+    try:
+        yield
+    finally:
+        del jax.device_put_replicated
+
+
+def step_curve(walls: Sequence[float], values: Sequence[float], grid: Sequence[float]) -> list:
+    """Each grid time's value: that of the last point at or before it (NaN before the first)."""
+    walls, values = np.asarray(walls, float), np.asarray(values, float)
+    idx = np.searchsorted(walls, np.asarray(grid, float), side="right") - 1
+    return [float(values[i]) if i >= 0 else float("nan") for i in idx]
+
+
+def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings: Optional[dict] = None,
+             progress: Callable = print, backend: str = "", env=None) -> dict:
+    """One seed of brax's SAC for ``seconds`` of its clock: its evaluations (clock, env steps, return).
+    ``settings`` replace the published ones and ``env`` (a brax Env) arjax's build of ``env_name``, for a
+    test's tiny run."""
+    from brax.training.agents.sac import train as sac
+
+    from arjax.envs import make_brax_env
+    s = dict(PUBLISHED_SAC[env_name] if settings is None else settings)
+    s.setdefault("num_eval_envs", 128)
+    # brax evaluates num_evals times over num_timesteps: an evaluation every ~eval_every env steps.
+    s["num_evals"] = max(2, s["num_timesteps"] // eval_every + 1)
+    t0 = time.time()
+    env = make_brax_env(env_name, backend) if env is None else env
+    evals = []
+
+    def on_eval(step, metrics):
+        clock = time.time() - t0 - float(metrics["eval/walltime"])
+        evals.append((clock, int(step), float(metrics["eval/episode_reward"])))
+        progress(f"  t {clock:6.1f} s | {int(step):>11,d} env steps | return {evals[-1][2]:8.1f}")
+        if clock >= seconds:
+            raise PeerStopped
+
+    with replicated_stand_in():
+        try:
+            sac.train(env, seed=seed, deterministic_eval=True, progress_fn=on_eval, **s)
+        except PeerStopped:
+            pass
+    updates_per_env_step = s["grad_updates_per_step"] / s["num_envs"]
+    return {"walls": [e[0] for e in evals], "env_steps": [e[1] for e in evals],
+            "returns": [e[2] for e in evals], "updates_per_env_step": updates_per_env_step,
+            "prefill_steps": s["min_replay_size"], "settings": s}
+
+
+def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_every: float, eval_every: int,
+               settings: Optional[dict] = None, progress: Callable = print, backend: str = "", env=None) -> dict:
+    """The peer's row in learning_bench's record format (one 'alpha' key, "0": SAC is not robust)."""
+    import jax
+
+    from arjax.learning_bench import THRESHOLDS, time_to
+    runs = []
+    for seed in seeds:
+        progress(f"[brax sac] {env_name} seed {seed}, {seconds:g} s")
+        runs.append(sac_seed(env_name, seed, seconds, eval_every, settings, progress, backend, env))
+    start = max(r["walls"][0] for r in runs)  # every seed has evaluated its initial policy by then
+    end = min(r["walls"][-1] for r in runs)
+    grid = sorted(set(np.arange(start, end, snapshot_every).tolist() + [end]))
+    seed_curves = [step_curve(r["walls"], r["returns"], grid) for r in runs]
+    steps = np.mean([step_curve(r["walls"], r["env_steps"], grid) for r in runs], axis=0)
+    mean = np.mean(seed_curves, axis=0)
+    # Throughput from the end of the first training epoch on (its prefill and compile excluded), as
+    # arjax's levers count theirs from their first epoch.
+    first = lambda r: 1 if len(r["walls"]) > 2 else 0
+    train_s = np.mean([r["walls"][-1] - r["walls"][first(r)] for r in runs])
+    env_rate = np.mean([(r["env_steps"][-1] - r["env_steps"][first(r)])
+                        / max(r["walls"][-1] - r["walls"][first(r)], 1e-9) for r in runs])
+    upe = runs[0]["updates_per_env_step"]
+    grad_steps = [int(max(0.0, x - runs[0]["prefill_steps"]) * upe) for x in steps]
+    entry = {"mean_curve": mean.tolist(), "seed_curves": [list(c) for c in seed_curves],
+             "time_to": {f"{th:g}": time_to(grid, mean, th) for th in THRESHOLDS},
+             "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
+             "best_mean_at_s": float(grid[int(mean.argmax())])}
+    settings = runs[0]["settings"]
+    return {"lever": "brax sac (published settings)", "peer": "sac", "config": {"env": env_name, **settings},
+            "members": [(0.0, int(s)) for s in seeds], "seconds": seconds, "walls": grid,
+            "env_steps": [int(x) for x in steps], "grad_steps": grad_steps,
+            # brax's first epoch is not observable from outside: only the start-up to its initial evaluation.
+            "phases": {"ready_s": None, "initial_eval_s": float(np.mean([r["walls"][0] for r in runs]))},
+            "epochs": None,
+            "train_s": float(train_s), "eval_s": None, "env_steps_per_s": float(env_rate),
+            "updates_per_s": float(env_rate * upe), "by_alpha": {"0": entry},
+            "seed_runs": runs, "device": jax.devices()[0].device_kind}

@@ -1,0 +1,78 @@
+"""brax's SAC as the learning benchmark's reference row: the step curve against a brute-force lookup, the
+stand-in for jax.device_put_replicated, and one tiny peer run on brax's test env whose row carries every field
+the table, CSV and figure read."""
+
+import numpy as np
+import pytest
+
+from arjax.brax_peer import replicated_stand_in, step_curve
+
+
+def test_step_curve_holds_each_points_value_until_the_next():
+    rng = np.random.default_rng(0)
+    walls = np.sort(rng.uniform(0, 10, 7))
+    values = rng.normal(size=7)
+    grid = np.concatenate([rng.uniform(-1, 11, 40), walls])  # exact hits included
+    got = step_curve(walls, values, grid)
+    for t, v in zip(grid, got):
+        before = [i for i, w in enumerate(walls) if w <= t]
+        if before:
+            assert v == values[max(before)]
+        else:
+            assert np.isnan(v)
+
+
+def test_the_stand_in_replicates_on_a_leading_axis_and_is_gone_afterwards():
+    import jax
+    had = hasattr(jax, "device_put_replicated")
+    tree = {"w": np.arange(6.0).reshape(2, 3), "b": np.float32(2.5)}
+    devices = jax.local_devices()[:1]
+    with replicated_stand_in():
+        out = jax.device_put_replicated(tree, devices)
+    assert out["w"].shape == (1, 2, 3) and out["b"].shape == (1,)
+    np.testing.assert_array_equal(np.asarray(out["w"])[0], tree["w"])
+    assert float(out["b"][0]) == 2.5
+    assert hasattr(jax, "device_put_replicated") == had
+
+
+def test_a_tiny_peer_run_gives_a_row_of_the_learning_table():
+    from brax import envs
+
+    from arjax.brax_peer import sac_record
+    from arjax.learning_bench import add_stability, table, write_csv
+    tiny = dict(num_timesteps=100_000, reward_scaling=10, episode_length=64, normalize_observations=True,
+                action_repeat=1, discounting=0.99, learning_rate=3e-4, num_envs=16, batch_size=32,
+                grad_updates_per_step=4, max_devices_per_host=1, max_replay_size=10_000, min_replay_size=64,
+                num_eval_envs=4)
+    seconds = 4.0
+    r = sac_record("fast", [0, 1], seconds, 1.0, 1024, settings=tiny, env=envs.get_environment("fast"),
+                   progress=lambda line: None)
+    add_stability(r, 2500.0)
+    runs = r["seed_runs"]
+    assert len(runs) == 2
+    for run in runs:
+        # Each seed evaluates its initial policy, then runs until its first evaluation past the budget.
+        assert run["env_steps"][0] == 0 and run["walls"] == sorted(run["walls"]) and run["walls"][-1] >= seconds
+        assert all(w < seconds for w in run["walls"][:-1])
+    walls = r["walls"]
+    assert walls == sorted(walls) and walls[0] == max(run["walls"][0] for run in runs)
+    assert walls[-1] == min(run["walls"][-1] for run in runs)
+    entry = r["by_alpha"]["0"]
+    for run, curve in zip(runs, entry["seed_curves"]):
+        assert curve == step_curve(run["walls"], run["returns"], walls)
+    np.testing.assert_allclose(entry["mean_curve"], np.mean(entry["seed_curves"], axis=0))
+    assert entry["best_mean"] == pytest.approx(max(entry["mean_curve"]))
+    # Updates come from env steps past the prefill at the settings' updates per env step.
+    assert r["grad_steps"] == [int(max(0.0, s - 64) * 4 / 16) for s in r["env_steps"]]
+    assert r["updates_per_s"] == pytest.approx(r["env_steps_per_s"] * 4 / 16)
+    line = table([r]).splitlines()[1]
+    assert line.startswith("brax sac") and line.split()[-1] == "-"  # no observable ready time
+    write_csv("/dev/null", [r])
+
+
+def test_a_peer_without_published_settings_is_a_one_line_error(capsys):
+    from arjax.bench import main
+    assert main(["--learning", "ant", "--peer", "sac"]) == 2
+    assert main(["--learning", "hopper", "--peer", "sac", "--peer-seeds", "0"]) == 2
+    lines = [l for l in capsys.readouterr().err.splitlines() if l]
+    assert len(lines) == 2 and all(l.startswith("error: ") for l in lines) and "walker2d" in lines[0]
