@@ -307,7 +307,8 @@ def main(argv=None):
     g.add_argument("--learning", default=None, metavar="ENV",
                    help="time the deterministic return against wall time instead of the throughput table")
     g.add_argument("--lever", action="append", default=None,
-                   help="'PRESET field=value ...', repeatable: each trains as its own program (default: fast)")
+                   help="'PRESET field=value ...', repeatable: each trains as its own program (default: fast, "
+                        "or none with --peer)")
     g.add_argument("--seeds", type=int, default=3, help="seeds per lever, trained as one vmapped program")
     g.add_argument("--alphas", default=None, help="alphas of every lever, members of the same program "
                                                   "(default: each lever's own)")

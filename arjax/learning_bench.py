@@ -337,7 +337,8 @@ def main(args) -> int:
         return merge(args.learning_from.split(","), args.figure, args.csv)
     if args.learning not in BRAX_ENVS:
         raise ConfigError(f"learning={args.learning!r} must be one of {', '.join(BRAX_ENVS)}")
-    levers = [(spec, parse_lever(spec)) for spec in (args.lever or ["fast"])]
+    # --peer without --lever times the peer alone (to be merged with --learning-from).
+    levers = [(spec, parse_lever(spec)) for spec in (args.lever or ([] if args.peer else ["fast"]))]
     alphas = parse_floats(args.alphas, "alphas") if args.alphas else None
     if args.seeds < 1 or args.seconds <= 0 or args.snapshot_every <= 0 or args.learning_episodes < 1:
         raise ConfigError("seeds, seconds, snapshot-every and learning-episodes must be positive")

@@ -44,6 +44,21 @@ def jit_epoch_fn(fn, shardings=None, metric_shardings=None):
     return jax.jit(fn, donate_argnums=0, **kwargs)
 
 
+def compile_beside(jitted, abstract, shardings, work):
+    """``work()`` on this thread while ``jitted`` (a state -> ... function) compiles for the state shaped as
+    ``abstract`` on a second one: XLA compiles without holding the GIL, so set-up and the epoch's compile
+    overlap instead of adding up. Returns (work's result, the compiled function). ``shardings`` (or None)
+    lay the abstract state out as the real one will be."""
+    import jax
+    from concurrent.futures import ThreadPoolExecutor
+    if shardings is not None:
+        abstract = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings)
+    with ThreadPoolExecutor(1) as pool:
+        pending = pool.submit(lambda: jitted.lower(abstract).compile())
+        result = work()
+        return result, pending.result()
+
+
 def placer(shardings=None):
     """host state -> device state, laid out as ``shardings`` where given."""
     import jax

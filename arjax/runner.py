@@ -164,7 +164,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     from jax.sharding import NamedSharding, PartitionSpec
 
     from arjax import checkpoint, export
-    from arjax.loop import Member, jit_epoch_fn, jit_state_fn, placer, resume_state, train_epochs
+    from arjax.loop import Member, compile_beside, jit_epoch_fn, jit_state_fn, placer, resume_state, train_epochs
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
     from arjax.sharding import make_mesh, train_state_shardings, writes_files
@@ -191,23 +191,32 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     # replicated returns: every process reads them
     evaluate = jax.jit(trainer.evaluate, **({} if mesh is None else {"out_shardings": replicated}))
 
-    start_epoch, wall_before, kept_rows = 0, 0.0, None
-    if resume and checkpoint.latest_epoch(ckpt_dir) is not None:
-        ts, start_epoch = resume_state(ckpt_dir, abstract, config.digest(), placer(shardings), prefill, config,
-                                       progress, shardings=shardings if spread else None)
+    resuming = resume and checkpoint.latest_epoch(ckpt_dir) is not None
+
+    def start_state():
+        if not resuming:
+            return jax.block_until_ready(prefill(init(k_init))), 0
+        return resume_state(ckpt_dir, abstract, config.digest(), placer(shardings), prefill, config,
+                            progress, shardings=shardings if spread else None)
+
+    if resuming and checkpoint.latest_epoch(ckpt_dir) >= config.epochs:
+        (ts, start_epoch), epoch_compiled = start_state(), epoch_fn  # nothing left to train: nothing to compile
+    else:
+        (ts, start_epoch), epoch_compiled = compile_beside(epoch_fn, abstract, shardings, start_state)
+    jax.block_until_ready(ts)
+    wall_before, kept_rows = 0.0, None
+    if resuming:
         if start_epoch >= config.epochs:
             progress(f"already finished at epoch {start_epoch}: the results are in {out} "
                      f"(metrics.jsonl, curve.png, {export.LATEST}, checkpoints/)")
         if writer:
             wall_before = truncate_metrics(metrics_path, start_epoch)
             kept_rows = read_metrics(metrics_path)
-    else:
-        ts = prefill(init(k_init))
-    jax.block_until_ready(ts)
     progress(f"[{config.env} {config.method} alpha={config.alpha} N={config.ratio} {config.exploration}] "
              f"{config.num_envs} envs, {config.epochs} epochs of {config.steps_per_epoch} steps, "
              f"{config.critic_updates:,} critic updates; "
              f"setup {time.time() - t_start:.1f}s on {jax.default_backend()}"
+             + (" (the epoch compiled beside it)" if epoch_compiled is not epoch_fn else "")
              + (f", sharded over {mesh.devices.size} devices" if mesh is not None else ""))
 
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
@@ -225,7 +234,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
         return _progress_line(rows[0], n_epochs - e - 1, epoch_seconds)
 
     logs = [MetricsLog(out, config, kept_rows, tracking or Tracking())] if writer else None
-    _, rows = train_epochs(config, [Member("", out if writer else None, config)], ts, epoch_fn,
+    _, rows = train_epochs(config, [Member("", out if writer else None, config)], ts, epoch_compiled,
                            lambda ts, e: evaluate(ts, jax.random.fold_in(k_eval, e)), first=start_epoch,
                            n_epochs=n_epochs, stacked=False, logs=logs, save=save, progress_line=line,
                            progress=progress, wall_before=wall_before, t_start=t_start, checkpoints=ckpt_dir,

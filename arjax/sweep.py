@@ -266,7 +266,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
     from arjax.run_io import read_metrics, truncate_metrics
-    from arjax.loop import Member, eta_text, jit_epoch_fn, jit_state_fn, placer, resume_state, train_epochs
+    from arjax.loop import Member, compile_beside, eta_text, jit_epoch_fn, jit_state_fn, placer, resume_state, train_epochs
     from arjax.runner import write_run_config
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
@@ -341,6 +341,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     evaluate_v = jax.jit(trainer.evaluate_members)
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)
     folders = {}
+    epoch_compiled = None
     for chunk in range(n_chunks):
         part = members[chunk * per_chunk:(chunk + 1) * per_chunk]
         real = len(part)
@@ -378,12 +379,18 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             progress(f"[sweep {tag}] chunk {chunk} already finished: skipped")
             continue
         t_start = time.time()
-        if done is None:
-            ts, first = start_v(k_inits, alphas_arr, lrs_arr, ratios_arr), 0
+        abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr, ratios_arr)
+
+        def start_state():
+            if done is None:
+                return jax.block_until_ready(start_v(k_inits, alphas_arr, lrs_arr, ratios_arr)), 0
+            return resume_state(pop_dir, abstract, pop_digest, placer(shardings), refill_v, config, progress,
+                                f"[sweep {tag}] chunk {chunk} ", stacked=True)
+
+        if epoch_compiled is None:  # every chunk has the same shapes: the first compiles for all
+            (ts, first), epoch_compiled = compile_beside(epoch_v, abstract, shardings, start_state)
         else:
-            abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr, ratios_arr)
-            ts, first = resume_state(pop_dir, abstract, pop_digest, placer(shardings), refill_v, config, progress,
-                                     f"[sweep {tag}] chunk {chunk} ", stacked=True)
+            ts, first = start_state()
         group = (tracking or Tracking())._replace(group=os.path.basename(os.path.normpath(out)))
         chunk_members = [Member(name_of(*m), *folders[key_of(*m)]) for m in part[:real]]
         logs = [MetricsLog(mb.folder, mb.config, kept_rows.get(m), group if group.project else Tracking())
@@ -404,7 +411,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 text += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
             return text
 
-        ts, _ = train_epochs(config, chunk_members, ts, epoch_v,
+        ts, _ = train_epochs(config, chunk_members, ts, epoch_compiled,
                              lambda ts, e: evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)),
                              first=first, n_epochs=n_epochs, stacked=True, logs=logs, save=save, progress_line=line,
                              progress=progress, wall_before=wall_before, t_start=t_start, checkpoints=pop_dir)
