@@ -47,16 +47,23 @@ def jit_epoch_fn(fn, shardings=None, metric_shardings=None):
 def compile_beside(jitted, abstract, shardings, work):
     """``work()`` on this thread while ``jitted`` (a state -> ... function) compiles for the state shaped as
     ``abstract`` on a second one: XLA compiles without holding the GIL, so set-up and the epoch's compile
-    overlap instead of adding up. Returns (work's result, the compiled function). ``shardings`` (or None)
-    lay the abstract state out as the real one will be."""
+    overlap instead of adding up. ``shardings`` (or None) lay the abstract state out as the real one will be.
+    Returns (work's result, the compiled function, work's seconds, the compile's seconds)."""
     import jax
     from concurrent.futures import ThreadPoolExecutor
     if shardings is not None:
         abstract = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings)
+    def compile_timed():
+        t = time.time()
+        return jitted.lower(abstract).compile(), time.time() - t
+
     with ThreadPoolExecutor(1) as pool:
-        pending = pool.submit(lambda: jitted.lower(abstract).compile())
+        pending = pool.submit(compile_timed)
+        t = time.time()
         result = work()
-        return result, pending.result()
+        work_s = time.time() - t
+        compiled, compile_s = pending.result()
+        return result, compiled, work_s, compile_s
 
 
 def placer(shardings=None):

@@ -199,10 +199,15 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
         return resume_state(ckpt_dir, abstract, config.digest(), placer(shardings), prefill, config,
                             progress, shardings=shardings if spread else None)
 
+    env_s = time.time() - t_start
     if resuming and checkpoint.latest_epoch(ckpt_dir) >= config.epochs:
         (ts, start_epoch), epoch_compiled = start_state(), epoch_fn  # nothing left to train: nothing to compile
+        beside = ""
     else:
-        (ts, start_epoch), epoch_compiled = compile_beside(epoch_fn, abstract, shardings, start_state)
+        (ts, start_epoch), epoch_compiled, work_s, compile_s = compile_beside(epoch_fn, abstract, shardings,
+                                                                              start_state)
+        beside = (f" (env and trainer {env_s:.1f}s, {'resume' if resuming else 'init+prefill'} {work_s:.1f}s "
+                  f"with the epoch's {compile_s:.1f}s compile beside it)")
     jax.block_until_ready(ts)
     wall_before, kept_rows = 0.0, None
     if resuming:
@@ -215,8 +220,7 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     progress(f"[{config.env} {config.method} alpha={config.alpha} N={config.ratio} {config.exploration}] "
              f"{config.num_envs} envs, {config.epochs} epochs of {config.steps_per_epoch} steps, "
              f"{config.critic_updates:,} critic updates; "
-             f"setup {time.time() - t_start:.1f}s on {jax.default_backend()}"
-             + (" (the epoch compiled beside it)" if epoch_compiled is not epoch_fn else "")
+             f"setup {time.time() - t_start:.1f}s on {jax.default_backend()}{beside}"
              + (f", sharded over {mesh.devices.size} devices" if mesh is not None else ""))
 
     n_epochs = config.epochs if max_epochs is None else min(config.epochs, max_epochs)

@@ -388,7 +388,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                                 f"[sweep {tag}] chunk {chunk} ", stacked=True)
 
         if epoch_compiled is None:  # every chunk has the same shapes: the first compiles for all
-            (ts, first), epoch_compiled = compile_beside(epoch_v, abstract, shardings, start_state)
+            (ts, first), epoch_compiled, _, _ = compile_beside(epoch_v, abstract, shardings, start_state)
         else:
             ts, first = start_state()
         group = (tracking or Tracking())._replace(group=os.path.basename(os.path.normpath(out)))
