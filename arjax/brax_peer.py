@@ -10,7 +10,7 @@ Its clock leaves evaluation out, as arjax's snapshots do: brax evaluates inside 
 1000-step rollout of 128 episodes at every ``eval_every`` env steps), so the peer's time at an evaluation is
 the wall time since its start less brax's own cumulative evaluation time (``eval/walltime``, which holds the
 evaluation's first compile too). brax cannot be stopped between evaluations, so the run ends at the first
-evaluation past the budget. The table's "ready" column stays empty for the peer: brax's first training epoch
+evaluation past the budget after at least one training epoch. The table's "ready" column stays empty for the peer: brax's first training epoch
 cannot be seen from outside, only its start-up to the initial evaluation (``initial_eval_s``). Seeds train one after another (brax trains one seed a call) and their curves meet
 on a common grid of wall times, each seed's return at time t being that of its last evaluation at or before t.
 """
@@ -70,6 +70,18 @@ def step_curve(walls: Sequence[float], values: Sequence[float], grid: Sequence[f
     return [float(values[i]) if i >= 0 else float("nan") for i in idx]
 
 
+def common_grid(runs: Sequence[dict], every: float):
+    """The seeds' evaluations on one grid of wall times, every ``every`` s from the moment all have evaluated
+    their initial policy to the end of the shortest run: (grid, each seed's returns on it, mean env steps)."""
+    start = max(r["walls"][0] for r in runs)
+    # A seed whose start-up outlasted another's whole run holds that run's last value from there on.
+    end = max(min(r["walls"][-1] for r in runs), start)
+    grid = sorted(set(np.arange(start, end, every).tolist() + [end]))
+    seed_curves = [step_curve(r["walls"], r["returns"], grid) for r in runs]
+    steps = np.mean([step_curve(r["walls"], r["env_steps"], grid) for r in runs], axis=0)
+    return grid, seed_curves, steps
+
+
 def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings: Optional[dict] = None,
              progress: Callable = print, backend: str = "", env=None) -> dict:
     """One seed of brax's SAC for ``seconds`` of its clock: its evaluations (clock, env steps, return).
@@ -90,7 +102,7 @@ def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings
         clock = time.time() - t0 - float(metrics["eval/walltime"])
         evals.append((clock, int(step), float(metrics["eval/episode_reward"])))
         progress(f"  t {clock:6.1f} s | {int(step):>11,d} env steps | return {evals[-1][2]:8.1f}")
-        if clock >= seconds:
+        if clock >= seconds and step > 0:  # at least one training epoch, however long the start-up took
             raise PeerStopped
 
     with replicated_stand_in():
@@ -114,11 +126,7 @@ def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_eve
     for seed in seeds:
         progress(f"[brax sac] {env_name} seed {seed}, {seconds:g} s")
         runs.append(sac_seed(env_name, seed, seconds, eval_every, settings, progress, backend, env))
-    start = max(r["walls"][0] for r in runs)  # every seed has evaluated its initial policy by then
-    end = min(r["walls"][-1] for r in runs)
-    grid = sorted(set(np.arange(start, end, snapshot_every).tolist() + [end]))
-    seed_curves = [step_curve(r["walls"], r["returns"], grid) for r in runs]
-    steps = np.mean([step_curve(r["walls"], r["env_steps"], grid) for r in runs], axis=0)
+    grid, seed_curves, steps = common_grid(runs, snapshot_every)
     mean = np.mean(seed_curves, axis=0)
     # Throughput from the end of the first training epoch on (its prefill and compile excluded), as
     # arjax's levers count theirs from their first epoch.

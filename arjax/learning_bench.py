@@ -117,8 +117,7 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     from arjax.sweep import population_trainer
     from arjax.train import deterministic_policy
     from arjax.networks import networks_of
-
-    c = config.replace(env=env_name, backend="")
+    c = config.replace(env=env_name)  # the lever's backend, if it names one, else the env's default
     members = [(float(a), int(s)) for a in alphas for s in seeds]
     n = len(members)
     phases = {}
@@ -301,7 +300,7 @@ def floor_at(env_name: str, config, total_envs: int) -> float:
 
     from arjax.bench import env_floor
     from arjax.envs import make_vec_env
-    env = make_vec_env(env_name, config.replace(env=env_name, backend="").resolved_backend, config.episode_length,
+    env = make_vec_env(env_name, config.replace(env=env_name).resolved_backend, config.episode_length,
                        config.ls_iterations)
     return env_floor(env, total_envs, 50, 2, jax.random.PRNGKey(0))[0]
 
@@ -331,14 +330,15 @@ def lever_slug(spec: str) -> str:
 
 def main(args) -> int:
     """``python -m arjax.bench --learning ENV ...`` (arjax.bench parses the flags)."""
-    from arjax.config import BRAX_ENVS, ConfigError
+    from arjax.config import BRAX_ENVS, ConfigError, validate
     from arjax.sweep import parse_floats
     if args.learning_from:
         return merge(args.learning_from.split(","), args.figure, args.csv)
     if args.learning not in BRAX_ENVS:
         raise ConfigError(f"learning={args.learning!r} must be one of {', '.join(BRAX_ENVS)}")
     # --peer without --lever times the peer alone (to be merged with --learning-from).
-    levers = [(spec, parse_lever(spec)) for spec in (args.lever or ([] if args.peer else ["fast"]))]
+    levers = [(spec, validate(parse_lever(spec).replace(env=args.learning)))  # every lever checked up front
+              for spec in (args.lever or ([] if args.peer else ["fast"]))]
     alphas = parse_floats(args.alphas, "alphas") if args.alphas else None
     if args.seeds < 1 or args.seconds <= 0 or args.snapshot_every <= 0 or args.learning_episodes < 1:
         raise ConfigError("seeds, seconds, snapshot-every and learning-episodes must be positive")

@@ -5,7 +5,7 @@ the table, CSV and figure read."""
 import numpy as np
 import pytest
 
-from arjax.brax_peer import replicated_stand_in, step_curve
+from arjax.brax_peer import common_grid, replicated_stand_in, step_curve
 
 
 def test_step_curve_holds_each_points_value_until_the_next():
@@ -20,6 +20,19 @@ def test_step_curve_holds_each_points_value_until_the_next():
             assert v == values[max(before)]
         else:
             assert np.isnan(v)
+
+
+def test_the_common_grid_starts_once_every_seed_has_evaluated_and_never_reads_nan():
+    a = {"walls": [1.0, 3.0, 5.0], "returns": [10.0, 30.0, 50.0], "env_steps": [0, 100, 200]}
+    b = {"walls": [2.0, 4.5, 9.0], "returns": [20.0, 45.0, 90.0], "env_steps": [0, 300, 600]}
+    grid, curves, steps = common_grid([a, b], 1.0)
+    assert grid == [2.0, 3.0, 4.0, 5.0]
+    assert curves == [[10.0, 30.0, 30.0, 50.0], [20.0, 20.0, 20.0, 45.0]]
+    np.testing.assert_allclose(steps, [0.0, 50.0, 50.0, 250.0])
+    # b's start-up outlasts a's whole run: the grid is that one moment, a holding its last value.
+    late = {"walls": [6.0, 8.0], "returns": [60.0, 80.0], "env_steps": [0, 10]}
+    grid, curves, _ = common_grid([a, late], 1.0)
+    assert grid == [6.0] and curves == [[50.0], [60.0]]
 
 
 def test_the_stand_in_replicates_on_a_leading_axis_and_is_gone_afterwards():
@@ -51,12 +64,14 @@ def test_a_tiny_peer_run_gives_a_row_of_the_learning_table():
     runs = r["seed_runs"]
     assert len(runs) == 2
     for run in runs:
-        # Each seed evaluates its initial policy, then runs until its first evaluation past the budget.
+        # Each seed evaluates its initial policy, then trains until its first evaluation past the budget,
+        # one training epoch at least.
         assert run["env_steps"][0] == 0 and run["walls"] == sorted(run["walls"]) and run["walls"][-1] >= seconds
-        assert all(w < seconds for w in run["walls"][:-1])
+        assert len(run["walls"]) >= 2 and run["env_steps"][-1] > 0 and all(w < seconds for w in run["walls"][1:-1])
     walls = r["walls"]
     assert walls == sorted(walls) and walls[0] == max(run["walls"][0] for run in runs)
-    assert walls[-1] == min(run["walls"][-1] for run in runs)
+    assert walls[-1] == max(min(run["walls"][-1] for run in runs), walls[0])
+    assert np.all(np.isfinite(r["by_alpha"]["0"]["seed_curves"]))
     entry = r["by_alpha"]["0"]
     for run, curve in zip(runs, entry["seed_curves"]):
         assert curve == step_curve(run["walls"], run["returns"], walls)

@@ -49,6 +49,7 @@ def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
     assert "t>=3000" in printed and "upd/s" in printed and "floor/s" in printed
     (record,) = json.loads(out.read_text())
     assert record["lever"] == lever and record["members"] == [[0.0, 0], [0.0, 1], [0.1, 0], [0.1, 1]]
+    assert record["config"]["backend"] == "spring"  # the lever's backend, not the env's default
     assert set(record["phases"]) == {"env_build_s", "init_prefill_s", "epoch_compile_s", "ready_s"}
     assert record["epochs"] >= 1 and record["updates_per_s"] > 0 and record["floor_steps_per_s"] > 0
     walls = record["walls"]
@@ -86,5 +87,7 @@ def test_bad_learning_input_fails_in_one_line_before_jax_compiles(capsys):
     assert main(["--learning", "hoper"]) == 2
     assert main(["--learning", "hopper", "--lever", "fast batch_size=-3"]) == 2
     assert main(["--learning", "hopper", "--seconds", "0"]) == 2
+    # a lever's backend is kept, so one the env cannot run on is refused before the first lever trains
+    assert main(["--learning", "swimmer", "--lever", "fast", "--lever", "fast backend=mjx"]) == 2
     lines = [l for l in capsys.readouterr().err.splitlines() if l]
-    assert len(lines) == 3 and all(l.startswith("error: ") for l in lines)
+    assert len(lines) == 4 and all(l.startswith("error: ") for l in lines) and "swimmer" in lines[3]
