@@ -7,12 +7,13 @@ updates of batch 512 per vectorised step, reward scale 30, gamma 0.997, learning
 unwrapped env arjax trains on, for the same wall-time budget counted from before its env is built.
 
 Its clock leaves evaluation out, as arjax's snapshots do: brax evaluates inside its loop (a deterministic
-1000-step rollout of 128 episodes at every ``eval_every`` env steps), so the peer's time at an evaluation is
-the wall time since its start less brax's own cumulative evaluation time (``eval/walltime``, which holds the
+1000-step rollout of 128 episodes every ``eval_every`` env steps), so the peer's time at an evaluation is the
+wall time since its start less brax's own cumulative evaluation time (``eval/walltime``, which holds the
 evaluation's first compile too). brax cannot be stopped between evaluations, so the run ends at the first
-evaluation past the budget after at least one training epoch. The table's "ready" column stays empty for the peer: brax's first training epoch
-cannot be seen from outside, only its start-up to the initial evaluation (``initial_eval_s``). Seeds train one after another (brax trains one seed a call) and their curves meet
-on a common grid of wall times, each seed's return at time t being that of its last evaluation at or before t.
+evaluation past the budget after at least one training epoch. The table's "ready" column stays empty for the
+peer: brax's first training epoch cannot be seen from outside, only its start-up to the initial evaluation
+(``initial_eval_s``). Seeds train one after another (brax trains one seed a call) and their curves meet on a
+common grid of wall times, each seed's return at time t being that of its last evaluation at or before t.
 """
 
 from __future__ import annotations

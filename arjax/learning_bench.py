@@ -35,7 +35,6 @@ import json
 import os
 import textwrap
 import time
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any, List, NamedTuple, Optional, Sequence
 
 import numpy as np
@@ -114,6 +113,7 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
 
     from arjax.envs import make_vec_env
     from arjax.grid import make_batch_return
+    from arjax.loop import compile_beside
     from arjax.sweep import population_trainer
     from arjax.train import deterministic_policy
     from arjax.networks import networks_of
@@ -131,19 +131,8 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     epoch = jax.jit(jax.vmap(trainer.epoch), donate_argnums=0)
     abstract = jax.eval_shape(start, keys, alpha_arr)
 
-    def compile_epoch():
-        t = time.time()
-        compiled = epoch.lower(abstract).compile()
-        return compiled, time.time() - t
-
-    # The epoch compiles on a second thread while init and prefill compile and run on this one: XLA
-    # compiles without holding the GIL, so the two overlap.
-    with ThreadPoolExecutor(1) as pool:
-        pending = pool.submit(compile_epoch)
-        t = time.time()
-        ts = jax.block_until_ready(start(keys, alpha_arr))
-        phases["init_prefill_s"] = time.time() - t
-        epoch_compiled, phases["epoch_compile_s"] = pending.result()
+    ts, epoch_compiled, phases["init_prefill_s"], phases["epoch_compile_s"] = compile_beside(
+        epoch, abstract, None, lambda: jax.block_until_ready(start(keys, alpha_arr)))
     phases["ready_s"] = time.time() - t0
     progress(f"  ready after {phases['ready_s']:.1f} s (env {phases['env_build_s']:.1f} s, init+prefill "
              f"{phases['init_prefill_s']:.1f} s, epoch compile {phases['epoch_compile_s']:.1f} s beside it)")

@@ -53,6 +53,7 @@ def compile_beside(jitted, abstract, shardings, work):
     from concurrent.futures import ThreadPoolExecutor
     if shardings is not None:
         abstract = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings)
+
     def compile_timed():
         t = time.time()
         return jitted.lower(abstract).compile(), time.time() - t

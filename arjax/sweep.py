@@ -266,7 +266,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     from arjax.metrics_log import MetricsLog, Tracking
     from arjax.plots import plot_curve
     from arjax.run_io import read_metrics, truncate_metrics
-    from arjax.loop import Member, compile_beside, eta_text, jit_epoch_fn, jit_state_fn, placer, resume_state, train_epochs
+    from arjax.loop import (Member, compile_beside, eta_text, jit_epoch_fn, jit_state_fn, placer, resume_state,
+                            train_epochs)
     from arjax.runner import write_run_config
     from arjax.sharding import make_mesh, population_shardings
     from arjax.train import make_trainer
