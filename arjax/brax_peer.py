@@ -84,7 +84,7 @@ def common_grid(runs: Sequence[dict], every: float):
 
 
 def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings: Optional[dict] = None,
-             progress: Callable = print, backend: str = "", env=None) -> dict:
+             progress: Callable = print, env=None) -> dict:
     """One seed of brax's SAC for ``seconds`` of its clock: its evaluations (clock, env steps, return).
     ``settings`` replace the published ones and ``env`` (a brax Env) arjax's build of ``env_name``, for a
     test's tiny run."""
@@ -96,7 +96,7 @@ def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings
     # brax evaluates num_evals times over num_timesteps: an evaluation every ~eval_every env steps.
     s["num_evals"] = max(2, s["num_timesteps"] // eval_every + 1)
     t0 = time.time()
-    env = make_brax_env(env_name, backend) if env is None else env
+    env = make_brax_env(env_name) if env is None else env
     evals = []
 
     def on_eval(step, metrics):
@@ -111,14 +111,12 @@ def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings
             sac.train(env, seed=seed, deterministic_eval=True, progress_fn=on_eval, **s)
         except PeerStopped:
             pass
-    updates_per_env_step = s["grad_updates_per_step"] / s["num_envs"]
     return {"walls": [e[0] for e in evals], "env_steps": [e[1] for e in evals],
-            "returns": [e[2] for e in evals], "updates_per_env_step": updates_per_env_step,
-            "prefill_steps": s["min_replay_size"], "settings": s}
+            "returns": [e[2] for e in evals], "settings": s}
 
 
 def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_every: float, eval_every: int,
-               settings: Optional[dict] = None, progress: Callable = print, backend: str = "", env=None) -> dict:
+               settings: Optional[dict] = None, progress: Callable = print, env=None) -> dict:
     """The peer's row in learning_bench's record format (one 'alpha' key, "0": SAC is not robust)."""
     import jax
 
@@ -126,7 +124,7 @@ def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_eve
     runs = []
     for seed in seeds:
         progress(f"[brax sac] {env_name} seed {seed}, {seconds:g} s")
-        runs.append(sac_seed(env_name, seed, seconds, eval_every, settings, progress, backend, env))
+        runs.append(sac_seed(env_name, seed, seconds, eval_every, settings, progress, env))
     grid, seed_curves, steps = common_grid(runs, snapshot_every)
     mean = np.mean(seed_curves, axis=0)
     # Throughput from the end of the first training epoch on (its prefill and compile excluded), as
@@ -135,13 +133,13 @@ def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_eve
     train_s = np.mean([r["walls"][-1] - r["walls"][first(r)] for r in runs])
     env_rate = np.mean([(r["env_steps"][-1] - r["env_steps"][first(r)])
                         / max(r["walls"][-1] - r["walls"][first(r)], 1e-9) for r in runs])
-    upe = runs[0]["updates_per_env_step"]
-    grad_steps = [int(max(0.0, x - runs[0]["prefill_steps"]) * upe) for x in steps]
+    settings = runs[0]["settings"]
+    upe = settings["grad_updates_per_step"] / settings["num_envs"]  # updates per env step
+    grad_steps = [int(max(0.0, x - settings["min_replay_size"]) * upe) for x in steps]
     entry = {"mean_curve": mean.tolist(), "seed_curves": [list(c) for c in seed_curves],
              "time_to": {f"{th:g}": time_to(grid, mean, th) for th in THRESHOLDS},
              "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
              "best_mean_at_s": float(grid[int(mean.argmax())])}
-    settings = runs[0]["settings"]
     return {"lever": "brax sac (published settings)", "peer": "sac", "config": {"env": env_name, **settings},
             "members": [(0.0, int(s)) for s in seeds], "seconds": seconds, "walls": grid,
             "env_steps": [int(x) for x in steps], "grad_steps": grad_steps,

@@ -117,6 +117,7 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     from arjax.sweep import population_trainer
     from arjax.train import deterministic_policy
     from arjax.networks import networks_of
+
     c = config.replace(env=env_name)  # the lever's backend, if it names one, else the env's default
     members = [(float(a), int(s)) for a in alphas for s in seeds]
     n = len(members)

@@ -191,16 +191,18 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
     # replicated returns: every process reads them
     evaluate = jax.jit(trainer.evaluate, **({} if mesh is None else {"out_shardings": replicated}))
 
-    resuming = resume and checkpoint.latest_epoch(ckpt_dir) is not None
+    latest = checkpoint.latest_epoch(ckpt_dir) if resume else None
+    resuming = latest is not None
 
     def start_state():
         if not resuming:
             return jax.block_until_ready(prefill(init(k_init))), 0
-        return resume_state(ckpt_dir, abstract, config.digest(), placer(shardings), prefill, config,
-                            progress, shardings=shardings if spread else None)
+        ts, epoch = resume_state(ckpt_dir, abstract, config.digest(), placer(shardings), prefill, config,
+                                 progress, shardings=shardings if spread else None)
+        return jax.block_until_ready(ts), epoch
 
     env_s = time.time() - t_start
-    if resuming and checkpoint.latest_epoch(ckpt_dir) >= config.epochs:
+    if resuming and latest >= config.epochs:
         (ts, start_epoch), epoch_compiled = start_state(), epoch_fn  # nothing left to train: nothing to compile
         beside = ""
     else:
@@ -208,7 +210,6 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
                                                                               start_state)
         beside = (f" (env and trainer {env_s:.1f}s, {'resume' if resuming else 'init+prefill'} {work_s:.1f}s "
                   f"with the epoch's {compile_s:.1f}s compile beside it)")
-    jax.block_until_ready(ts)
     wall_before, kept_rows = 0.0, None
     if resuming:
         if start_epoch >= config.epochs:
