@@ -94,13 +94,16 @@ def plot_grid(results: dict, path: str) -> None:
     os.replace(path + ".tmp.png", path)
 
 
-def plot_learning_curves(curves: dict, path: str, title: str = "") -> None:
+def plot_learning_curves(curves: dict, path: str, title: str = "",
+                         x_axes=(("env_steps", "env steps"), ("wall_time", "wall time [s]"))) -> None:
     """Several runs' deterministic nominal return over training, mean and 95% CI over seeds (one line
-    per label), against env steps and against wall time."""
+    per label), one panel per (key, axis label) of ``x_axes``: by default against env steps and against
+    wall time."""
     if not curves:
         return
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, x_key, x_label in ((axes[0], "env_steps", "env steps"), (axes[1], "wall_time", "wall time [s]")):
+    fig, axes = plt.subplots(1, len(x_axes), figsize=(5 * len(x_axes), 3.6), squeeze=False)
+    axes = axes[0]
+    for ax, (x_key, x_label) in zip(axes, x_axes):
         for label, c in curves.items():
             ax.plot(c[x_key], c["mean"], lw=2, label=label)
             ax.fill_between(c[x_key], c["ci_low"], c["ci_high"], alpha=0.25)
@@ -111,6 +114,40 @@ def plot_learning_curves(curves: dict, path: str, title: str = "") -> None:
     if title:
         fig.suptitle(title, fontsize=10)
     _legend_below(fig, axes, ncol=3)
+    fig.savefig(path + ".tmp.png", dpi=110)
+    plt.close(fig)
+    os.replace(path + ".tmp.png", path)
+
+
+def plot_mass_panels(panels: dict, path: str, title: str = "") -> None:
+    """One panel per domain ({domain: {arm: (masses, mean, ci_low, ci_high)}}): return against relative
+    mass, one line and 95% CI band per arm, the same colour for an arm in every panel."""
+    names = list(dict.fromkeys(name for arms in panels.values() for name in arms))
+    cols = min(4, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.9 * rows), squeeze=False)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    for ax, (domain, arms) in zip(axes.ravel(), panels.items()):
+        for name, (masses, mean, lo, hi) in arms.items():
+            colour = f"C{names.index(name)}"
+            ax.plot(masses, mean, lw=1.6, color=colour, label=name)
+            ax.fill_between(masses, lo, hi, color=colour, alpha=0.2)
+        ax.set_title(domain, fontsize=9)
+        ax.set_xlabel("relative mass", fontsize=8)
+        ax.set_ylabel("return", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    handles = {}
+    for ax in axes.ravel()[:len(panels)]:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, h)
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(3, len(handles)), fontsize=7,
+               frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.04 + 0.035 * ((len(handles) - 1) // 3) * (2 / rows), 1, 1))
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path + ".tmp.png", dpi=110)
     plt.close(fig)
     os.replace(path + ".tmp.png", path)

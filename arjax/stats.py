@@ -94,3 +94,20 @@ def bootstrap_ci(per_seed: np.ndarray, key: int = 0, resamples: int = 2000, leve
     means = per_seed[idx].mean(axis=1)
     lo, hi = np.percentile(means, [100 * (1 - level) / 2, 100 * (1 + level) / 2], axis=0)
     return per_seed.mean(axis=0), lo, hi
+
+
+def ratio_interval(numerator, denominator, reps: int = 2000, level: float = 0.95, seed: int = 0) -> Estimate:
+    """mean(numerator) / mean(denominator) over runs, with a percentile bootstrap interval that resamples
+    the runs in pairs (a run's two values stay together: they come from one policy). NaN where the
+    denominator's mean is not positive, or where a resample's is not (the ratio then says nothing)."""
+    x, y = np.asarray(numerator, np.float64), np.asarray(denominator, np.float64)
+    if x.shape != y.shape or x.ndim != 1 or x.size < 1:
+        raise ValueError(f"numerator and denominator must be one value per run each, got {x.shape} and {y.shape}")
+    if y.mean() <= 0:
+        return Estimate(float("nan"), float("nan"), float("nan"))
+    idx = np.random.default_rng(seed).integers(0, x.size, size=(reps, x.size))
+    num, den = x[idx].mean(axis=1), y[idx].mean(axis=1)
+    if (den <= 0).any():
+        return Estimate(float(x.mean() / y.mean()), float("nan"), float("nan"))
+    lo, hi = np.percentile(num / den, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
+    return Estimate(float(x.mean() / y.mean()), float(lo), float(hi))

@@ -17,9 +17,10 @@ seed, and no label may appear twice.
 
 ``--training`` names sweep folders holding the members (``config.json`` and ``metrics.jsonl`` each, as
 ``arjax.sweep`` lays them out, or gathered into one ``members.json`` by ``experiments.gather``); their configs name the arm, as ``arjax.evaluate`` names its methods,
-and each must be one of the experiment's arms, trained with the seeds that were evaluated. So the
-experiment's arms must be one alpha each, named as ``arjax.evaluate`` names methods: ``domains``'s,
-``baselines``'s and ``deeper``'s are, and a test holds them to it. The summary's
+and each must be one of the experiment's arms, trained with the seeds that were evaluated and with the
+arm's settings. So the experiment's arms must be one alpha each, named as ``arjax.evaluate`` names
+methods: ``domains``'s, ``baselines``'s, ``deeper``'s and ``fair``'s are, and tests hold them to it.
+``fair``'s DDPG arms take the tuned schedule of ``results/ddpg_schedule/summary.json``. The summary's
 ``command`` is ``--command`` followed by this call (without its ``--command`` and ``--note`` texts).
 """
 
@@ -88,7 +89,8 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     from arjax.run_io import method_label, write_grid, write_json_atomic
     try:
         module = importlib.import_module(f"experiments.{experiment}")
-        arms = {a.label: a for a in module.ARMS}
+        # An experiment whose arms depend on an earlier result (fair's tuned DDPG) builds them in a function.
+        arms = {a.label: a for a in (module.experiment_arms() if hasattr(module, "experiment_arms") else module.ARMS)}
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"experiment={experiment!r}: not an experiments module with ARMS") from exc
     # The evaluate calls named their methods from the configs; the arms must carry those names.
@@ -125,6 +127,13 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     untrained = sorted(set(evaluated) - set(members))
     if untrained:
         raise ConfigError(f"no training folders for {untrained} under {', '.join(training)}")
+    # Labels name the method, not every setting: each member must also carry its arm's changes.
+    for label in evaluated:
+        for folder, c in members[label]:
+            wrong = {k: getattr(c, k) for k, v in arms[label].changes if getattr(c, k) != v}
+            if wrong:
+                raise ConfigError(f"{folder} was trained with {wrong}, but experiments.{experiment}'s arm {label!r} "
+                                  f"sets {dict(arms[label].changes)}")
     configs = [c for label in evaluated for _, c in members[label]]
     steps, num_envs = {c.total_steps for c in configs}, {c.num_envs for c in configs}
     if len(steps) > 1 or len(num_envs) > 1:

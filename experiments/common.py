@@ -19,7 +19,9 @@ summary.json::
                       "critic_updates": [int] per seed,
                       "curves": per seed [[env_steps, critic_updates, wall_time, eval_return], ...],
                       "nominal" | "mass_mean" | "mass_worst" | "noise_mean" | "noise_worst":
-                          {"per_seed": [float], "mean": float, "ci_low": float, "ci_high": float}}}}
+                          {"per_seed": [float], "mean": float, "ci_low": float, "ci_high": float},
+                      "mass_grid": {"masses": [float], "per_seed": [[float] per mass] per seed},
+                      "noise_grid": {"probs": [float], "per_seed": [[float] per prob] per seed}}}}
 
 "nominal" is the mass grid's point at relative mass 1.0 (the noise grid's p = 0 when there is no mass
 grid); means and worst cases are taken over the grid per seed first, then averaged across seeds with a
@@ -163,17 +165,62 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
 
 
 def programs(arms: Sequence[Arm], base: Config) -> List[List[Tuple[Arm, Config]]]:
-    """The arms grouped into vmapped programs, in order of first appearance: arms whose configs differ
-    only in the ratio N (and that share their alphas) train as one program (``train_population``'s
-    ``ratios``). Validates every config, so bad input stops before anything compiles."""
-    groups: Dict[tuple, List[Tuple[Arm, Config]]] = {}
+    """The arms grouped into vmapped programs, in order of first appearance. Arms whose configs differ
+    only in the ratio N and the alpha train as one program (``train_population``'s ``ratios`` and
+    ``alphas``) where together they are every (N, alpha) pair of their Ns and alphas, so the program
+    trains no member that no arm asked for: the same-schedule twin at alpha 0 shares its robust arm's
+    program. Other arms of one config but for N train one program per list of alphas. Validates every
+    config, so bad input stops before anything compiles."""
+    groups: Dict[Config, List[Tuple[Arm, Config]]] = {}
     for a in arms:
         config = a.config(base)
-        same = groups.setdefault((config.replace(ratio=1), a.alphas), [])
-        if any(c.ratio == config.ratio for _, c in same):
+        same = groups.setdefault(config.replace(ratio=1), [])
+        if any(c.ratio == config.ratio and set(b.alphas) & set(a.alphas) for b, c in same):
             raise ConfigError(f"arms {same[0][0].label!r} and {a.label!r} have the same config")
         same.append((a, config))
-    return list(groups.values())
+    out = []
+    for group in groups.values():
+        cells = {(c.ratio, alpha) for a, c in group for alpha in a.alphas}
+        if cells == {(n, alpha) for n in program_ratios(group) for alpha in program_alphas(group)}:
+            out.append(group)
+            continue
+        by_alphas: Dict[tuple, List[Tuple[Arm, Config]]] = {}
+        for a, c in group:
+            by_alphas.setdefault(a.alphas, []).append((a, c))
+        out.extend(by_alphas.values())
+    return out
+
+
+def program_ratios(group: Sequence[Tuple[Arm, Config]]) -> List[int]:
+    return list(dict.fromkeys(c.ratio for _, c in group))
+
+
+def program_alphas(group: Sequence[Tuple[Arm, Config]]) -> List[float]:
+    return list(dict.fromkeys(alpha for a, _ in group for alpha in a.alphas))
+
+
+def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str,
+               progress: Callable = print) -> Dict[str, tuple]:
+    """Train (or resume) every arm, one vmapped program per group of ``programs``. Returns {label: (arm,
+    alpha, [run folder per seed])}, one label per arm and alpha."""
+    from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
+    members = {}
+    for group in programs(arms, base):
+        config = group[0][1]
+        ratios, alphas = program_ratios(group), program_alphas(group)
+        arm_dir = os.path.join(runs_dir, "+".join(slug(a.label) for a, _ in group))
+        prepare_sweep_folder(arm_dir, {c.ratio: c for _, c in group}, alphas, seeds, resume=True)
+        progress(f"[{name}] arm{'s' if len(group) > 1 else ''} {', '.join(a.label for a, _ in group)}: alphas "
+                 f"{alphas} x {len(seeds)} seeds{f' x N in {ratios}' if len(ratios) > 1 else ''}, "
+                 f"{config.total_steps:,} env steps and "
+                 f"{'/'.join(f'{n:,}' for n in dict.fromkeys(c.critic_updates for _, c in group))} critic updates each")
+        by_ratio = members_by_ratio(train_population(config, alphas, list(seeds), arm_dir, progress=progress,
+                                                     resume=True, ratios=ratios))
+        for a, c in group:
+            for alpha in a.alphas:
+                label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
+                members[label] = (a, alpha, [by_ratio[c.ratio][(alpha, s)][0] for s in seeds])
+    return members
 
 
 def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str, out: str,
@@ -182,27 +229,9 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
     from arjax.run_io import read_metrics, write_json_atomic
-    from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
 
-    labels, members = {}, {}
-    for group in programs(arms, base):
-        config = group[0][1]
-        ratios = [c.ratio for _, c in group]
-        alphas = list(group[0][0].alphas)
-        arm_dir = os.path.join(runs_dir, "+".join(slug(a.label) for a, _ in group))
-        prepare_sweep_folder(arm_dir, {c.ratio: c for _, c in group}, alphas, seeds, resume=True)
-        progress(f"[{name}] arm{'s' if len(group) > 1 else ''} {', '.join(a.label for a, _ in group)}: alphas "
-                 f"{alphas} x {len(seeds)} seeds{f' x N in {ratios}' if len(group) > 1 else ''}, "
-                 f"{config.total_steps:,} env steps and "
-                 f"{'/'.join(f'{c.critic_updates:,}' for _, c in group)} critic updates each")
-        by_ratio = members_by_ratio(train_population(config, alphas, list(seeds), arm_dir, progress=progress,
-                                                     resume=True, ratios=ratios))
-        for a, c in group:
-            for alpha in a.alphas:
-                label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
-                runs = [by_ratio[c.ratio][(alpha, s)][0] for s in seeds]
-                labels.update({f: label for f in runs})
-                members[label] = (a, alpha, runs)
+    members = train_arms(name, base, arms, seeds, runs_dir, progress)
+    labels = {f: label for label, (_, _, runs) in members.items() for f in runs}
     results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
                             progress=progress, labels=labels)
     import jax
@@ -240,24 +269,29 @@ def arm_entry(a: Arm, alpha: float, runs: Sequence[str], metrics: Sequence[list]
 
 
 def grid_statistics(results: Dict[str, dict], label: str) -> dict:
-    """Per-seed nominal / mean / worst returns over the mass and noise grids, then the across-seed CI."""
+    """Per-seed nominal / mean / worst returns over the mass and noise grids, then the across-seed CI; and
+    the per-seed grids themselves (``mass_grid``, ``noise_grid``), from which experiments.report draws
+    the IQM, the relative robustness and the probability of improvement."""
     from arjax.stats import bootstrap_ci
-    per_seed = {}
+    per_seed, grids = {}, {}
     if "mass" in results:
         r = results["mass"]
         grid = np.asarray(r["methods"][label]["per_seed_mean"])[:, :, 0]  # seeds x masses (p = 0)
         per_seed["nominal"] = grid[:, int(np.argmin(np.abs(np.asarray(r["masses"]) - 1.0)))]
         per_seed["mass_mean"], per_seed["mass_worst"] = grid.mean(axis=1), grid.min(axis=1)
+        grids["mass_grid"] = {"masses": [float(m) for m in r["masses"]], "per_seed": grid.tolist()}
     if "noise" in results:
         r = results["noise"]
         grid = np.asarray(r["methods"][label]["per_seed_mean"])[:, 0, :]  # seeds x probs (m = 1)
         per_seed.setdefault("nominal", grid[:, int(np.argmin(np.asarray(r["noise_probs"])))])
         per_seed["noise_mean"], per_seed["noise_worst"] = grid.mean(axis=1), grid.min(axis=1)
+        grids["noise_grid"] = {"probs": [float(p) for p in r["noise_probs"]], "per_seed": grid.tolist()}
     out = {}
     for k, values in per_seed.items():
         mean, lo, hi = bootstrap_ci(np.asarray(values, np.float64)[:, None])
         out[k] = {"per_seed": [float(v) for v in values], "mean": float(mean[0]), "ci_low": float(lo[0]),
                   "ci_high": float(hi[0])}
+    out.update(grids)
     return out
 
 

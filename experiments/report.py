@@ -18,6 +18,8 @@ import json
 import os
 import sys
 
+import numpy as np
+
 from experiments.common import description
 
 COLUMNS = (("nominal", "nominal (m=1)"), ("mass_mean", "mass-grid mean"), ("mass_worst", "mass-grid worst"),
@@ -197,34 +199,253 @@ def ablation_checks(summary: dict) -> list:
     return lines
 
 
+# experiments.fair's arms in the order its tables list them: (label, name in RESULTS.md). The robust arms
+# are compared with every baseline, and each with its own twin at alpha 0 (the same schedule).
+FAIR_BASELINES = (("DDPG", "DDPG, tuned schedule"), ("DDPG domain-randomised", "DR-DDPG, tuned schedule"),
+                  ("NR a=0.0 N=1", "NR's twin at alpha 0"), ("PR a=0.0 N=10", "PR's twin at alpha 0"))
+FAIR_ROBUST = (("NR a=0.1 N=1", "NR alpha 0.1, N 1"), ("PR a=0.1 N=10", "PR alpha 0.1, N 10"))
+FAIR_TWIN = {"NR a=0.1 N=1": "NR a=0.0 N=1", "PR a=0.1 N=10": "PR a=0.0 N=10"}
+# Budget rule for a fair summary: the tuned DDPG's nominal return has stopped rising when the seed mean of
+# its last fifth of evaluations is below 1.05 x that of the fifth before.
+PLATEAU_GAIN = 0.05
+
+
+def estimate_cell(e, digits: int = 0) -> str:
+    """"value [lo, hi]", or "-" where the statistic says nothing (a ratio over a return that is not positive)."""
+    value, lo, hi = e
+    if value != value:
+        return "-"
+    bounds = "" if lo != lo else f" [{lo:.{digits}f}, {hi:.{digits}f}]"
+    return f"{value:.{digits}f}{bounds}"
+
+
+def fair_statistics(entry: dict) -> dict:
+    """An arm's columns in the fair table: the summary's means over seeds with their intervals, the IQM of
+    the seeds x masses grid with its stratified bootstrap interval (tasks: the mass points), and the
+    relative robustness (mass-grid mean over the arm's own nominal return, runs resampled in pairs)."""
+    from arjax import stats
+    est = lambda k: stats.Estimate(entry[k]["mean"], entry[k]["ci_low"], entry[k]["ci_high"]) if k in entry else None
+    out = {k: est(k) for k in ("nominal", "mass_mean", "mass_worst", "noise_mean")}
+    if "mass_grid" in entry:
+        out["mass_iqm"] = stats.interval(entry["mass_grid"]["per_seed"], stats.iqm)
+        out["relative"] = stats.ratio_interval(entry["mass_mean"]["per_seed"], entry["nominal"]["per_seed"])
+    return out
+
+
+def fair_improvements(summary: dict) -> dict:
+    """{robust label: {baseline label: Estimate of P(robust > baseline) on the mass grid}}."""
+    from arjax import stats
+    arms, out = summary["arms"], {}
+    for label, _ in FAIR_ROBUST:
+        if "mass_grid" not in arms.get(label, {}):
+            continue
+        out[label] = {b: stats.poi_interval(arms[label]["mass_grid"]["per_seed"], arms[b]["mass_grid"]["per_seed"])
+                      for b, _ in FAIR_BASELINES if "mass_grid" in arms.get(b, {})}
+    return out
+
+
+def poi_side(e) -> str:
+    """Which way a probability of improvement's interval points: "above", "below" or "" (it holds 0.5)."""
+    return "above" if e.lo > 0.5 else "below" if e.hi < 0.5 else ""
+
+
+def fair_verdict(summary: dict) -> str:
+    """PR against the tuned DDPG by the probability of improvement on the mass grid, checked against the
+    paper's claim where the tuned DDPG learned."""
+    poi = fair_improvements(summary).get("PR a=0.1 N=10", {}).get("DDPG")
+    if poi is None:
+        return ""
+    claim = "above" if PAPER_PR_ABOVE_BASELINE.get(summary["env"], True) else "below"
+    nominal = summary["arms"]["DDPG"]["nominal"]["mean"]
+    side = poi_side(poi)
+    found = (f"P(PR > tuned DDPG) on the mass grid is {estimate_cell(poi, 2)}: PR is "
+             + (f"{side} the tuned DDPG (the interval excludes 0.5)" if side else "not told apart from the tuned DDPG "
+                "(the interval holds 0.5)"))
+    bar = BASELINE_LEARNED.get(summary["env"])
+    if bar is not None and nominal <= bar:
+        return f"{found}. The tuned DDPG's nominal return {nominal:.0f} is not above {bar:.0f}: {NOT_LEARNED}."
+    verdict = "is inconclusive against" if not side else "agrees with" if side == claim else "**disagrees** with"
+    return f"{found}. At this training budget, this {verdict} the paper, which reports PR {claim} the baseline here."
+
+
+def stopped_rising(curves) -> tuple:
+    """(stopped?, mean of the last fifth of evaluations, mean of the fifth before) over the seed-mean curve
+    of the given per-seed curves ([env_steps, critic_updates, wall_time, return] rows)."""
+    n = min(len(c) for c in curves) if curves else 0
+    if n < 10:
+        return None, float("nan"), float("nan")
+    mean = np.mean([[row[3] for row in c[:n]] for c in curves], axis=0)
+    fifth = n // 5
+    last, before = float(mean[-fifth:].mean()), float(mean[-2 * fifth:-fifth].mean())
+    return last < before + PLATEAU_GAIN * abs(before), last, before
+
+
+def budget_note(summary: dict) -> str:
+    ddpg = summary["arms"].get("DDPG")
+    if ddpg is None:
+        return ""
+    stopped, last, before = stopped_rising(ddpg.get("curves", []))
+    if stopped is None:
+        return "Budget rule: too few evaluations to tell whether the tuned DDPG had stopped rising."
+    return (f"Budget rule (at least 5M env steps, and until the tuned DDPG's nominal return stops rising: the seed "
+            f"mean of its last fifth of evaluations below {1 + PLATEAU_GAIN:g}x the fifth before): {last:.0f} against "
+            f"{before:.0f}, so it " + ("had stopped rising." if stopped else
+                                       "**was still rising**: this budget is too short by the rule."))
+
+
+def fair_table(summary: dict) -> list:
+    arms = summary["arms"]
+    rounds = arms.get("DDPG", {}).get("changes", {}).get("rounds_per_step")
+    lines = ["| arm | critic updates | nominal (m=1) | mass-grid mean | mass-grid IQM | mass-grid worst | "
+             "noise-grid mean | relative (mass mean / nominal) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for label, name in FAIR_BASELINES + FAIR_ROBUST:
+        if label not in arms:
+            continue
+        if label == "DDPG" and rounds:
+            name += f" ({rounds} rounds per step)"
+        st, updates = fair_statistics(arms[label]), arms[label].get("critic_updates") or [None]
+        cols = [cell(arms[label].get(k)) for k in ("nominal", "mass_mean")]
+        cols.append(estimate_cell(st["mass_iqm"]) if "mass_iqm" in st else "")
+        cols += [cell(arms[label].get(k)) for k in ("mass_worst", "noise_mean")]
+        cols.append(estimate_cell(st["relative"], 2) if "relative" in st else "")
+        lines.append(f"| {name} | {f'{updates[0]:,}' if updates[0] is not None else ''} | " + " | ".join(cols) + " |")
+    poi = fair_improvements(summary)
+    if poi:
+        names = dict(FAIR_BASELINES)
+        columns = [b for b, _ in FAIR_BASELINES if any(b in row for row in poi.values())]
+        lines += ["", "Probability of improvement on the mass grid (a run of the row beats a run of the column at "
+                  "the same mass, averaged over the masses; 95% stratified bootstrap interval):", "",
+                  "| | " + " | ".join(names[b] for b in columns) + " |", "|---|" + "---:|" * len(columns)]
+        for label, name in FAIR_ROBUST:
+            if label in poi:
+                lines.append(f"| {name} | " + " | ".join(
+                    estimate_cell(poi[label][b], 2) if b in poi[label] else "" for b in columns) + " |")
+    return lines
+
+
+def fair_overview(summaries: list) -> list:
+    """The fair comparison's first table: one row per domain, "not run yet" where there is none."""
+    from arjax.config import ENVS
+    rows = ["| domain | budget | device | DDPG tuned | DR-DDPG | NR | PR | P(PR > DDPG tuned) | P(PR > its twin) |",
+            "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for env in ENVS:
+        runs = [s for s in summaries if s.get("experiment", "").startswith("fair/") and s["env"] == env]
+        if not runs:
+            rows.append(f"| {env} | not run yet | | | | | | | |")
+        for s in sorted(runs, key=lambda s: s["total_steps"]):
+            means = [cell(s["arms"].get(label, {}).get("mass_mean")) or "not run"
+                     for label in ("DDPG", "DDPG domain-randomised", "NR a=0.1 N=1", "PR a=0.1 N=10")]
+            pr = fair_improvements(s).get("PR a=0.1 N=10", {})
+            pois = [estimate_cell(pr[b], 2) if b in pr else "" for b in ("DDPG", FAIR_TWIN["PR a=0.1 N=10"])]
+            rows.append(f"| {env} | {s['total_steps']:,} steps x {len(s['seeds'])} seeds | {s.get('device', '?')} | "
+                        + " | ".join(means + pois) + " |")
+    return rows
+
+
+def schedule_lines(summary: dict) -> list:
+    """experiments.ddpg_schedule's search: one row per schedule, and the choice."""
+    lines = ["| schedule | critic updates | end return (mean of each seed's last evaluations) |", "|---|---:|---:|"]
+    for label, e in sorted(summary["arms"].items(), key=lambda kv: kv[1]["changes"]["rounds_per_step"]):
+        lines.append(f"| {label} | {e['critic_updates'][0]:,} | {cell(e['end_return'])} |")
+    chosen = summary.get("chosen")
+    lines += ["", f"Chosen: **{chosen['label']}**, by the rule: {chosen['rule']}." if chosen else
+              "The search has not finished: no schedule is chosen yet."]
+    return lines
+
+
+def seed_mean_curves(summary: dict, labels) -> dict:
+    """{name: {env_steps, critic_updates, mean, ci_low, ci_high}} of the arms' per-seed learning curves,
+    cut to the evaluations every seed has (one config: the same evaluation points), for the figure."""
+    from arjax.stats import bootstrap_ci
+    out = {}
+    for label, name in labels:
+        curves = summary["arms"].get(label, {}).get("curves") or []
+        n = min((len(c) for c in curves), default=0)
+        if n == 0:
+            continue
+        rows = np.asarray([c[:n] for c in curves], np.float64)  # seeds x evals x 4
+        mean, lo, hi = bootstrap_ci(rows[:, :, 3])
+        out[name] = {"env_steps": rows[0, :, 0], "critic_updates": rows[0, :, 1], "mean": mean, "ci_low": lo,
+                     "ci_high": hi}
+    return out
+
+
+def fair_figures(summary: dict, folder: str) -> list:
+    """Draws the fair section's learning curves (against env steps and against critic updates) into its
+    folder; returns the file names drawn."""
+    from arjax.plots import plot_learning_curves
+    curves = seed_mean_curves(summary, FAIR_BASELINES + FAIR_ROBUST)
+    if not curves:
+        return []
+    plot_learning_curves(curves, os.path.join(folder, "learning_fair.png"),
+                         f"{summary['env']}: deterministic nominal return over training, mean and 95% CI over "
+                         f"{len(summary['seeds'])} seeds", x_axes=(("env_steps", "env steps"),
+                                                                   ("critic_updates", "critic updates")))
+    return ["learning_fair.png"]
+
+
 def section(path: str, root: str) -> str:
     with open(path) as f:
         s = json.load(f)
     folder = os.path.dirname(path)
     rel = os.path.relpath(folder, os.path.dirname(os.path.abspath(root)) or ".")
+    source = os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or ".")
+    if s["experiment"] == "ddpg_schedule":
+        lines = [f"## ddpg_schedule ({s['env']}), {s['total_steps']:,} env steps, {s.get('device', 'unknown')}", "",
+                 f"`{'; '.join(s['commands'])}`: DDPG's update schedule for the fair comparison, {len(s['seeds'])} "
+                 f"seeds per schedule, {s['total_steps']:,} env steps per run, {s['preset_num_envs']} envs, device "
+                 f"{s.get('device', 'unknown')}; no grid, the training's own evaluations. Source: `{source}`.", ""]
+        return "\n".join(lines + schedule_lines(s)) + "\n"
     # The budget and the card are in the heading: one domain can have a CPU section and a GPU one.
     lines = [f"## {s['experiment']} ({s['env']}), {s['total_steps']:,} env steps, {s.get('device', 'unknown')}", "",
              f"`{s['command']}`: {len(s['seeds'])} seeds, {s['total_steps']:,} env steps per run{updates_note(s)}, "
              f"{s.get('preset_num_envs', '?')} envs, device {s.get('device', 'unknown')}; grids "
              f"{', '.join(f'{g} ({n} episodes per point)' for g, n in s['episodes'].items())}. "
-             f"Source: `{os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or '.')}`.", ""]
+             f"Source: `{source}`.", ""]
     if s.get("note"):  # how a summary came about where its command alone does not say (a partial run)
         lines += [s["note"], ""]
-    present = [(k, name) for k, name in COLUMNS if any(k in a for a in s["arms"].values())]
-    lines.append("| arm | final training eval | " + " | ".join(name for _, name in present) + " |")
-    lines.append("|---|---:|" + "---:|" * len(present))
-    for label, a in s["arms"].items():
-        finals = [x for x in a["final_train_eval"] if x == x]
-        final = f"{sum(finals) / len(finals):.0f}" if finals else ""
-        lines.append(f"| {label} | {final} | " + " | ".join(cell(a.get(k)) for k, _ in present) + " |")
-    checks = [c for c in [paper_check(s)] + deeper_checks(s) + ablation_checks(s) if c]
+    drawn = []
+    if s["experiment"].startswith("fair/"):
+        lines += fair_table(s)
+        checks = [c for c in (fair_verdict(s), budget_note(s)) if c]
+        drawn = fair_figures(s, folder)
+    else:
+        present = [(k, name) for k, name in COLUMNS if any(k in a for a in s["arms"].values())]
+        lines.append("| arm | final training eval | " + " | ".join(name for _, name in present) + " |")
+        lines.append("|---|---:|" + "---:|" * len(present))
+        for label, a in s["arms"].items():
+            finals = [x for x in a["final_train_eval"] if x == x]
+            final = f"{sum(finals) / len(finals):.0f}" if finals else ""
+            lines.append(f"| {label} | {final} | " + " | ".join(cell(a.get(k)) for k, _ in present) + " |")
+        checks = [c for c in [paper_check(s)] + deeper_checks(s) + ablation_checks(s) if c]
     if checks:
         lines += [""] + [f"- {c}" if len(checks) > 1 else c for c in checks]
-    figures = [f for f in FIGURES if os.path.exists(os.path.join(folder, f))]
+    figures = [f for f in FIGURES if os.path.exists(os.path.join(folder, f))] + drawn
     if figures:
         lines.append("")
         lines += [f"![{f}]({rel}/{f})" for f in figures]
     return "\n".join(lines) + "\n"
+
+
+def mass_panels(summaries: list, folder: str, root: str) -> list:
+    """The seven-domain figure of the fair comparison (every domain's mass curves, one panel each) in
+    ``folder``; returns RESULTS.md's lines for it, none where no fair summary has a mass grid."""
+    from arjax.plots import plot_mass_panels
+    from arjax.stats import bootstrap_ci
+    from arjax.config import ENVS
+    panels = {}
+    # in the paper's order of domains; the longest budget of a domain is the one drawn
+    for s in sorted(summaries, key=lambda s: (ENVS.index(s["env"]) if s["env"] in ENVS else len(ENVS), s["total_steps"])):
+        for label, name in FAIR_BASELINES + FAIR_ROBUST:
+            grid = s["arms"].get(label, {}).get("mass_grid")
+            if grid:
+                mean, lo, hi = bootstrap_ci(np.asarray(grid["per_seed"], np.float64))
+                panels.setdefault(s["env"], {})[name] = (grid["masses"], mean, lo, hi)
+    if not panels:
+        return []
+    path = os.path.join(folder, "fair_mass_panels.png")
+    plot_mass_panels(panels, path, "Return against relative mass, mean and 95% CI over seeds")
+    return [f"![fair_mass_panels.png]({os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or '.')})", ""]
 
 
 def build(results: str, out: str, smoke: bool = False) -> str:
@@ -250,10 +471,23 @@ def build(results: str, out: str, smoke: bool = False) -> str:
             "`experiments/report.py`).", ""]
     if on_cpu and not smoke:
         head += [f"{len(on_cpu)} summaries trained on a CPU are left out: CPU runs are smoke tests, not evidence.", ""]
+    fair = [p for p in paths if summaries[p]["experiment"].startswith("fair/")]
+    head += ["## The fair comparison at a glance", "",
+             "`experiments.fair`: DDPG and domain-randomised DDPG on DDPG's tuned schedule (`experiments."
+             "ddpg_schedule`), NR (alpha 0.1, N 1, OU) and PR (alpha 0.1, N 10, parameter noise) as in the paper, "
+             "each beside its twin at alpha 0 on the same schedule; mass-grid means with 95% bootstrap intervals "
+             "over seeds, and P(PR > X): the probability that a PR run beats a run of X at the same mass, "
+             "averaged over the mass grid, with its stratified bootstrap interval. Budget rule per domain: at "
+             "least 5M env steps per member, and until the tuned DDPG's nominal return has stopped rising (each "
+             "section says whether it had).", ""]
+    head += fair_overview([summaries[p] for p in fair]) + [""]
+    if fair:
+        folder = os.path.commonpath([os.path.dirname(os.path.dirname(p)) for p in fair])
+        head += mass_panels([summaries[p] for p in fair], folder, out)
     if not paths:
         head.append("No experiment has been run yet.")
-    else:
-        head += ["## The seven domains at a glance", "",
+    elif any(summaries[p]["experiment"].startswith("domains") for p in paths):
+        head += ["## The paper's three arms at a glance (earlier runs)", "",
                  "Mass-grid mean return per arm (DDPG with parameter noise, NR alpha 0.1 N 1 with OU noise, PR "
                  "alpha 0.1 N 10 with parameter noise), from every `experiments.domains` summary below; a short "
                  "budget ranks nothing about trained policies.", ""]

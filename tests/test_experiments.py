@@ -125,6 +125,11 @@ def test_domains_arms_summary_and_report(tmp_path):
         patch.setattr(renamed, "ARMS", (arm("baseline", alphas=(0.0,), method="baseline", exploration="param"),))
         with pytest.raises(ConfigError, match="not named as arjax.evaluate names"):
             assemble("domains", parts, arm_dirs, str(tmp_path / "bad"), "cpu", "test")
+        # named right, but set otherwise than the members were trained: their label alone would pass
+        patch.setattr(renamed, "ARMS", (arm("DDPG", alphas=(0.0,), method="baseline", exploration="param",
+                                            rounds_per_step=5),) + tuple(a for a in arms if a.label != "DDPG"))
+        with pytest.raises(ConfigError, match="was trained with {'rounds_per_step': 1}"):
+            assemble("domains", parts, arm_dirs, str(tmp_path / "bad"), "cpu", "test")
     # DDPG and PR are arms of experiments.baselines too, so the same parts assemble into its summary.
     rivals = assemble("baselines", parts, arm_dirs, str(tmp_path / "rivals"), "cpu", "test")
     assert list(rivals["arms"]) == list(summary["arms"]) and rivals["experiment"] == "baselines/inverted_pendulum"
@@ -228,14 +233,22 @@ def test_arms_that_differ_only_in_n_are_one_program(tmp_path):
     with pytest.raises(ConfigError, match="same config"):
         programs([arm("a", method="pr"), arm("b", method="pr")], tiny())
     lines = []
-    two = [arm("PR N=1", method="pr", ratio=1), arm("PR N=2", method="pr", ratio=2)]
-    summary = run_experiment("ratios", tiny(), two, [0], str(tmp_path / "runs"), str(tmp_path / "out"), ("mass",),
+    # Two Ns, each with its twin at alpha 0 (experiments.fair's pairs): every (N, alpha), so one program.
+    four = [arm("PR N=1", method="pr", ratio=1), arm("PR N=2", method="pr", ratio=2),
+            arm("PR N=1 twin", alphas=(0.0,), method="pr", ratio=1), arm("PR N=2 twin", alphas=(0.0,), method="pr", ratio=2)]
+    summary = run_experiment("ratios", tiny(), four, [0], str(tmp_path / "runs"), str(tmp_path / "out"), ("mass",),
                              episodes=1, progress=lines.append, command="test")
-    assert sum(line.startswith("[sweep N=1,2] 2 members") for line in lines) == 1, lines
-    for label, n in (("PR N=1", 1), ("PR N=2", 2)):
+    assert sum(line.startswith("[sweep N=1,2] 4 members") for line in lines) == 1, lines
+    for label, n, alpha in (("PR N=1", 1, 0.1), ("PR N=2", 2, 0.1), ("PR N=1 twin", 1, 0.0), ("PR N=2 twin", 2, 0.0)):
         (run,) = summary["arms"][label]["runs"]
-        assert run.endswith(f"-N{n}")
-        assert json.loads(open(f"{run}/config.json").read())["config"]["ratio"] == n
+        assert run.endswith(f"-N{n}") and os.path.basename(run).startswith(f"a{alpha:g}-")
+        config = json.loads(open(f"{run}/config.json").read())["config"]
+        assert config["ratio"] == n and config["alpha"] == alpha
+        assert len(summary["arms"][label]["mass_grid"]["per_seed"][0]) == len(summary["arms"][label]["mass_grid"]["masses"])
+    # Arms that are not every (N, alpha) pair of one config would train members nobody asked for: two programs.
+    odd = programs([arm("PR N=5", method="pr", ratio=5), arm("PR N=10 twin", alphas=(0.0,), method="pr", ratio=10)],
+                   tiny())
+    assert [[(a.label, c.ratio) for a, c in g] for g in odd] == [[("PR N=5", 5)], [("PR N=10 twin", 10)]]
 
 
 def test_deeper_checks_compare_twins_with_the_paper():

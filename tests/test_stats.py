@@ -104,3 +104,30 @@ def test_interval_matches_rliables_stratified_bootstrap():
     lo, hi = cis["m"][:, 0]
     width = hi - lo
     assert ours.lo == pytest.approx(lo, abs=0.1 * width) and ours.hi == pytest.approx(hi, abs=0.1 * width)
+
+
+def test_ratio_interval_matches_the_exact_bootstrap_of_three_runs():
+    """With 3 runs there are 27 equally likely paired resamples: their ratio-of-means percentiles are the
+    interval a long bootstrap converges to."""
+    import itertools
+    x, y = np.array([900.0, 1500.0, 2400.0]), np.array([1000.0, 2500.0, 3000.0])
+    ratios = np.array([x[list(i)].mean() / y[list(i)].mean() for i in itertools.product(range(3), repeat=3)])
+    est = stats.ratio_interval(x, y, reps=200_000)
+    assert est.value == pytest.approx(x.sum() / y.sum(), rel=1e-12)
+    # percentiles of a discrete distribution: the long bootstrap lands on (or beside) the exact atoms
+    for got, q in ((est.lo, 2.5), (est.hi, 97.5)):
+        exact = np.percentile(ratios, q, method="inverted_cdf")
+        assert abs(got - exact) <= 0.02 * exact, (got, exact)
+    assert est.lo < est.value < est.hi
+    # Paired: a policy that keeps a fixed share of its nominal return has that share as a point interval,
+    # however much the runs differ; unpaired resampling would spread it.
+    same = stats.ratio_interval(0.7 * y, y)
+    assert same.value == pytest.approx(0.7) and same.lo == pytest.approx(0.7) and same.hi == pytest.approx(0.7)
+
+
+def test_ratio_interval_says_nothing_for_a_return_that_is_not_positive():
+    assert all(np.isnan(stats.ratio_interval([1.0, 2.0], [-1.0, 0.5])))
+    value, lo, hi = stats.ratio_interval([1.0, 2.0, 3.0], [-50.0, 60.0, 60.0])  # some resamples' mean < 0
+    assert value == pytest.approx(6.0 / 70.0) and np.isnan(lo) and np.isnan(hi)
+    with pytest.raises(ValueError, match="one value per run"):
+        stats.ratio_interval([1.0, 2.0], [1.0])

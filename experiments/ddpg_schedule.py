@@ -1,0 +1,143 @@
+"""The tuned DDPG of the fair comparison: plain DDPG (parameter noise) on Hopper at a few update
+schedules, each trained as one vmapped program of its seeds. The schedule whose deterministic nominal
+return is highest at the end is the one experiments.fair gives DDPG and domain-randomised DDPG on every
+domain, so the baseline is tuned as PR's preset was, not left on PR's schedule.
+
+    python -m experiments.ddpg_schedule [--rounds 8,32,88] [--seeds 3] [--steps 5e6] [--arms ...]
+
+A schedule is a number of update rounds per vectorised env step (one DDPG round is one actor and one
+critic update). The default is the preset's rounds times 1, 4 and N + 1 = 11: under ``fast`` 8, 32 and
+88, the last giving DDPG as many critic updates as PR with N = 10 makes. No grid is evaluated: the
+choice reads the training's own deterministic evaluations at nominal mass.
+
+Writes ``<out>/summary.json``. A call trains the arms of ``--arms`` (default all) and keeps the entries
+of arms that earlier calls into the same ``--out`` trained, so the schedules can train in separate
+device jobs; once every schedule is in, the summary names the chosen one (``"chosen"``) and the rule.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+
+from arjax.config import ConfigError
+from experiments.common import (arm, arm_entry, base_config, command_line, common_parser, main_guard, runs_folder,
+                                select_arms, train_arms)
+
+# PR's N in the fair comparison: its round is N + 1 critic updates.
+PR_RATIO = 10
+# Each seed's end of training is the mean of its last evaluations, so one unlucky evaluation of a policy
+# that oscillates does not decide the schedule.
+LAST_EVALS = 3
+RULE = (f"the schedule with the highest mean over seeds of each seed's last {LAST_EVALS} deterministic "
+        "evaluations at nominal mass; a schedule within 5% of that mean and with fewer critic updates wins "
+        "instead, as the cheaper one that learns as well")
+
+
+def default_rounds(preset_rounds: int) -> tuple:
+    return preset_rounds, 4 * preset_rounds, (PR_RATIO + 1) * preset_rounds
+
+
+def arms_for(rounds: Sequence[int]):
+    return [arm(f"DDPG rounds={r}", alphas=(0.0,), method="baseline", exploration="param", rounds_per_step=r)
+            for r in rounds]
+
+
+def end_return(curve: Sequence[Sequence[float]]) -> float:
+    """One seed's end of training: the mean of its last LAST_EVALS evaluation returns (curve rows are
+    [env_steps, critic_updates, wall_time, return])."""
+    returns = [row[3] for row in curve]
+    return float(np.mean(returns[-LAST_EVALS:])) if returns else float("nan")
+
+
+def choose(entries: Dict[str, dict]) -> Optional[dict]:
+    """RULE over the arms' summary entries: {"label", "rounds_per_step", "end_return", "rule"}."""
+    scores = {label: float(np.mean([end_return(c) for c in e["curves"]])) for label, e in entries.items()}
+    if not scores or any(s != s for s in scores.values()):
+        return None
+    best = max(scores, key=scores.get)
+    close = [label for label, s in scores.items() if s >= scores[best] - 0.05 * abs(scores[best])]
+    pick = min(close, key=lambda label: (entries[label]["changes"]["rounds_per_step"], -scores[label]))
+    return {"label": pick, "rounds_per_step": int(entries[pick]["changes"]["rounds_per_step"]),
+            "end_return": scores[pick], "rule": RULE}
+
+
+def search(args, argv, progress=print) -> dict:
+    from arjax.run_io import read_metrics, write_json_atomic
+    from arjax.stats import bootstrap_ci
+    base = base_config(args, args.env)
+    rounds = [int(r) for r in args.rounds.split(",") if r] if args.rounds else list(default_rounds(base.rounds_per_step))
+    if not rounds or min(rounds) < 1 or len(set(rounds)) != len(rounds):
+        raise ConfigError(f"rounds={args.rounds!r}: a comma-separated list of distinct integers >= 1")
+    all_arms = arms_for(rounds)
+    arms = select_arms(all_arms, args.arms)
+    for a in arms:
+        a.config(base)
+    seeds = list(range(args.seeds))
+    path = os.path.join(args.out, "summary.json")
+    kept = None
+    if os.path.isfile(path):
+        with open(path) as f:
+            kept = json.load(f)
+    plan = {"env": base.env, "seeds": seeds, "total_steps": base.total_steps, "preset_num_envs": base.num_envs}
+    if kept is not None and {k: kept.get(k) for k in plan} != plan:
+        raise ConfigError(f"{path} holds a search of {({k: kept.get(k) for k in plan})}, not {plan}: "
+                          "give this one another --out")
+    import jax
+    command = command_line("experiments.ddpg_schedule", argv)
+    summary = {"experiment": "ddpg_schedule", **plan, "device": jax.devices()[0].device_kind, "arms": {},
+               "commands": list(dict.fromkeys((kept or {}).get("commands", []) + [command]))}
+    if kept is not None and kept.get("device") not in (None, summary["device"]):
+        raise ConfigError(f"{path} was trained on {kept['device']}, this call runs on {summary['device']}: "
+                          "schedules compared by wall time or budget belong on one card; give this one another --out")
+    members = train_arms("ddpg_schedule", base, arms, seeds, runs_folder(args), progress)
+    trained = {}
+    for label, (a, alpha, runs) in members.items():
+        entry = arm_entry(a, alpha, runs, [read_metrics(os.path.join(f, "metrics.jsonl")) for f in runs], {}, label)
+        ends = np.asarray([end_return(c) for c in entry["curves"]], np.float64)
+        mean, lo, hi = bootstrap_ci(ends[:, None])
+        entry["end_return"] = {"per_seed": ends.tolist(), "mean": float(mean[0]), "ci_low": float(lo[0]),
+                               "ci_high": float(hi[0])}
+        trained[label] = entry
+    previous = (kept or {}).get("arms", {})
+    for a in all_arms:  # in the order of --rounds, this call's entries replacing earlier ones
+        if a.label in trained or a.label in previous:
+            summary["arms"][a.label] = trained.get(a.label, previous.get(a.label))
+    if len(summary["arms"]) == len(all_arms):
+        summary["chosen"] = choose(summary["arms"])
+    os.makedirs(args.out, exist_ok=True)
+    write_json_atomic(path, summary)
+    for label, e in summary["arms"].items():
+        progress(f"[ddpg_schedule] {label}: end return {e['end_return']['mean']:.0f} "
+                 f"[{e['end_return']['ci_low']:.0f}, {e['end_return']['ci_high']:.0f}], "
+                 f"{e['critic_updates'][0]:,} critic updates")
+    missing = [a.label for a in all_arms if a.label not in summary["arms"]]
+    progress(f"[ddpg_schedule] chosen: {summary['chosen']['label']}" if summary.get("chosen") else
+             f"[ddpg_schedule] still to train: {', '.join(missing)}")
+    progress(f"[ddpg_schedule] wrote {path}")
+    return summary
+
+
+def parser():
+    p = common_parser("python -m experiments.ddpg_schedule", __doc__, "results/ddpg_schedule")
+    p.add_argument("--env", default="hopper")
+    p.add_argument("--rounds", default=None,
+                   help="comma-separated update rounds per vectorised step (default: the preset's x 1, 4 and 11)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+
+    def run() -> int:
+        search(args, argv)
+        return 0
+    return main_guard(run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,222 @@
+"""experiments.fair, experiments.ddpg_schedule and their part of experiments.report, without training:
+the arms and their programs, the tuned schedule's choice across calls, and the fair tables against
+brute-force counts and loops."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from arjax.config import CPU, ConfigError, validate
+
+TINY = validate(CPU.replace(env="hopper", num_envs=4, batch_size=32, hidden=(16, 16), steps_per_epoch=5,
+                            learning_starts=32, total_steps=60, episode_length=40, eval_envs=2, param_groups=2,
+                            replay_capacity=1000, checkpoint_every=0, backend="spring"))
+
+
+def test_fair_arms_are_named_as_evaluate_names_them_and_each_twin_shares_its_arms_program():
+    from arjax.run_io import method_label
+    from experiments.common import programs
+    from experiments.fair import arms_for
+    arms = arms_for(7)
+    assert [method_label(a.config(CPU.replace(alpha=a.alphas[0]))) for a in arms] == [a.label for a in arms]
+    groups = programs(arms, TINY)
+    assert [[a.label for a, _ in g] for g in groups] == [["DDPG"], ["DDPG domain-randomised"],
+                                                          ["NR a=0.0 N=1", "NR a=0.1 N=1"],
+                                                          ["PR a=0.0 N=10", "PR a=0.1 N=10"]]
+    for group in groups[2:]:  # a twin differs from its robust arm in alpha alone
+        (twin, c0), (robust, c1) = group
+        assert c0 == c1 and twin.alphas == (0.0,) and robust.alphas == (0.1,)
+    assert {c.rounds_per_step for _, c in groups[0] + groups[1]} == {7}
+    assert groups[1][0][1].mass_range == (0.5, 2.0)  # the evaluation's mass range (arjax.grid.MASS_GRID)
+    assert {c.rounds_per_step for g in groups[2:] for _, c in g} == {TINY.rounds_per_step}
+
+
+def test_the_tuned_schedule_is_read_from_a_finished_search_only(tmp_path):
+    from experiments.fair import experiment_arms, tuned_rounds
+    path = tmp_path / "summary.json"
+    with pytest.raises(ConfigError, match="run python -m experiments.ddpg_schedule first"):
+        tuned_rounds(str(path))
+    path.write_text(json.dumps({"arms": {}}))
+    with pytest.raises(ConfigError, match="has not finished"):
+        tuned_rounds(str(path))
+    path.write_text(json.dumps({"chosen": {"rounds_per_step": 32}}))
+    assert tuned_rounds(str(path)) == 32
+    assert dict(experiment_arms(schedule=str(path))[0].changes)["rounds_per_step"] == 32
+    assert dict(experiment_arms(5, schedule=str(tmp_path / "none.json"))[0].changes)["rounds_per_step"] == 5
+
+
+def test_fair_command_refuses_bad_input_in_one_line(capsys, tmp_path):
+    from experiments import fair
+    assert fair.main(["--envs", "hopper", "--ddpg-schedule", str(tmp_path / "none.json")]) == 2
+    assert fair.main(["--envs", "hopper", "--ddpg-rounds", "0"]) == 2
+    assert fair.main(["--envs", "hoper", "--ddpg-rounds", "8"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("error: ") for line in err), err
+    assert "ddpg_schedule first" in err[0] and "ddpg_rounds=0" in err[1] and "hoper" in err[2]
+
+
+def curve(returns, updates_per_eval=10):
+    return [[1000 * (i + 1), updates_per_eval * (i + 1), float(i), float(r)] for i, r in enumerate(returns)]
+
+
+def fake_training(scores):
+    """A stand-in for experiments.common.train_arms: each member's metrics.jsonl holds evaluations whose
+    last three average to its arm's score, so the search's choice is known in advance."""
+    def train(name, base, arms, seeds, runs_dir, progress):
+        members = {}
+        for a in arms:
+            runs = []
+            for s in seeds:
+                folder = os.path.join(runs_dir, a.label.replace(" ", "_"), f"s{s}")
+                os.makedirs(folder, exist_ok=True)
+                target = scores[a.label] + s  # seeds 0 and 1: the arm's mean is its score + 0.5
+                rounds = dict(a.changes)["rounds_per_step"]
+                with open(os.path.join(folder, "metrics.jsonl"), "w") as f:
+                    for i, r in enumerate([0.0, 0.0, target - 1, target, target + 1]):
+                        f.write(json.dumps({"epoch": i + 1, "env_steps": 100 * (i + 1), "grad_steps": rounds * (i + 1),
+                                            "wall_time": float(i), "eval/return": r}) + "\n")
+                runs.append(folder)
+            members[a.label] = (a, 0.0, runs)
+        return members
+    return train
+
+
+def test_ddpg_schedule_keeps_earlier_calls_and_chooses_by_its_rule(tmp_path, monkeypatch):
+    from experiments import ddpg_schedule
+    out, runs = str(tmp_path / "out"), str(tmp_path / "runs")
+    common = ["--preset", "cpu", "--seeds", "2", "--steps", "1e5", "--rounds", "1,4,11", "--out", out, "--runs", runs]
+    # rounds 11 scores highest, but rounds 4 is within 5% of it with fewer updates: the rule picks rounds 4.
+    monkeypatch.setattr(ddpg_schedule, "train_arms",
+                        fake_training({"DDPG rounds=1": 500.0, "DDPG rounds=4": 980.0, "DDPG rounds=11": 1000.0}))
+    lines = []
+    args = ddpg_schedule.parser().parse_args(common + ["--arms", "DDPG rounds=1,DDPG rounds=11"])
+    first = ddpg_schedule.search(args, common, progress=lines.append)
+    assert sorted(first["arms"]) == ["DDPG rounds=1", "DDPG rounds=11"] and "chosen" not in first
+    assert any("still to train: DDPG rounds=4" in line for line in lines)
+    second = ddpg_schedule.search(ddpg_schedule.parser().parse_args(common + ["--arms", "DDPG rounds=4"]), common,
+                                  progress=lines.append)
+    assert sorted(second["arms"]) == ["DDPG rounds=1", "DDPG rounds=11", "DDPG rounds=4"]
+    assert second["arms"]["DDPG rounds=11"] == first["arms"]["DDPG rounds=11"]  # kept from the first call
+    assert second["chosen"]["rounds_per_step"] == 4 and second["chosen"]["rule"] == ddpg_schedule.RULE
+    # each seed's end is the mean of its last three evaluations: (t - 1 + t + t + 1) / 3 = t
+    assert second["arms"]["DDPG rounds=4"]["end_return"]["per_seed"] == [980.0, 981.0]
+    assert json.loads(open(os.path.join(out, "summary.json")).read())["chosen"]["label"] == "DDPG rounds=4"
+    with pytest.raises(ConfigError, match="another --out"):  # another budget into the same summary
+        ddpg_schedule.search(ddpg_schedule.parser().parse_args([a if a != "1e5" else "2e5" for a in common]), common,
+                             progress=lines.append)
+
+
+def test_the_schedule_rule_takes_the_best_unless_a_cheaper_one_is_within_five_percent():
+    from experiments.ddpg_schedule import choose
+    entry = lambda r, end: {"changes": {"rounds_per_step": r}, "curves": [curve([0, 0, end, end, end])]}
+    assert choose({"a": entry(8, 500), "b": entry(32, 1000), "c": entry(88, 900)})["label"] == "b"
+    assert choose({"a": entry(8, 960), "b": entry(32, 1000), "c": entry(88, 990)})["label"] == "a"
+    assert choose({"a": entry(8, 940), "b": entry(32, 1000)})["label"] == "b"
+    assert choose({"a": {"changes": {"rounds_per_step": 8}, "curves": [[]]}}) is None
+
+
+def poi_by_loops(x, y):
+    """P(X > Y) + P(X = Y) / 2 per mass point by counting every pair of runs, then the mean over masses."""
+    per_mass = []
+    for m in range(len(x[0])):
+        wins = sum((a[m] > b[m]) + 0.5 * (a[m] == b[m]) for a in x for b in y)
+        per_mass.append(wins / (len(x) * len(y)))
+    return sum(per_mass) / len(per_mass)
+
+
+def synthetic_fair(env="hopper", ddpg_nominal=1500.0, pr_gain=400.0, seed=0):
+    """A fair summary as experiments.common writes it, with mass curves that are known by construction."""
+    from arjax.stats import bootstrap_ci
+    from experiments.report import FAIR_BASELINES, FAIR_ROBUST
+    masses = [0.5, 0.75, 1.0, 1.5, 2.0]
+    rng = np.random.default_rng(seed)
+    arms = {}
+    for i, (label, _) in enumerate(FAIR_BASELINES + FAIR_ROBUST):
+        level = ddpg_nominal + (pr_gain if label == "PR a=0.1 N=10" else 20.0 * i)
+        grid = np.array([[level - 300 * abs(m - 1.0) + rng.normal(0, 30) for m in masses] for _ in range(5)])
+        entry = {"changes": {"rounds_per_step": 32} if label.startswith("DDPG") else {}, "alpha": 0.0,
+                 "critic_updates": [1000 * (i + 1)] * 5, "final_train_eval": [level] * 5,
+                 "curves": [curve(np.linspace(0, level, 20)) for _ in range(5)],
+                 "mass_grid": {"masses": masses, "per_seed": grid.tolist()}}
+        for key, values in (("nominal", grid[:, 2]), ("mass_mean", grid.mean(1)), ("mass_worst", grid.min(1)),
+                            ("noise_mean", grid.mean(1) - 10)):
+            mean, lo, hi = bootstrap_ci(values[:, None])
+            entry[key] = {"per_seed": values.tolist(), "mean": float(mean[0]), "ci_low": float(lo[0]),
+                          "ci_high": float(hi[0])}
+        arms[label] = entry
+    return {"experiment": f"fair/{env}", "command": "python -m experiments.fair", "env": env, "seeds": list(range(5)),
+            "total_steps": 5_000_000, "preset_num_envs": 1024, "grids": ["mass"], "episodes": {"mass": 100},
+            "device": "NVIDIA H100 80GB HBM3", "arms": arms}
+
+
+def test_fair_tables_against_loops_and_the_verdict_rules(tmp_path):
+    from experiments import report
+    summary = synthetic_fair()
+    arms = summary["arms"]
+    poi = report.fair_improvements(summary)
+    for robust, _ in report.FAIR_ROBUST:
+        for base, _ in report.FAIR_BASELINES:
+            want = poi_by_loops(arms[robust]["mass_grid"]["per_seed"], arms[base]["mass_grid"]["per_seed"])
+            assert poi[robust][base].value == pytest.approx(want, abs=1e-12)
+            assert poi[robust][base].lo <= poi[robust][base].value <= poi[robust][base].hi
+    assert poi["PR a=0.1 N=10"]["DDPG"].value == 1.0  # 400 above, noise of 30: every pair
+    st = report.fair_statistics(arms["DDPG"])
+    grid = np.asarray(arms["DDPG"]["mass_grid"]["per_seed"])
+    flat = np.sort(grid.ravel())
+    assert st["mass_iqm"].value == pytest.approx(flat[6:19].mean())  # 25 scores: 6 cut at each end
+    assert st["relative"].value == pytest.approx(grid.mean() / grid[:, 2].mean())
+    table = "\n".join(report.fair_table(summary))
+    assert "| DDPG, tuned schedule (32 rounds per step) | 1,000 |" in table
+    assert "| PR alpha 0.1, N 10 | 6,000 | " in table and "| 1.00 [1.00, 1.00] |" in table
+    assert report.fair_verdict(summary).endswith("this agrees with the paper, which reports PR above the baseline here.")
+    pendulum = synthetic_fair("inverted_pendulum", ddpg_nominal=950.0)
+    assert "**disagrees** with the paper, which reports PR below" in report.fair_verdict(pendulum)
+    unlearned = synthetic_fair(ddpg_nominal=600.0)
+    assert report.fair_verdict(unlearned).endswith(report.NOT_LEARNED + ".")
+    tied = synthetic_fair(pr_gain=0.0)  # PR at the tuned DDPG's level: the interval holds 0.5
+    assert "not told apart" in report.fair_verdict(tied) and "inconclusive" in report.fair_verdict(tied)
+
+
+def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
+    from experiments.report import budget_note, stopped_rising
+    rising = [curve(np.linspace(0, 2000, 20)) for _ in range(3)]
+    flat = [curve(np.r_[np.linspace(0, 2000, 10), np.full(10, 2000.0)]) for _ in range(3)]
+    assert stopped_rising(rising)[0] is False and stopped_rising(flat)[0] is True
+    # the last fifth (evaluations 16-19) against the fifth before (12-15) of the seed-mean curve
+    steps = np.linspace(0, 2000, 20)
+    assert stopped_rising(rising)[1:] == pytest.approx((steps[16:].mean(), steps[12:16].mean()))
+    assert stopped_rising([curve(range(5))])[0] is None
+    assert "**was still rising**" in budget_note({"arms": {"DDPG": {"curves": rising}}})
+    assert "had stopped rising" in budget_note({"arms": {"DDPG": {"curves": flat}}})
+
+
+def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
+    from experiments import report
+    results = tmp_path / "results"
+    for env in ("hopper", "walker2d"):
+        folder = results / "fair" / env
+        folder.mkdir(parents=True)
+        (folder / "summary.json").write_text(json.dumps(synthetic_fair(env)))
+    schedule = {"experiment": "ddpg_schedule", "commands": ["python -m experiments.ddpg_schedule"], "env": "hopper",
+                "seeds": [0, 1, 2], "total_steps": 5_000_000, "preset_num_envs": 1024, "device": "NVIDIA H100 80GB HBM3",
+                "arms": {f"DDPG rounds={r}": {"changes": {"rounds_per_step": r}, "critic_updates": [r * 1000],
+                                              "end_return": {"mean": r, "ci_low": r - 1, "ci_high": r + 1}}
+                         for r in (32, 8)},
+                "chosen": {"label": "DDPG rounds=32", "rule": "the rule"}}
+    (results / "ddpg_schedule").mkdir()
+    (results / "ddpg_schedule" / "summary.json").write_text(json.dumps(schedule))
+    text = report.build(str(results), str(tmp_path / "RESULTS.md"))
+    assert "## The fair comparison at a glance" in text
+    rows = [r for r in text.splitlines() if r.startswith("| ") and " steps x 5 seeds " in r]
+    assert [r.split(" |")[0] for r in rows] == ["| hopper", "| walker2d"]
+    assert text.count("not run yet") == 5 and "The paper's three arms" not in text
+    assert "![fair_mass_panels.png](results/fair/fair_mass_panels.png)" in text
+    assert (results / "fair" / "fair_mass_panels.png").stat().st_size > 10_000
+    for env in ("hopper", "walker2d"):
+        assert (results / "fair" / env / "learning_fair.png").exists()
+        assert f"![learning_fair.png](results/fair/{env}/learning_fair.png)" in text
+    schedule_rows = [r for r in text.splitlines() if r.startswith("| DDPG rounds=")]
+    assert schedule_rows == ["| DDPG rounds=8 | 8,000 | 8 [7, 9] |", "| DDPG rounds=32 | 32,000 | 32 [31, 33] |"]
+    assert "Chosen: **DDPG rounds=32**, by the rule: the rule." in text
