@@ -82,6 +82,9 @@ def common_parser(prog: str, doc: str, default_out: str) -> argparse.ArgumentPar
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per grid point (default: the paper's)")
     p.add_argument("--out", default=default_out, help="small outputs: summary.json, eval_*.json/npz/png")
     p.add_argument("--runs", default=None, help="run folders with checkpoints (default: runs/<out's name>)")
+    p.add_argument("--plan", action="store_true",
+                   help="print the vmapped programs this command would train (their arms, members and critic "
+                        "updates) and exit before anything compiles")
     p.add_argument("--arms", default=None,
                    help="comma-separated arm labels or their run-folder names (e.g. PR_a=0.1_N=10) to train and "
                         "evaluate in this call (default: all); python -m experiments.assemble merges such calls")
@@ -157,11 +160,28 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
     for a in arms:
         for base in bases.values():
             a.config(base)
+    if getattr(args, "plan", False):
+        for line in plan_lines(name, bases, arms, args.seeds):
+            print(line)
+        return 0
     for env, base in bases.items():
         run_experiment(summary_name(name, env, per_env=True), base, arms, list(range(args.seeds)),
                        os.path.join(runs_folder(args), env), os.path.join(args.out, env), grids, args.eval_episodes,
                        command=command_line(f"experiments.{name}", argv))
     return 0
+
+
+def plan_lines(name: str, bases: Dict[str, Config], arms: Sequence[Arm], seeds: int) -> List[str]:
+    """One line per vmapped program of every env: its arms, members, env steps and critic updates."""
+    lines = []
+    for env, base in bases.items():
+        groups = programs(arms, base)
+        for i, group in enumerate(groups):
+            members = len(program_ratios(group)) * len(program_alphas(group)) * seeds
+            updates = "/".join(f"{n:,}" for n in dict.fromkeys(c.critic_updates for _, c in group))
+            lines.append(f"[{name} {env}] program {i + 1} of {len(groups)}: {', '.join(a.label for a, _ in group)}: "
+                         f"{members} members, {group[0][1].total_steps:,} env steps and {updates} critic updates each")
+    return lines
 
 
 def programs(arms: Sequence[Arm], base: Config) -> List[List[Tuple[Arm, Config]]]:

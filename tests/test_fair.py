@@ -220,3 +220,18 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
     schedule_rows = [r for r in text.splitlines() if r.startswith("| DDPG rounds=")]
     assert schedule_rows == ["| DDPG rounds=8 | 8,000 | 8 [7, 9] |", "| DDPG rounds=32 | 32,000 | 32 [31, 33] |"]
     assert "Chosen: **DDPG rounds=32**, by the rule: the rule." in text
+
+
+def test_plan_prints_the_programs_and_trains_nothing(capsys, tmp_path):
+    from experiments import fair
+    assert fair.main(["--envs", "hopper,walker2d", "--ddpg-rounds", "8", "--preset", "fast", "--steps", "5e6",
+                      "--plan", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 8 and not (tmp_path / "runs").exists() and not (tmp_path / "out").exists()
+    # fast: 1024 envs x 100 steps an epoch; 5e6 steps less the 20-step prefill are 49 epochs of 100 steps
+    # at 8 rounds: DDPG 1 critic update a round, PR N + 1 = 11
+    assert lines[0] == ("[fair hopper] program 1 of 4: DDPG: 5 members, 5,000,000 env steps and 39,200 critic "
+                        "updates each")
+    assert lines[3] == ("[fair hopper] program 4 of 4: PR a=0.0 N=10, PR a=0.1 N=10: 10 members, 5,000,000 env "
+                        "steps and 431,200 critic updates each")
+    assert lines[4].startswith("[fair walker2d] program 1 of 4: DDPG:")
