@@ -160,15 +160,22 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
     for a in arms:
         for base in bases.values():
             a.config(base)
-    if getattr(args, "plan", False):
-        for line in plan_lines(name, bases, arms, args.seeds):
-            print(line)
+    if print_plan(args, name, bases, arms):
         return 0
     for env, base in bases.items():
         run_experiment(summary_name(name, env, per_env=True), base, arms, list(range(args.seeds)),
                        os.path.join(runs_folder(args), env), os.path.join(args.out, env), grids, args.eval_episodes,
                        command=command_line(f"experiments.{name}", argv))
     return 0
+
+
+def print_plan(args, name: str, bases: Dict[str, Config], arms: Sequence[Arm]) -> bool:
+    """Under ``--plan``, print ``plan_lines`` and return True: the command then exits before it compiles."""
+    if not args.plan:
+        return False
+    for line in plan_lines(name, bases, arms, args.seeds):
+        print(line)
+    return True
 
 
 def plan_lines(name: str, bases: Dict[str, Config], arms: Sequence[Arm], seeds: int) -> List[str]:

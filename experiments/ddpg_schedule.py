@@ -25,8 +25,8 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import (arm, arm_entry, base_config, command_line, common_parser, main_guard, runs_folder,
-                                select_arms, train_arms)
+from experiments.common import (arm, arm_entry, base_config, command_line, common_parser, main_guard, print_plan,
+                                runs_folder, select_arms, train_arms)
 
 # PR's N in the fair comparison: its round is N + 1 critic updates.
 PR_RATIO = 10
@@ -77,6 +77,8 @@ def search(args, argv, progress=print) -> dict:
     arms = select_arms(all_arms, args.arms)
     for a in arms:
         a.config(base)
+    if print_plan(args, "ddpg_schedule", {base.env: base}, arms):
+        return {}
     seeds = list(range(args.seeds))
     path = os.path.join(args.out, "summary.json")
     kept = None

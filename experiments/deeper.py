@@ -14,8 +14,8 @@ from __future__ import annotations
 import sys
 
 from arjax.config import ConfigError
-from experiments.common import (arm, base_config, command_line, common_parser, main_guard, run_experiment,
-                                runs_folder, select_arms)
+from experiments.common import (arm, base_config, command_line, common_parser, main_guard, print_plan,
+                                run_experiment, runs_folder, select_arms)
 
 SETTINGS = {"pr": {"exploration": "param", "ratio": 10}, "nr": {"exploration": "ou", "ratio": 10}}
 
@@ -47,6 +47,8 @@ def main(argv=None) -> int:
         base = base_config(args, args.env)
         runs = runs_folder(args)
         chosen = select_arms(arms(methods), args.arms)
+        if print_plan(args, "deeper", {args.env: base}, chosen):
+            return 0
         run_experiment("deeper", base, chosen, list(range(args.seeds)), runs, args.out, ("mass", "noise"),
                        args.eval_episodes, command=command_line("experiments.deeper", argv))
         return 0

@@ -14,8 +14,8 @@ from __future__ import annotations
 import os
 import sys
 
-from experiments.common import (arm, base_config, command_line, common_parser, main_guard, run_experiment,
-                                runs_folder, select_arms)
+from experiments.common import (arm, base_config, command_line, common_parser, main_guard, print_plan,
+                                run_experiment, runs_folder, select_arms)
 
 ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
 
@@ -51,6 +51,8 @@ def main(argv=None) -> int:
         from arjax.plots import plot_alpha_ablation
         base = base_config(args, args.env)
         chosen = select_arms(arms(args.full), args.arms)
+        if print_plan(args, "hopper_ablation", {args.env: base}, chosen):
+            return 0
         runs = runs_folder(args)
         summary = run_experiment("hopper_ablation", base, chosen, list(range(args.seeds)), runs, args.out,
                                  ("mass",), args.eval_episodes,

@@ -235,3 +235,16 @@ def test_plan_prints_the_programs_and_trains_nothing(capsys, tmp_path):
     assert lines[3] == ("[fair hopper] program 4 of 4: PR a=0.0 N=10, PR a=0.1 N=10: 10 members, 5,000,000 env "
                         "steps and 431,200 critic updates each")
     assert lines[4].startswith("[fair walker2d] program 1 of 4: DDPG:")
+
+
+@pytest.mark.parametrize("module, argv, first", [
+    ("hopper_ablation", ["--full"], "[hopper_ablation hopper] program 1 of 6: PR N=2 none, PR N=5 none, PR N=10 none, "
+                                    "PR N=20 none: 100 members"),
+    ("deeper", [], "[deeper hopper] program 1 of 6: PR a=0.1 N=10: 3 members"),
+    ("ddpg_schedule", [], "[ddpg_schedule hopper] program 1 of 3: DDPG rounds=8: 3 members")])
+def test_every_experiment_plans_without_training(module, argv, first, capsys, tmp_path):
+    import importlib
+    main = importlib.import_module(f"experiments.{module}").main
+    assert main(argv + ["--preset", "fast", "--plan", "--runs", str(tmp_path / "r"), "--out", str(tmp_path / "o")]) == 0
+    assert capsys.readouterr().out.splitlines()[0].startswith(first)
+    assert not (tmp_path / "r").exists() and not (tmp_path / "o").exists()
