@@ -20,7 +20,8 @@ seed, and no label may appear twice.
 and each must be one of the experiment's arms, trained with the seeds that were evaluated and with the
 arm's settings. So the experiment's arms must be one alpha each, named as ``arjax.evaluate`` names
 methods: ``domains``'s, ``baselines``'s, ``deeper``'s and ``fair``'s are, and tests hold them to it.
-``fair``'s DDPG arms take the tuned schedule of ``results/ddpg_schedule/summary.json``. The summary's
+``fair``'s DDPG arms take the tuned schedule of ``results/ddpg_schedule/summary.json``, or
+``--ddpg-rounds`` where the parts were trained with that option. The summary's
 ``command`` is ``--command`` followed by this call (without its ``--command`` and ``--note`` texts).
 """
 
@@ -33,7 +34,7 @@ import json
 import os
 import shlex
 import sys
-from typing import Dict, Sequence
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 
@@ -84,13 +85,14 @@ def training_members(folders: Sequence[str]) -> tuple:
 
 
 def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out: str, device: str,
-             command: str, note: str = "", progress=print) -> dict:
+             command: str, note: str = "", progress=print, ddpg_rounds: Optional[int] = None) -> dict:
     from arjax.config import CPU
     from arjax.run_io import method_label, write_grid, write_json_atomic
     try:
         module = importlib.import_module(f"experiments.{experiment}")
         # An experiment whose arms depend on an earlier result (fair's tuned DDPG) builds them in a function.
-        arms = {a.label: a for a in (module.experiment_arms() if hasattr(module, "experiment_arms") else module.ARMS)}
+        arms = {a.label: a for a in (module.experiment_arms(ddpg_rounds) if hasattr(module, "experiment_arms")
+                                     else module.ARMS)}
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"experiment={experiment!r}: not an experiments module with ARMS") from exc
     # The evaluate calls named their methods from the configs; the arms must carry those names.
@@ -170,14 +172,21 @@ def main(argv=None) -> int:
     p.add_argument("--device", required=True, help="the card the parts ran on, as summary.json records it")
     p.add_argument("--command", required=True, help="the training and evaluation commands, as run")
     p.add_argument("--note", default="")
+    p.add_argument("--ddpg-rounds", type=int, default=None,
+                   help="fair only: the DDPG schedule its parts were trained with, where it did not come from "
+                        "results/ddpg_schedule/summary.json")
     args = p.parse_args(argv)
 
     def run():
         split = lambda text: [x for x in text.split(",") if x]  # noqa: E731
         this_call = " ".join(["python -m experiments.assemble"] + [
             f"--{k} {shlex.quote(getattr(args, k))}" for k in ("experiment", "evals", "training", "out", "device")])
+        if args.ddpg_rounds is not None:
+            if args.experiment != "fair":
+                raise ConfigError(f"--ddpg-rounds is an option of experiments.fair, not of {args.experiment}")
+            this_call += f" --ddpg-rounds {args.ddpg_rounds}"
         assemble(args.experiment, split(args.evals), split(args.training), args.out, args.device,
-                 f"{args.command}; {this_call}", args.note)
+                 f"{args.command}; {this_call}", args.note, ddpg_rounds=args.ddpg_rounds)
         return 0
     return main_guard(run)
 

@@ -248,3 +248,13 @@ def test_every_experiment_plans_without_training(module, argv, first, capsys, tm
     assert main(argv + ["--preset", "fast", "--plan", "--runs", str(tmp_path / "r"), "--out", str(tmp_path / "o")]) == 0
     assert capsys.readouterr().out.splitlines()[0].startswith(first)
     assert not (tmp_path / "r").exists() and not (tmp_path / "o").exists()
+
+
+def test_assemble_takes_the_ddpg_schedule_for_fair_only(capsys, tmp_path):
+    from experiments.assemble import main
+    common = ["--evals", str(tmp_path), "--training", str(tmp_path), "--out", str(tmp_path / "o"), "--device", "cpu",
+              "--command", "c", "--ddpg-rounds", "3"]
+    assert main(["--experiment", "domains"] + common) == 2
+    assert "--ddpg-rounds is an option of experiments.fair" in capsys.readouterr().err
+    assert main(["--experiment", "fair"] + common) == 2  # the schedule is taken; the empty folder is refused
+    assert "no eval_<grid>.json" in capsys.readouterr().err
