@@ -80,6 +80,15 @@ def common_parser(prog: str, doc: str, default_out: str) -> argparse.ArgumentPar
     p.add_argument("--replay-capacity", type=int, default=None,
                    help="replay rows per member (default: the preset's; a 4M-row Humanoid buffer is 7.6 GiB)")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per grid point (default: the paper's)")
+    p.add_argument("--eval-inline", action="store_true",
+                   help="evaluate during training with probe envs in the training batch (Config.eval_inline), not "
+                        "with a separate evaluation after every epoch: on a GPU the separate one costs seconds each")
+    p.add_argument("--ls-iterations", type=int, default=None,
+                   help="cap MJX's line-search iterations (opt-in: changes the physics; docs/training.md)")
+    p.add_argument("--checkpoint-every", type=int, default=None,
+                   help="epochs between checkpoints (default: the preset's; 0: only at the end)")
+    p.add_argument("--no-buffer-checkpoint", action="store_true",
+                   help="checkpoints leave the replay buffers out (a resume refills them); for jobs that never resume")
     p.add_argument("--out", default=default_out, help="small outputs: summary.json, eval_*.json/npz/png")
     p.add_argument("--runs", default=None, help="run folders with checkpoints (default: runs/<out's name>)")
     p.add_argument("--plan", action="store_true",
@@ -130,6 +139,11 @@ def base_config(args, env: str) -> Config:
         base = base.replace(rounds_per_step=args.rounds_per_step)
     if args.replay_capacity is not None:
         base = base.replace(replay_capacity=args.replay_capacity)
+    for field in ("ls_iterations", "checkpoint_every"):
+        if getattr(args, field, None) is not None:
+            base = base.replace(**{field: getattr(args, field)})
+    if getattr(args, "eval_inline", False):
+        base = base.replace(eval_inline=True)
     return validate(base)
 
 
@@ -165,7 +179,7 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
     for env, base in bases.items():
         run_experiment(summary_name(name, env, per_env=True), base, arms, list(range(args.seeds)),
                        os.path.join(runs_folder(args), env), os.path.join(args.out, env), grids, args.eval_episodes,
-                       command=command_line(f"experiments.{name}", argv))
+                       command=command_line(f"experiments.{name}", argv), include_buffer=not args.no_buffer_checkpoint)
     return 0
 
 
@@ -227,9 +241,10 @@ def program_alphas(group: Sequence[Tuple[Arm, Config]]) -> List[float]:
 
 
 def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str,
-               progress: Callable = print) -> Dict[str, tuple]:
+               progress: Callable = print, include_buffer: bool = True) -> Dict[str, tuple]:
     """Train (or resume) every arm, one vmapped program per group of ``programs``. Returns {label: (arm,
-    alpha, [run folder per seed])}, one label per arm and alpha."""
+    alpha, [run folder per seed])}, one label per arm and alpha. ``include_buffer``: whether checkpoints
+    hold the replay buffers (``train_population``)."""
     from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
     members = {}
     for group in programs(arms, base):
@@ -242,7 +257,7 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
                  f"{config.total_steps:,} env steps and "
                  f"{'/'.join(f'{n:,}' for n in dict.fromkeys(c.critic_updates for _, c in group))} critic updates each")
         by_ratio = members_by_ratio(train_population(config, alphas, list(seeds), arm_dir, progress=progress,
-                                                     resume=True, ratios=ratios))
+                                                     resume=True, ratios=ratios, include_buffer=include_buffer))
         for a, c in group:
             for alpha in a.alphas:
                 label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
@@ -252,12 +267,12 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
 
 def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str, out: str,
                    grids: Sequence[str] = ("mass", "noise"), episodes: Optional[int] = None,
-                   progress: Callable = print, command: str = "") -> dict:
+                   progress: Callable = print, command: str = "", include_buffer: bool = True) -> dict:
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
     from arjax.run_io import read_metrics, write_json_atomic
 
-    members = train_arms(name, base, arms, seeds, runs_dir, progress)
+    members = train_arms(name, base, arms, seeds, runs_dir, progress, include_buffer)
     labels = {f: label for label, (_, _, runs) in members.items() for f in runs}
     results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
                             progress=progress, labels=labels)

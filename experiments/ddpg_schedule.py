@@ -85,7 +85,9 @@ def search(args, argv, progress=print) -> dict:
     if os.path.isfile(path):
         with open(path) as f:
             kept = json.load(f)
-    plan = {"env": base.env, "seeds": seeds, "total_steps": base.total_steps, "preset_num_envs": base.num_envs}
+    # what every schedule of one search must share, so that only the schedule differs between its arms
+    plan = {"env": base.env, "seeds": seeds, "total_steps": base.total_steps, "preset_num_envs": base.num_envs,
+            "ls_iterations": base.ls_iterations, "eval_inline": base.eval_inline}
     if kept is not None and {k: kept.get(k) for k in plan} != plan:
         raise ConfigError(f"{path} holds a search of {({k: kept.get(k) for k in plan})}, not {plan}: "
                           "give this one another --out")
@@ -96,7 +98,8 @@ def search(args, argv, progress=print) -> dict:
     if kept is not None and kept.get("device") not in (None, summary["device"]):
         raise ConfigError(f"{path} was trained on {kept['device']}, this call runs on {summary['device']}: "
                           "schedules compared by wall time or budget belong on one card; give this one another --out")
-    members = train_arms("ddpg_schedule", base, arms, seeds, runs_folder(args), progress)
+    members = train_arms("ddpg_schedule", base, arms, seeds, runs_folder(args), progress,
+                         include_buffer=not args.no_buffer_checkpoint)
     trained = {}
     for label, (a, alpha, runs) in members.items():
         entry = arm_entry(a, alpha, runs, [read_metrics(os.path.join(f, "metrics.jsonl")) for f in runs], {}, label)

@@ -50,7 +50,8 @@ def main(argv=None) -> int:
         if print_plan(args, "deeper", {args.env: base}, chosen):
             return 0
         run_experiment("deeper", base, chosen, list(range(args.seeds)), runs, args.out, ("mass", "noise"),
-                       args.eval_episodes, command=command_line("experiments.deeper", argv))
+                       args.eval_episodes, command=command_line("experiments.deeper", argv),
+                       include_buffer=not args.no_buffer_checkpoint)
         return 0
 
     return main_guard(go)

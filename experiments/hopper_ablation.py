@@ -56,7 +56,8 @@ def main(argv=None) -> int:
         runs = runs_folder(args)
         summary = run_experiment("hopper_ablation", base, chosen, list(range(args.seeds)), runs, args.out,
                                  ("mass",), args.eval_episodes,
-                           command=command_line("experiments.hopper_ablation", argv))
+                                 command=command_line("experiments.hopper_ablation", argv),
+                                 include_buffer=not args.no_buffer_checkpoint)
         plot_alpha_ablation(ablation_table(summary), os.path.join(args.out, "alpha_ablation.png"))
         return 0
 

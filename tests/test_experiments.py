@@ -209,6 +209,12 @@ def test_experiment_base_config_takes_the_overrides():
     assert (c.env, c.replay_capacity, c.rounds_per_step, c.total_steps) == ("humanoid", 1_000_000, 4, 2_000_000)
     default = base_config(common_parser("x", "x", "/tmp/x").parse_args(["--preset", "fast"]), "hopper")
     assert default.replay_capacity == 4_000_000
+    assert (default.eval_inline, default.ls_iterations, default.checkpoint_every) == (False, None, 10)
+    job = base_config(common_parser("x", "x", "/tmp/x").parse_args(
+        ["--preset", "fast", "--eval-inline", "--ls-iterations", "6", "--checkpoint-every", "0"]), "hopper")
+    assert (job.eval_inline, job.ls_iterations, job.checkpoint_every) == (True, 6, 0)
+    with pytest.raises(ConfigError, match="ls_iterations"):
+        base_config(common_parser("x", "x", "/tmp/x").parse_args(["--ls-iterations", "0"]), "hopper")
 
 
 def test_ablation_arms_and_table():

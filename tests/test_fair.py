@@ -61,10 +61,11 @@ def curve(returns, updates_per_eval=10):
     return [[1000 * (i + 1), updates_per_eval * (i + 1), float(i), float(r)] for i, r in enumerate(returns)]
 
 
-def fake_training(scores):
+def fake_training(scores, calls):
     """A stand-in for experiments.common.train_arms: each member's metrics.jsonl holds evaluations whose
     last three average to its arm's score, so the search's choice is known in advance."""
-    def train(name, base, arms, seeds, runs_dir, progress):
+    def train(name, base, arms, seeds, runs_dir, progress, include_buffer):
+        calls.append((base, include_buffer))
         members = {}
         for a in arms:
             runs = []
@@ -88,21 +89,26 @@ def test_ddpg_schedule_keeps_earlier_calls_and_chooses_by_its_rule(tmp_path, mon
     out, runs = str(tmp_path / "out"), str(tmp_path / "runs")
     common = ["--preset", "cpu", "--seeds", "2", "--steps", "1e5", "--rounds", "1,4,11", "--out", out, "--runs", runs]
     # rounds 11 scores highest, but rounds 4 is within 5% of it with fewer updates: the rule picks rounds 4.
+    calls = []
     monkeypatch.setattr(ddpg_schedule, "train_arms",
-                        fake_training({"DDPG rounds=1": 500.0, "DDPG rounds=4": 980.0, "DDPG rounds=11": 1000.0}))
+                        fake_training({"DDPG rounds=1": 500.0, "DDPG rounds=4": 980.0, "DDPG rounds=11": 1000.0}, calls))
     lines = []
     args = ddpg_schedule.parser().parse_args(common + ["--arms", "DDPG rounds=1,DDPG rounds=11"])
     first = ddpg_schedule.search(args, common, progress=lines.append)
     assert sorted(first["arms"]) == ["DDPG rounds=1", "DDPG rounds=11"] and "chosen" not in first
     assert any("still to train: DDPG rounds=4" in line for line in lines)
-    second = ddpg_schedule.search(ddpg_schedule.parser().parse_args(common + ["--arms", "DDPG rounds=4"]), common,
-                                  progress=lines.append)
+    job = ["--arms", "DDPG rounds=4", "--no-buffer-checkpoint"]
+    second = ddpg_schedule.search(ddpg_schedule.parser().parse_args(common + job), common, progress=lines.append)
+    assert [buffer for _, buffer in calls] == [True, False]
     assert sorted(second["arms"]) == ["DDPG rounds=1", "DDPG rounds=11", "DDPG rounds=4"]
     assert second["arms"]["DDPG rounds=11"] == first["arms"]["DDPG rounds=11"]  # kept from the first call
     assert second["chosen"]["rounds_per_step"] == 4 and second["chosen"]["rule"] == ddpg_schedule.RULE
     # each seed's end is the mean of its last three evaluations: (t - 1 + t + t + 1) / 3 = t
     assert second["arms"]["DDPG rounds=4"]["end_return"]["per_seed"] == [980.0, 981.0]
     assert json.loads(open(os.path.join(out, "summary.json")).read())["chosen"]["label"] == "DDPG rounds=4"
+    with pytest.raises(ConfigError, match="another --out"):  # other physics into the same summary
+        ddpg_schedule.search(ddpg_schedule.parser().parse_args(common + ["--ls-iterations", "6"]), common,
+                             progress=lines.append)
     with pytest.raises(ConfigError, match="another --out"):  # another budget into the same summary
         ddpg_schedule.search(ddpg_schedule.parser().parse_args([a if a != "1e5" else "2e5" for a in common]), common,
                              progress=lines.append)
