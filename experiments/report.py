@@ -208,6 +208,7 @@ FAIR_TWIN = {"NR a=0.1 N=1": "NR a=0.0 N=1", "PR a=0.1 N=10": "PR a=0.0 N=10"}
 # Budget rule for a fair summary: the tuned DDPG's nominal return has stopped rising when the seed mean of
 # its last fifth of evaluations is below 1.05 x that of the fifth before.
 PLATEAU_GAIN = 0.05
+MIN_STEPS = 5_000_000
 
 
 def estimate_cell(e, digits: int = 0) -> str:
@@ -284,13 +285,16 @@ def budget_note(summary: dict) -> str:
     ddpg = summary["arms"].get("DDPG")
     if ddpg is None:
         return ""
+    short = (f" **{summary['total_steps']:,} env steps are below the rule's {MIN_STEPS:,}.**"
+             if summary.get("total_steps", MIN_STEPS) < MIN_STEPS else "")
     stopped, last, before = stopped_rising(ddpg.get("curves", []))
     if stopped is None:
-        return "Budget rule: too few evaluations to tell whether the tuned DDPG had stopped rising."
-    return (f"Budget rule (at least 5M env steps, and until the tuned DDPG's nominal return stops rising: the seed "
-            f"mean of its last fifth of evaluations below {1 + PLATEAU_GAIN:g}x the fifth before): {last:.0f} against "
-            f"{before:.0f}, so it " + ("had stopped rising." if stopped else
-                                       "**was still rising**: this budget is too short by the rule."))
+        return "Budget rule: too few evaluations to tell whether the tuned DDPG had stopped rising." + short
+    return (f"Budget rule (at least {MIN_STEPS / 1e6:g}M env steps, and until the tuned DDPG's nominal return stops "
+            f"rising: the seed mean of its last fifth of evaluations below {1 + PLATEAU_GAIN:g}x the fifth before): "
+            f"{last:.0f} against {before:.0f}, so it " + ("had stopped rising." if stopped else
+                                                          "**was still rising**: this budget is too short by the rule.")
+            + short)
 
 
 def fair_table(summary: dict) -> list:

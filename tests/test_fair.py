@@ -196,6 +196,9 @@ def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
     assert stopped_rising([curve(range(5))])[0] is None
     assert "**was still rising**" in budget_note({"arms": {"DDPG": {"curves": rising}}})
     assert "had stopped rising" in budget_note({"arms": {"DDPG": {"curves": flat}}})
+    assert "below the rule's" not in budget_note({"total_steps": 5_000_000, "arms": {"DDPG": {"curves": flat}}})
+    assert "**1,000,000 env steps are below the rule's 5,000,000.**" in budget_note(
+        {"total_steps": 1_000_000, "arms": {"DDPG": {"curves": flat}}})
 
 
 def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
