@@ -221,16 +221,14 @@ def estimate_cell(e, digits: int = 0) -> str:
 
 
 def fair_statistics(entry: dict) -> dict:
-    """An arm's columns in the fair table: the summary's means over seeds with their intervals, the IQM of
-    the seeds x masses grid with its stratified bootstrap interval (tasks: the mass points), and the
-    relative robustness (mass-grid mean over the arm's own nominal return, runs resampled in pairs)."""
+    """The fair table's columns that the summary does not hold: the IQM of the seeds x masses grid with its
+    stratified bootstrap interval (tasks: the mass points), and the relative robustness (mass-grid mean
+    over the arm's own nominal return, runs resampled in pairs). Empty without a mass grid."""
     from arjax import stats
-    est = lambda k: stats.Estimate(entry[k]["mean"], entry[k]["ci_low"], entry[k]["ci_high"]) if k in entry else None
-    out = {k: est(k) for k in ("nominal", "mass_mean", "mass_worst", "noise_mean")}
-    if "mass_grid" in entry:
-        out["mass_iqm"] = stats.interval(entry["mass_grid"]["per_seed"], stats.iqm)
-        out["relative"] = stats.ratio_interval(entry["mass_mean"]["per_seed"], entry["nominal"]["per_seed"])
-    return out
+    if "mass_grid" not in entry:
+        return {}
+    return {"mass_iqm": stats.interval(entry["mass_grid"]["per_seed"], stats.iqm),
+            "relative": stats.ratio_interval(entry["mass_mean"]["per_seed"], entry["nominal"]["per_seed"])}
 
 
 def fair_improvements(summary: dict) -> dict:
