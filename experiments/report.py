@@ -99,32 +99,38 @@ def updates_note(summary: dict) -> str:
     return f", {lo:,} critic updates" if lo == hi else f", {lo:,}-{hi:,} critic updates"
 
 
-def domains_overview(summaries: list) -> list:
-    """Lines of RESULTS.md's first table: one row per domain of the paper's Fig. 2, with each
-    ``domains`` summary run for it (budget, device, the arms' mass-grid means, the paper check), and
-    "not run yet" for a domain with none, so that what is missing is as plain as what is there."""
+def overview_rows(summaries: list, prefix: str, header: str, separator: str, row) -> list:
+    """A first table of RESULTS.md: one row per domain for each summary of the experiment (``prefix``), in
+    the order of its budget, with ``row(summary)`` (its cells after the domain's) and "not run yet" for a
+    domain with none, so that what is missing is as plain as what is there."""
     from arjax.config import ENVS
-    rows = ["| domain | budget | device | DDPG | NR | PR | PR against DDPG (mass-grid mean) |",
-            "|---|---|---|---:|---:|---:|---|"]
+    columns = separator.count("|") - 1
+    rows = [header, separator]
     for env in ENVS:
-        runs = [s for s in summaries if s.get("experiment", "").startswith("domains") and s["env"] == env]
+        runs = [s for s in summaries if s.get("experiment", "").startswith(prefix) and s["env"] == env]
         if not runs:
-            rows.append(f"| {env} | not run yet | | | | | |")
-        for s in sorted(runs, key=lambda s: s["total_steps"]):
-            means = {label.split(" ", 1)[0]: a.get("mass_mean") for label, a in s["arms"].items()}
-            found = pr_against_baseline(s)
-            missing = [m for m in ("DDPG", "PR") if m not in means]
-            check = f"no {' or '.join(missing)} arm at this budget" if missing else ""
-            if found is not None:
-                above, separated, claim, verdict = found
-                check = (f"{'above' if above else 'below'} (intervals {'apart' if separated else 'overlap'}): "
-                         + (NOT_LEARNED if verdict == NOT_LEARNED else
-                            f"{verdict.removeprefix('is ')} the paper's {'above' if claim else 'below'}"))
-            rows.append(f"| {env} | {s['total_steps']:,} steps x {len(s['seeds'])} seeds{updates_note(s)} | "
-                        f"{s.get('device', '?')} | "
-                        + " | ".join(cell(means[m]) if m in means else "not run" for m in ("DDPG", "NR", "PR"))
-                        + f" | {check} |")
+            rows.append(f"| {env} | not run yet |" + " |" * (columns - 2))
+        rows += [f"| {env} | " + " | ".join(row(s)) + " |" for s in sorted(runs, key=lambda s: s["total_steps"])]
     return rows
+
+
+def domains_overview(summaries: list) -> list:
+    """One row per domain of the paper's Fig. 2, with each ``domains`` summary run for it (budget, device,
+    the arms' mass-grid means, the paper check)."""
+    def row(s):
+        means = {label.split(" ", 1)[0]: a.get("mass_mean") for label, a in s["arms"].items()}
+        found = pr_against_baseline(s)
+        missing = [m for m in ("DDPG", "PR") if m not in means]
+        check = f"no {' or '.join(missing)} arm at this budget" if missing else ""
+        if found is not None:
+            above, separated, claim, verdict = found
+            check = (f"{'above' if above else 'below'} (intervals {'apart' if separated else 'overlap'}): "
+                     + (NOT_LEARNED if verdict == NOT_LEARNED else
+                        f"{verdict.removeprefix('is ')} the paper's {'above' if claim else 'below'}"))
+        return ([f"{s['total_steps']:,} steps x {len(s['seeds'])} seeds{updates_note(s)}", s.get("device", "?")]
+                + [cell(means[m]) if m in means else "not run" for m in ("DDPG", "NR", "PR")] + [check])
+    return overview_rows(summaries, "domains", "| domain | budget | device | DDPG | NR | PR | PR against DDPG "
+                                               "(mass-grid mean) |", "|---|---|---|---:|---:|---:|---|", row)
 
 
 # The paper's Section 6.3 (Hopper), per method: (twin arm's suffix, what the paper saw of it against the
@@ -327,21 +333,15 @@ def fair_table(summary: dict) -> list:
 
 def fair_overview(summaries: list) -> list:
     """The fair comparison's first table: one row per domain, "not run yet" where there is none."""
-    from arjax.config import ENVS
-    rows = ["| domain | budget | device | DDPG tuned | DR-DDPG | NR | PR | P(PR > DDPG tuned) | P(PR > its twin) |",
-            "|---|---|---|---:|---:|---:|---:|---:|---:|"]
-    for env in ENVS:
-        runs = [s for s in summaries if s.get("experiment", "").startswith("fair/") and s["env"] == env]
-        if not runs:
-            rows.append(f"| {env} | not run yet | | | | | | | |")
-        for s in sorted(runs, key=lambda s: s["total_steps"]):
-            means = [cell(s["arms"].get(label, {}).get("mass_mean")) or "not run"
-                     for label in ("DDPG", "DDPG domain-randomised", "NR a=0.1 N=1", "PR a=0.1 N=10")]
-            pr = fair_improvements(s).get("PR a=0.1 N=10", {})
-            pois = [estimate_cell(pr[b], 2) if b in pr else "" for b in ("DDPG", FAIR_TWIN["PR a=0.1 N=10"])]
-            rows.append(f"| {env} | {s['total_steps']:,} steps x {len(s['seeds'])} seeds | {s.get('device', '?')} | "
-                        + " | ".join(means + pois) + " |")
-    return rows
+    def row(s):
+        means = [cell(s["arms"].get(label, {}).get("mass_mean")) or "not run"
+                 for label in ("DDPG", "DDPG domain-randomised", "NR a=0.1 N=1", "PR a=0.1 N=10")]
+        pr = fair_improvements(s).get("PR a=0.1 N=10", {})
+        pois = [estimate_cell(pr[b], 2) if b in pr else "" for b in ("DDPG", FAIR_TWIN["PR a=0.1 N=10"])]
+        return [f"{s['total_steps']:,} steps x {len(s['seeds'])} seeds", s.get("device", "?")] + means + pois
+    return overview_rows(summaries, "fair/", "| domain | budget | device | DDPG tuned | DR-DDPG | NR | PR | "
+                                             "P(PR > DDPG tuned) | P(PR > its twin) |",
+                         "|---|---|---|---:|---:|---:|---:|---:|---:|", row)
 
 
 def schedule_lines(summary: dict) -> list:
