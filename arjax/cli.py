@@ -41,6 +41,9 @@ CONFIG_HELP = {
     "critic_hidden": "the critic's hidden widths, if not --hidden's",
     "backbone": "ddpg (Algorithm 1) or td3: twin critics, smoothed targets, delayed policy updates",
     "policy_delay": "td3: critic updates per policy update",
+    "update_order": "sequential (Algorithm 1: N + 1 chained policy/critic pairs per round) or simultaneous: one "
+                    "step per round for each network, from the round's starting parameters, on the mean "
+                    "gradient of its batches (beyond the paper; docs/training.md)",
     "ls_iterations": "opt-in: override MJX line-search iterations (changes the physics)",
     "rounds_per_step": "update rounds (N major + 1 minor update) per vectorised env step",
     "eval_inline": "evaluate inside training: eval_envs probe envs ride in the training batch with a snapshot "
@@ -80,7 +83,7 @@ CONFIG_GROUPS = {
                     "train_action_noise_prob", "ls_iterations"),
     "the action-robust criterion (paper, Section 3-4)": ("method", "alpha", "ratio", "flipped", "off_policy",
                                                           "freeze_actor"),
-    "the learner": ("backbone", "policy_delay", "target_noise", "target_noise_clip"),
+    "the learner": ("backbone", "policy_delay", "target_noise", "target_noise_clip", "update_order"),
     "exploration": ("exploration", "ou_theta", "ou_sigma", "ou_dt", "param_sigma", "param_desired_sigma",
                     "param_adapt", "param_interval", "param_adapt_every", "param_groups", "noisy_adversary"),
     "networks and optimisation": ("hidden", "critic_hidden", "activation", "critic_layer_norm", "actor_lr",

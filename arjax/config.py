@@ -22,6 +22,9 @@ DEFAULT_BACKEND = {name: ("generalized" if name == "swimmer" else "mjx") for nam
 METHODS = ("pr", "nr", "baseline")
 # The learner under either criterion: the paper's DDPG, or TD3 (Fujimoto et al. 2018), beyond the paper.
 BACKBONES = ("ddpg", "td3")
+# How a round's updates are ordered: Algorithm 1's chain of N + 1 policy/critic pairs, or one simultaneous
+# step of the three networks from the round's starting parameters (beyond the paper: docs/training.md).
+UPDATE_ORDERS = ("sequential", "simultaneous")
 EXPLORATIONS = ("none", "ou", "param")
 # Domain-randomised DDPG, the rival the paper lacks, re-draws each env's relative mass from U(0.5, 2).
 DOMAIN_RANDOMISATION = (0.5, 2.0)
@@ -58,6 +61,7 @@ class Config:
     policy_delay: int = 2  # td3 only
     target_noise: float = 0.2  # td3 only: std of the Gaussian added to the target policies' actions
     target_noise_clip: float = 0.5  # td3 only: that noise is clipped to +-this
+    update_order: str = "sequential"  # or "simultaneous": one step per round for each network (ddpg only)
     # --- exploration
     exploration: str = "param"
     ou_theta: float = 0.15
@@ -130,8 +134,9 @@ class Config:
         """Critic updates a run makes (the metrics' ``grad_steps`` at its end): one per update of the actor or
         adversary, so N + 1 per round for AR-DDPG, 1 for DDPG. Printed before training because it, more than
         the env steps, says whether a budget can learn (1M steps of the fast preset are 8,000 DDPG updates).
-        The td3 backbone makes ``policy_delay`` critic updates per policy update."""
-        per_round = (1 if self.method == "baseline" else self.ratio + 1) * self.critic_updates_per_policy_update
+        The td3 backbone makes ``policy_delay`` critic updates per policy update; a simultaneous round makes one."""
+        per_round = (1 if self.method == "baseline" or self.update_order == "simultaneous" else self.ratio + 1
+                     ) * self.critic_updates_per_policy_update
         return self.epochs * self.steps_per_epoch * self.rounds_per_step * per_round
 
     @property
@@ -167,10 +172,10 @@ class Config:
         return hashlib.sha256(json.dumps(shape_fields, sort_keys=True).encode()).hexdigest()[:16]
 
 
-# Fields added with the td3 backbone, left out of the digest at these defaults so that the runs and
+# Fields added with the td3 backbone and later, left out of the digest at these defaults so that the runs and
 # checkpoints written before them keep their digests.
 _LEARNER_FIELDS = {"backbone": "ddpg", "policy_delay": 2, "target_noise": 0.2, "target_noise_clip": 0.5,
-                   "critic_hidden": None}
+                   "critic_hidden": None, "update_order": "sequential"}
 
 
 def _require(cond: bool, field: str, allowed: str, value) -> None:
@@ -188,6 +193,9 @@ def validate(c: Config) -> Config:
     _require(c.backbone in BACKBONES, "backbone", f"one of {', '.join(BACKBONES)}", c.backbone)
     _require(isinstance(c.policy_delay, int) and c.policy_delay >= 1, "policy_delay", "an integer >= 1",
              c.policy_delay)
+    _require(c.update_order in UPDATE_ORDERS, "update_order", f"one of {', '.join(UPDATE_ORDERS)}", c.update_order)
+    _require(c.update_order == "sequential" or c.backbone == "ddpg", "update_order",
+             "'sequential' under backbone='td3' (its delayed updates are an order of their own)", c.update_order)
     _require(c.target_noise >= 0, "target_noise", ">= 0", c.target_noise)
     _require(c.target_noise_clip >= 0, "target_noise_clip", ">= 0", c.target_noise_clip)
     _require(c.method in METHODS, "method", f"one of {', '.join(METHODS)}", c.method)

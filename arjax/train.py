@@ -10,7 +10,9 @@ networks. An env step draws all its rounds' batches together before the updates 
 change in between): the same batches, fewer kernels in the chain of sequential updates. For the same
 reason a round computes the critic targets of all its N + 1 batches in one pass before its updates: the
 target networks they use move only at the round's end. ``flipped``
-swaps the roles (N adversary updates per actor update: the paper's MaxMin).
+swaps the roles (N adversary updates per actor update: the paper's MaxMin). ``update_order='simultaneous'``
+(beyond the paper) replaces the round's chain by one step of each network from the round's starting
+parameters, on the mean gradient of its batches: a chain of 1 instead of N + 1.
 ``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
 never consulted. ``alpha``, the three learning rates and N live in the TrainState, so a population of
 states with different alphas, learning rates and N can be vmapped (arjax.sweep). With
@@ -128,6 +130,7 @@ class Trainer(NamedTuple):
     evaluate: Any  # (TrainState, key) -> (eval_envs,) deterministic returns at nominal mass
     evaluate_members: Any  # (stacked TrainStates, keys (K, 2)) -> (K, eval_envs): the same for a population
     critic_targets: Any  # (TrainState, Transition with any leading axes) -> the critic's targets y
+    update_round: Any  # (TrainState, (a round's stacked batches, smoothing key)) -> (TrainState, losses)
     train: Any  # (PRNGKey(seed), alpha) -> (TrainState, per-epoch metrics): the whole run as one function
 
 
@@ -213,31 +216,31 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         return robust.critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
                                     next_obs, next_a, next_abar, twin=td3)
 
-    def critic_update(ts: TrainState, batch: Transition, y):
+    def critic_loss_fn(params, ts: TrainState, batch: Transition, y):
+        return robust.critic_loss(q_of(params), norm(ts, batch.obs), batch.action, y)
+
+    def actor_loss_fn(params, ts: TrainState, batch: Transition):
         obs = norm(ts, batch.obs)
-        loss, grads = jax.value_and_grad(lambda p: robust.critic_loss(q_of(p), obs, batch.action, y))(ts.critic)
+        abar = pi(ts.adversary, obs) if kind == "nr" else None
+        return -robust.actor_objective(kind, ts.alpha, policy_q(ts.critic), obs, pi(params, obs), abar)
+
+    def adversary_loss_fn(params, ts: TrainState, batch: Transition):
+        obs = norm(ts, batch.obs)
+        a = pi(ts.actor, obs) if kind == "nr" else None
+        return robust.adversary_objective(kind, ts.alpha, policy_q(ts.critic), obs, pi(params, obs), a)
+
+    def critic_update(ts: TrainState, batch: Transition, y):
+        loss, grads = jax.value_and_grad(critic_loss_fn)(ts.critic, ts, batch, y)
         critic, opt = descend(critic_tx, ts.critic, grads, ts.critic_opt, ts.learning_rates.critic)
         return ts._replace(critic=critic, critic_opt=opt, grad_steps=ts.grad_steps + 1), loss
 
     def actor_update(ts: TrainState, batch: Transition):
-        obs = norm(ts, batch.obs)
-        abar = pi(ts.adversary, obs) if kind == "nr" else None
-
-        def loss_fn(p):
-            return -robust.actor_objective(kind, ts.alpha, policy_q(ts.critic), obs, pi(p, obs), abar)
-
-        loss, grads = jax.value_and_grad(loss_fn)(ts.actor)
+        loss, grads = jax.value_and_grad(actor_loss_fn)(ts.actor, ts, batch)
         actor, opt = descend(actor_tx, ts.actor, grads, ts.actor_opt, ts.learning_rates.actor)
         return ts._replace(actor=actor, actor_opt=opt), loss
 
     def adversary_update(ts: TrainState, batch: Transition):
-        obs = norm(ts, batch.obs)
-        a = pi(ts.actor, obs) if kind == "nr" else None
-
-        def loss_fn(p):
-            return robust.adversary_objective(kind, ts.alpha, policy_q(ts.critic), obs, pi(p, obs), a)
-
-        loss, grads = jax.value_and_grad(loss_fn)(ts.adversary)
+        loss, grads = jax.value_and_grad(adversary_loss_fn)(ts.adversary, ts, batch)
         adversary, opt = descend(adversary_tx, ts.adversary, grads, ts.adversary_opt, ts.learning_rates.adversary)
         return ts._replace(adversary=adversary, adversary_opt=opt), loss
 
@@ -294,12 +297,48 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
                     jax.tree.map(lambda l: jnp.where(keep, l, 0.0), losses))
         return masked
 
+    def mean_value_and_grad(loss_fn, params, ts, rows, weights):
+        """The weighted mean over stacked batches of ``loss_fn`` and its gradient, all at ``params``."""
+        total = lambda p: jnp.sum(weights * jax.vmap(lambda *row: loss_fn(p, ts, *row))(*rows))
+        return jax.value_and_grad(total)(params)
+
+    def simultaneous_round(ts: TrainState, batches: Transition, y):
+        """One step for each network, all from the round's starting parameters (beyond Algorithm 1, see
+        docs/training.md): the major player on the mean gradient of the N major batches, the minor one on the
+        last batch, the critic on all N + 1. Under ``ratio_varies`` a state of smaller N weighs only its
+        first N major batches."""
+        n = ts.ratio if ratio_varies else c.ratio
+        kept = (jnp.arange(c.ratio) < n).astype(jnp.float32)
+        major_rows = jax.tree.map(lambda x: x[:c.ratio], batches)
+        minor_row = jax.tree.map(lambda x: x[c.ratio], batches)
+        q_loss, q_grads = mean_value_and_grad(critic_loss_fn, ts.critic, ts, (batches, y),
+                                              jnp.append(kept, 1.0) / (n + 1))
+        loss_fns = {"actor": actor_loss_fn, "adversary": adversary_loss_fn}
+        txs = {"actor": actor_tx, "adversary": adversary_tx}
+        major, minor = ("adversary", "actor") if c.flipped else ("actor", "adversary")
+        losses, new = {}, {}
+        losses[major], grads_major = mean_value_and_grad(loss_fns[major], getattr(ts, major), ts, (major_rows,),
+                                                         kept / n)
+        losses[minor], grads_minor = jax.value_and_grad(loss_fns[minor])(getattr(ts, minor), ts, minor_row)
+        for name, grads in ((major, grads_major), (minor, grads_minor)):
+            if name == "actor" and c.freeze_actor:
+                losses[name] = jnp.zeros(())
+                continue
+            new[name], new[name + "_opt"] = descend(txs[name], getattr(ts, name), grads, getattr(ts, name + "_opt"),
+                                                    getattr(ts.learning_rates, name))
+        new["critic"], new["critic_opt"] = descend(critic_tx, ts.critic, q_grads, ts.critic_opt,
+                                                   ts.learning_rates.critic)
+        ts = ts._replace(grad_steps=ts.grad_steps + 1, **new)
+        return ts, {"actor_loss": losses["actor"], "adversary_loss": losses["adversary"], "critic_loss": q_loss}
+
     def update_round(ts: TrainState, batches_and_key):
         """``batches_and_key``: the round's batches and (td3 only) the key of its target smoothing."""
         batches, k_smooth = batches_and_key
-        if kind == "baseline":
+        if kind == "baseline":  # one pair per round, already simultaneous under either order
             ts, (actor_loss, q_loss) = actor_step(ts, (batches, critic_targets(ts, batches, k_smooth)))
             metrics = {"actor_loss": actor_loss, "adversary_loss": jnp.zeros(()), "critic_loss": q_loss}
+        elif c.update_order == "simultaneous":
+            ts, metrics = simultaneous_round(ts, batches, critic_targets(ts, batches, k_smooth))
         else:
             major, minor = (adversary_step, actor_step) if c.flipped else (actor_step, adversary_step)
             y = critic_targets(ts, batches, k_smooth)  # every batch of the round in one pass, ahead of the chain
@@ -481,7 +520,8 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         return jax.lax.scan(lambda t, _: epoch(t), ts, None, c.epochs)
 
     return Trainer(config=c, env=env, init=init, prefill=prefill, epoch=epoch, evaluate=evaluate,
-                   evaluate_members=evaluate_members, critic_targets=critic_targets, train=train)
+                   evaluate_members=evaluate_members, critic_targets=critic_targets, update_round=update_round,
+                   train=train)
 
 
 # ``arjax.train(...)`` is the Python API's train (arjax/api.py); the module stays a module.
