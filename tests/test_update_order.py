@@ -146,9 +146,9 @@ def test_it_equals_algorithm_1_where_every_update_reads_the_same_parameters():
                            jax.tree.leaves(apart["sequential"].adversary)[0], **TOL)
 
 
-@pytest.mark.parametrize("flipped", [False, True])
-def test_a_member_of_smaller_n_weighs_only_its_own_major_batches(flipped):
-    """In a program of N up to 3, a member of N = 1 equals a run of N = 1 on the same two batches."""
+def test_a_member_of_smaller_n_weighs_only_its_own_major_batches(flipped=True):
+    """In a program of N up to 3, a member of N = 1 equals a run of N = 1 on the same two batches (flipped:
+    the adversary is the major player, so both players' batches are checked with the tests above)."""
     env = pendulum()
     c3, c1 = (validate(TINY.replace(ratio=n, flipped=flipped)) for n in (3, 1))
     varying, alone = make_trainer(c3, env, ratio_varies=True), make_trainer(c1, env)
