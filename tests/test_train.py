@@ -139,7 +139,7 @@ def test_param_noise_adapts_once_per_period_of_updates(adapt_every):
 
 def test_baseline_never_consults_the_adversary():
     """Poison the adversary with NaN: DDPG's results must be bit-identical to a clean run."""
-    c = TINY.replace(method="baseline", exploration="ou")
+    c = TINY.replace(method="baseline")  # the program of test_update_schedule_counts' baseline, compiled once
     poison = lambda ts: ts._replace(adversary=jax.tree.map(lambda x: x * jnp.nan, ts.adversary),
                                     adversary_target=jax.tree.map(lambda x: x * jnp.nan, ts.adversary_target))
     _, clean, m_clean = run_epoch(c)
@@ -148,19 +148,21 @@ def test_baseline_never_consults_the_adversary():
                     jax.tree.leaves((poisoned.actor, poisoned.critic, poisoned.buffer))):
         np.testing.assert_array_equal(a, b)
     # The same poisoning breaks PR: the test can fail.
-    _, pr_poisoned, _ = run_epoch(TINY.replace(method="pr", exploration="ou", alpha=0.5), poison)
+    _, pr_poisoned, _ = run_epoch(TINY.replace(method="pr"), poison)
     assert not np.all(np.isfinite(np.asarray(jax.tree.leaves(pr_poisoned.critic)[0])))
 
 
 def test_off_policy_acts_with_the_actor_alone():
     """With off_policy, the stored actions do not depend on the adversary (alpha = 1 would otherwise
     hand every step to it)."""
-    c = TINY.replace(method="pr", alpha=1.0, off_policy=True, exploration="none")
-    swap = lambda ts: ts._replace(adversary=jax.tree.map(lambda x: x + 1.0, ts.adversary))
-    _, a, _ = run_epoch(c)
+    # alpha lives in the state, so the on-policy half runs TINY's program, compiled once for the file.
+    c = TINY.replace(method="pr", off_policy=True)
+    certain = lambda ts: ts._replace(alpha=jnp.ones_like(ts.alpha))
+    swap = lambda ts: certain(ts)._replace(adversary=jax.tree.map(lambda x: x + 1.0, ts.adversary))
+    _, a, _ = run_epoch(c, certain)
     _, b, _ = run_epoch(c, swap)
     np.testing.assert_array_equal(a.buffer.data.action, b.buffer.data.action)
-    _, on_a, _ = run_epoch(c.replace(off_policy=False))
+    _, on_a, _ = run_epoch(c.replace(off_policy=False), certain)
     _, on_b, _ = run_epoch(c.replace(off_policy=False), swap)
     assert not np.array_equal(on_a.buffer.data.action, on_b.buffer.data.action)
 
