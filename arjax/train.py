@@ -309,22 +309,21 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         first N major batches."""
         n = ts.ratio if ratio_varies else c.ratio
         kept = (jnp.arange(c.ratio) < n).astype(jnp.float32)
-        major_rows = jax.tree.map(lambda x: x[:c.ratio], batches)
-        minor_row = jax.tree.map(lambda x: x[c.ratio], batches)
         q_loss, q_grads = mean_value_and_grad(critic_loss_fn, ts.critic, ts, (batches, y),
                                               jnp.append(kept, 1.0) / (n + 1))
-        loss_fns = {"actor": actor_loss_fn, "adversary": adversary_loss_fn}
-        txs = {"actor": actor_tx, "adversary": adversary_tx}
+        # Each player's rows of the round and their weights: the major's N batches, the minor's last one.
+        major_rows = (jax.tree.map(lambda x: x[:c.ratio], batches), kept / n)
+        minor_rows = (jax.tree.map(lambda x: x[c.ratio:], batches), jnp.ones(1))
         major, minor = ("adversary", "actor") if c.flipped else ("actor", "adversary")
-        losses, new = {}, {}
-        losses[major], grads_major = mean_value_and_grad(loss_fns[major], getattr(ts, major), ts, (major_rows,),
-                                                         kept / n)
-        losses[minor], grads_minor = jax.value_and_grad(loss_fns[minor])(getattr(ts, minor), ts, minor_row)
-        for name, grads in ((major, grads_major), (minor, grads_minor)):
+        rows = {major: major_rows, minor: minor_rows}
+        players = {"actor": (actor_loss_fn, actor_tx), "adversary": (adversary_loss_fn, adversary_tx)}
+        losses, new = {"actor": jnp.zeros(())}, {}  # a frozen actor reports 0, as in the sequential order
+        for name, (loss_fn, tx) in players.items():
             if name == "actor" and c.freeze_actor:
-                losses[name] = jnp.zeros(())
                 continue
-            new[name], new[name + "_opt"] = descend(txs[name], getattr(ts, name), grads, getattr(ts, name + "_opt"),
+            batch_rows, weights = rows[name]
+            losses[name], grads = mean_value_and_grad(loss_fn, getattr(ts, name), ts, (batch_rows,), weights)
+            new[name], new[name + "_opt"] = descend(tx, getattr(ts, name), grads, getattr(ts, name + "_opt"),
                                                     getattr(ts.learning_rates, name))
         new["critic"], new["critic_opt"] = descend(critic_tx, ts.critic, q_grads, ts.critic_opt,
                                                    ts.learning_rates.critic)

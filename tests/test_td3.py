@@ -12,6 +12,7 @@ import pytest
 from arjax import robust
 from arjax.config import CPU, validate
 from arjax.train import make_trainer
+from test_train import adam_count
 
 TOL = dict(rtol=2e-5, atol=2e-6)
 B, S, K = 9, 4, 3
@@ -98,13 +99,6 @@ def compiled(config):
     trainer = make_trainer(config)
     start = jax.jit(lambda key, alpha: trainer.prefill(trainer.init(key, alpha)))
     return trainer, start, jax.jit(trainer.epoch)
-
-
-def adam_count(opt):
-    """Adam's step count: how many updates an optimiser state has taken."""
-    import optax
-    is_adam = lambda x: isinstance(x, optax.ScaleByAdamState)
-    return int(next(s.count for s in jax.tree.leaves(opt, is_leaf=is_adam) if is_adam(s)))
 
 
 @pytest.mark.parametrize("method,flipped", [("nr", True), ("baseline", False)])

@@ -16,6 +16,7 @@ from arjax.config import CPU, ConfigError, validate
 from arjax.envs import make_vec_env
 from arjax.networks import networks_of, soft_update
 from arjax.train import LearningRates, Transition, descend, make_trainer
+from test_train import adam_count
 
 TINY = CPU.replace(env="inverted_pendulum", backend="spring", num_envs=8, batch_size=16, hidden=(16, 16),
                    ratio=3, critic_weight_decay=1e-2, update_order="simultaneous")
@@ -95,11 +96,6 @@ def reference_round(c, env, ts, batches, y):
 def assert_trees_close(got, want, **tol):
     for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), **tol)
-
-
-def adam_count(opt):
-    is_adam = lambda x: isinstance(x, optax.ScaleByAdamState)
-    return int(next(s.count for s in jax.tree.leaves(opt, is_leaf=is_adam) if is_adam(s)))
 
 
 @pytest.mark.parametrize("method,flipped", [("pr", False), ("nr", False), ("nr", True)])
