@@ -135,11 +135,7 @@ def base_config(args, env: str) -> Config:
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs),
                             replay_capacity=max(base.replay_capacity, args.num_envs))
-    if args.rounds_per_step is not None:
-        base = base.replace(rounds_per_step=args.rounds_per_step)
-    if args.replay_capacity is not None:
-        base = base.replace(replay_capacity=args.replay_capacity)
-    for field in ("ls_iterations", "checkpoint_every"):
+    for field in ("rounds_per_step", "replay_capacity", "ls_iterations", "checkpoint_every"):
         if getattr(args, field, None) is not None:
             base = base.replace(**{field: getattr(args, field)})
     if getattr(args, "eval_inline", False):
