@@ -44,6 +44,8 @@ CONFIG_HELP = {
     "update_order": "sequential (Algorithm 1: N + 1 chained policy/critic pairs per round) or simultaneous: one "
                     "step per round for each network, from the round's starting parameters, on the mean "
                     "gradient of its batches (beyond the paper; docs/training.md)",
+    "critic_atoms": "0: a scalar critic; else a categorical (C51) critic of that many atoms on [v_min, v_max] "
+                    "(beyond the paper; docs/training.md)",
     "ls_iterations": "opt-in: override MJX line-search iterations (changes the physics)",
     "rounds_per_step": "update rounds (N major + 1 minor update) per vectorised env step",
     "eval_inline": "evaluate inside training: eval_envs probe envs ride in the training batch with a snapshot "
@@ -83,7 +85,8 @@ CONFIG_GROUPS = {
                     "train_action_noise_prob", "ls_iterations"),
     "the action-robust criterion (paper, Section 3-4)": ("method", "alpha", "ratio", "flipped", "off_policy",
                                                           "freeze_actor"),
-    "the learner": ("backbone", "policy_delay", "target_noise", "target_noise_clip", "update_order"),
+    "the learner": ("backbone", "policy_delay", "target_noise", "target_noise_clip", "update_order", "critic_atoms",
+                    "critic_v_min", "critic_v_max"),
     "exploration": ("exploration", "ou_theta", "ou_sigma", "ou_dt", "param_sigma", "param_desired_sigma",
                     "param_adapt", "param_interval", "param_adapt_every", "param_groups", "noisy_adversary"),
     "networks and optimisation": ("hidden", "critic_hidden", "activation", "critic_layer_norm", "actor_lr",

@@ -62,6 +62,12 @@ class Config:
     target_noise: float = 0.2  # td3 only: std of the Gaussian added to the target policies' actions
     target_noise_clip: float = 0.5  # td3 only: that noise is clipped to +-this
     update_order: str = "sequential"  # or "simultaneous": one step per round for each network (ddpg only)
+    # A categorical (C51) critic, beyond the paper, as FastTD3's: 0 keeps the scalar critic; else the return
+    # distribution on critic_atoms atoms evenly spaced over [critic_v_min, critic_v_max], which must hold
+    # the discounted returns (a Hopper step earns about 1-4, so its Q stays within about 0-400 at gamma 0.99).
+    critic_atoms: int = 0
+    critic_v_min: float = -1000.0
+    critic_v_max: float = 1000.0
     # --- exploration
     exploration: str = "param"
     ou_theta: float = 0.15
@@ -175,7 +181,8 @@ class Config:
 # Fields added with the td3 backbone and later, left out of the digest at these defaults so that the runs and
 # checkpoints written before them keep their digests.
 _LEARNER_FIELDS = {"backbone": "ddpg", "policy_delay": 2, "target_noise": 0.2, "target_noise_clip": 0.5,
-                   "critic_hidden": None, "update_order": "sequential"}
+                   "critic_hidden": None, "update_order": "sequential", "critic_atoms": 0, "critic_v_min": -1000.0,
+                   "critic_v_max": 1000.0}
 
 
 def _require(cond: bool, field: str, allowed: str, value) -> None:
@@ -196,6 +203,10 @@ def validate(c: Config) -> Config:
     _require(c.update_order in UPDATE_ORDERS, "update_order", f"one of {', '.join(UPDATE_ORDERS)}", c.update_order)
     _require(c.update_order == "sequential" or c.backbone == "ddpg", "update_order",
              "'sequential' under backbone='td3' (its delayed updates are an order of their own)", c.update_order)
+    _require(isinstance(c.critic_atoms, int) and (c.critic_atoms == 0 or c.critic_atoms >= 2), "critic_atoms",
+             "0 (a scalar critic) or an integer >= 2", c.critic_atoms)
+    _require(c.critic_v_min < c.critic_v_max, "critic_v_min/critic_v_max", "v_min < v_max",
+             (c.critic_v_min, c.critic_v_max))
     _require(c.target_noise >= 0, "target_noise", ">= 0", c.target_noise)
     _require(c.target_noise_clip >= 0, "target_noise_clip", ">= 0", c.target_noise_clip)
     _require(c.method in METHODS, "method", f"one of {', '.join(METHODS)}", c.method)

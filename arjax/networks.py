@@ -37,10 +37,12 @@ class Policy(nn.Module):
 
 
 class Critic(nn.Module):
-    """(s, a) -> Q(s, a), with optional LayerNorm after each hidden layer (as the published critic)."""
+    """(s, a) -> Q(s, a), with optional LayerNorm after each hidden layer (as the published critic); with
+    ``atoms`` > 0, (s, a) -> the logits of the return distribution over that many atoms."""
     hidden: Sequence[int]
     activation: Callable
     layer_norm: bool
+    atoms: int = 0
 
     @nn.compact
     def __call__(self, obs, action):
@@ -50,6 +52,8 @@ class Critic(nn.Module):
             if self.layer_norm:
                 x = nn.LayerNorm()(x)
             x = self.activation(x)
+        if self.atoms:
+            return _final_dense(self.atoms)(x)
         return _final_dense(1)(x)[..., 0]
 
 
@@ -63,12 +67,14 @@ class Networks(NamedTuple):
 
 def make_networks(obs_size: int, action_size: int, hidden: Sequence[int], activation: str,
                   critic_layer_norm: bool, critic_hidden: Sequence[int] | None = None,
-                  twin_critic: bool = False) -> Networks:
+                  twin_critic: bool = False, critic_atoms: int = 0) -> Networks:
     """``twin_critic``: two independent critics (TD3), their params stacked on a leading axis of 2 and
-    applied in one vmapped pass, so critic_apply returns (2, batch) instead of (batch,)."""
+    applied in one vmapped pass, so critic_apply returns (2, batch) instead of (batch,). ``critic_atoms`` >
+    0: a categorical critic, whose critic_apply returns logits with a trailing axis of that size."""
     act = ACTIVATIONS[activation]
     policy = Policy(action_size=action_size, hidden=tuple(hidden), activation=act)
-    critic = Critic(hidden=tuple(critic_hidden or hidden), activation=act, layer_norm=critic_layer_norm)
+    critic = Critic(hidden=tuple(critic_hidden or hidden), activation=act, layer_norm=critic_layer_norm,
+                    atoms=critic_atoms)
     dummy_obs = jnp.zeros((1, obs_size))
     dummy_act = jnp.zeros((1, action_size))
     critic_init = lambda key: critic.init(key, dummy_obs, dummy_act)
@@ -83,7 +89,7 @@ def make_networks(obs_size: int, action_size: int, hidden: Sequence[int], activa
 def networks_of(config, obs_size: int, action_size: int) -> Networks:
     """The networks a Config trains."""
     return make_networks(obs_size, action_size, config.hidden, config.activation, config.critic_layer_norm,
-                         config.critic_hidden, config.backbone == "td3")
+                         config.critic_hidden, config.backbone == "td3", config.critic_atoms)
 
 
 def soft_update(target, online, tau):

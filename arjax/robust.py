@@ -14,6 +14,11 @@ then bootstraps from the smaller of the twins' values of the joint target policy
 V'_i the table's bracket under critic i (clipped double Q applied to the criterion's own value), the
 loss sums the twins' errors, and the objectives read the first twin only, as TD3's actor does. Objectives are evaluated at the *sampled* states s (the published
 code evaluated the policies at s', which is a bug).
+
+A categorical critic (C51, beyond the paper) learns the return distribution on a fixed support of atoms.
+The table's brackets carry over to distributions: PR's coin makes the joint policy's return distribution
+the alpha-mixture of the two players' distributions, and NR's is the distribution at the mixed action. The
+objectives read the distribution's mean, which is Q.
 """
 
 from __future__ import annotations
@@ -59,22 +64,26 @@ def pr_coin(key, alpha, shape):
     return jax.random.uniform(key, shape) < alpha
 
 
-def _q_pair(q: QFn, obs, action_a, action_b):
-    """Q(s, a) and Q(s, b) in one critic pass: stacking the two batches halves the kernel launches."""
+def _q_pair(q: QFn, obs, action_a, action_b, event_dims: int = 0):
+    """Q(s, a) and Q(s, b) in one critic pass: stacking the two batches halves the kernel launches.
+    ``event_dims``: trailing axes of q's output behind the batch's (1 for a distribution over atoms)."""
     n = obs.shape[0]
     both = q(jnp.concatenate([obs, obs]), jnp.concatenate([action_a, action_b]))
-    axis = both.ndim - (obs.ndim - 1)  # the stacked axis: 0, or 1 behind a twin critic's axis
+    axis = both.ndim - event_dims - (obs.ndim - 1)  # the stacked axis: 0, or 1 behind a twin critic's axis
     return jax.lax.slice_in_dim(both, 0, n, axis=axis), jax.lax.slice_in_dim(both, n, 2 * n, axis=axis)
 
 
-def next_value(kind: str, alpha, q_target: QFn, next_obs, next_actor_action, next_adversary_action=None):
-    """The bootstrap value of the joint target policy at s' (the bracket of the critic target)."""
+def next_value(kind: str, alpha, q_target: QFn, next_obs, next_actor_action, next_adversary_action=None,
+               event_dims: int = 0):
+    """The bootstrap value of the joint target policy at s' (the bracket of the critic target). Given the
+    return distributions over atoms instead of values (``event_dims=1``), the same bracket is the joint
+    policy's return distribution: PR's coin makes it the alpha-mixture of the two players' distributions."""
     if kind == "baseline":
         return q_target(next_obs, next_actor_action)
     if kind == "nr":
         return q_target(next_obs, mixed_action(alpha, next_actor_action, next_adversary_action))
     if kind == "pr":
-        q_actor, q_adversary = _q_pair(q_target, next_obs, next_actor_action, next_adversary_action)
+        q_actor, q_adversary = _q_pair(q_target, next_obs, next_actor_action, next_adversary_action, event_dims)
         return (1.0 - alpha) * q_actor + alpha * q_adversary
     raise ValueError(f"unknown criterion {kind!r}")
 
@@ -93,6 +102,40 @@ def critic_target(kind: str, alpha, gamma, reward, discount, q_target: QFn, next
 def critic_loss(q: QFn, obs, action, target):
     """The mean squared error over the batch, summed over a twin critic's two heads (TD3's loss)."""
     return jnp.sum(jnp.mean(jnp.square(q(obs, action) - target), axis=-1))
+
+
+def categorical_projection(probs, reward, discount, gamma, support):
+    """C51's projection (Bellemare et al. 2017) of the distribution of r + gamma * discount * Z, Z having
+    ``probs`` (..., atoms) on ``support`` (atoms,), back onto ``support``: each shifted atom, clipped to the
+    support's range, splits its mass between its two neighbours in proportion to its distance from each."""
+    v_min, v_max = support[0], support[-1]
+    delta = (v_max - v_min) / (support.shape[0] - 1)
+    shifted = jnp.clip(reward[..., None] + gamma * discount[..., None] * support, v_min, v_max)
+    # weight[j, i] = max(0, 1 - |shifted_j - z_i| / delta): the share of atom j's mass that lands on z_i.
+    weight = jnp.clip(1.0 - jnp.abs(shifted[..., :, None] - support) / delta, 0.0, 1.0)
+    return jnp.sum(probs[..., :, None] * weight, axis=-2)
+
+
+def distributional_critic_target(kind: str, alpha, gamma, reward, discount, dist_target: QFn, support, next_obs,
+                                 next_actor_action, next_adversary_action=None, twin: bool = False):
+    """The target distribution of a categorical critic: the joint target policy's return distribution at s'
+    (``next_value`` over atoms), shifted by r + gamma * discount and projected onto ``support``.
+    ``dist_target`` returns probabilities (batch, atoms), or (2, batch, atoms) under ``twin``; a twin target
+    then takes, row by row, the twin whose projected distribution has the smaller mean (clipped double Q on
+    the criterion's own value, as for a scalar critic)."""
+    p = next_value(kind, alpha, dist_target, next_obs, next_actor_action, next_adversary_action, event_dims=1)
+    target = categorical_projection(p, reward, discount, gamma, support)
+    if twin:
+        means = target @ support
+        target = jnp.where((means[0] <= means[1])[..., None], target[0], target[1])
+    return jax.lax.stop_gradient(target)
+
+
+def distributional_critic_loss(logits_fn: QFn, obs, action, target):
+    """The cross-entropy of the critic's distribution against the target's, mean over the batch, summed
+    over a twin critic's two heads (each fits the same target)."""
+    log_p = jax.nn.log_softmax(logits_fn(obs, action), axis=-1)
+    return jnp.sum(jnp.mean(-jnp.sum(target * log_p, axis=-1), axis=-1))
 
 
 def first_twin(q: QFn) -> QFn:

@@ -160,8 +160,20 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
     def norm(ts, obs):
         return normalizer.normalize(ts.obs_stats, obs, c.obs_clip, c.obs_norm)
 
-    def q_of(params):
+    categorical = c.critic_atoms > 0
+    support = jnp.linspace(c.critic_v_min, c.critic_v_max, c.critic_atoms) if categorical else None
+
+    def logits_of(params):
         return lambda obs, act: nets.critic_apply(params, obs, act)
+
+    def distribution_of(params):
+        return lambda obs, act: jax.nn.softmax(nets.critic_apply(params, obs, act), axis=-1)
+
+    def q_of(params):
+        """Q(s, a): a categorical critic's is its distribution's mean."""
+        if categorical:
+            return lambda obs, act: distribution_of(params)(obs, act) @ support
+        return logits_of(params)
 
     def policy_q(params):
         """The critic a policy objective reads: the first twin under td3."""
@@ -213,10 +225,16 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             next_a = robust.smoothed(k_a, next_a, c.target_noise, c.target_noise_clip)
             if c.uses_adversary:
                 next_abar = robust.smoothed(k_abar, next_abar, c.target_noise, c.target_noise_clip)
+        if categorical:
+            return robust.distributional_critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount,
+                                                       distribution_of(ts.critic_target), support, next_obs,
+                                                       next_a, next_abar, twin=td3)
         return robust.critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
                                     next_obs, next_a, next_abar, twin=td3)
 
     def critic_loss_fn(params, ts: TrainState, batch: Transition, y):
+        if categorical:
+            return robust.distributional_critic_loss(logits_of(params), norm(ts, batch.obs), batch.action, y)
         return robust.critic_loss(q_of(params), norm(ts, batch.obs), batch.action, y)
 
     def actor_loss_fn(params, ts: TrainState, batch: Transition):
