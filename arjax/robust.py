@@ -106,14 +106,23 @@ def critic_loss(q: QFn, obs, action, target):
 
 def categorical_projection(probs, reward, discount, gamma, support):
     """C51's projection (Bellemare et al. 2017) of the distribution of r + gamma * discount * Z, Z having
-    ``probs`` (..., atoms) on ``support`` (atoms,), back onto ``support``: each shifted atom, clipped to the
-    support's range, splits its mass between its two neighbours in proportion to its distance from each."""
+    ``probs`` (..., atoms) on the evenly spaced ``support`` (atoms,), back onto ``support``: each shifted
+    atom, clipped to the support's range, splits its mass between its two neighbours in proportion to its
+    distance from each. A scatter of 2 adds per atom, so nothing of size atoms x atoms is built."""
+    n = support.shape[0]
     v_min, v_max = support[0], support[-1]
-    delta = (v_max - v_min) / (support.shape[0] - 1)
     shifted = jnp.clip(reward[..., None] + gamma * discount[..., None] * support, v_min, v_max)
-    # weight[j, i] = max(0, 1 - |shifted_j - z_i| / delta): the share of atom j's mass that lands on z_i.
-    weight = jnp.clip(1.0 - jnp.abs(shifted[..., :, None] - support) / delta, 0.0, 1.0)
-    return jnp.sum(probs[..., :, None] * weight, axis=-2)
+    position = jnp.broadcast_to((shifted - v_min) / ((v_max - v_min) / (n - 1)), probs.shape)
+    # The lower neighbour stays below the last atom, so that the upper one, lower + 1, is always an atom:
+    # an atom at v_max gives its whole mass to the upper one.
+    lower = jnp.clip(jnp.floor(position), 0, n - 2)
+    upper_share = position - lower  # in [0, 1]
+    lower = lower.astype(jnp.int32)
+
+    def row(p, lo, share):
+        return jnp.zeros(n, p.dtype).at[lo].add(p * (1.0 - share)).at[lo + 1].add(p * share)
+    rows = lambda x: x.reshape(-1, n)
+    return jax.vmap(row)(rows(probs), rows(lower), rows(upper_share)).reshape(probs.shape)
 
 
 def distributional_critic_target(kind: str, alpha, gamma, reward, discount, dist_target: QFn, support, next_obs,
