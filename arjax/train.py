@@ -163,7 +163,8 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
     categorical = c.critic_atoms > 0
     support = jnp.linspace(c.critic_v_min, c.critic_v_max, c.critic_atoms) if categorical else None
 
-    def logits_of(params):
+    def critic_output(params):
+        """The critic network itself: Q(s, a), or a categorical critic's logits over its atoms."""
         return lambda obs, act: nets.critic_apply(params, obs, act)
 
     def distribution_of(params):
@@ -173,7 +174,7 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         """Q(s, a): a categorical critic's is its distribution's mean."""
         if categorical:
             return lambda obs, act: distribution_of(params)(obs, act) @ support
-        return logits_of(params)
+        return critic_output(params)
 
     def policy_q(params):
         """The critic a policy objective reads: the first twin under td3."""
@@ -234,7 +235,7 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
 
     def critic_loss_fn(params, ts: TrainState, batch: Transition, y):
         if categorical:
-            return robust.distributional_critic_loss(logits_of(params), norm(ts, batch.obs), batch.action, y)
+            return robust.distributional_critic_loss(critic_output(params), norm(ts, batch.obs), batch.action, y)
         return robust.critic_loss(q_of(params), norm(ts, batch.obs), batch.action, y)
 
     def actor_loss_fn(params, ts: TrainState, batch: Transition):
