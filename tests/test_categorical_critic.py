@@ -12,9 +12,10 @@ import pytest
 
 from arjax import normalizer, robust
 from arjax.config import ConfigError, validate
-from arjax.train import Transition, make_trainer
+from arjax.train import make_trainer
 from test_td3 import TINY as TD3_TINY
 from test_train import adam_count
+from test_update_order import random_batches, random_state
 
 TOL = dict(rtol=2e-5, atol=2e-6)
 B, S, K, ATOMS = 7, 4, 3, 11
@@ -156,33 +157,17 @@ def test_bad_atoms_and_supports_are_refused():
 CATEGORICAL = validate(TD3_TINY.replace(backbone="ddpg", critic_atoms=ATOMS, critic_v_min=-5.0, critic_v_max=5.0))
 
 
-def random_batch(env, n, seed):
-    r = np.random.default_rng(seed)
-    return Transition(obs=jnp.asarray(r.normal(size=(n, env.obs_size)), jnp.float32),
-                      action=jnp.asarray(r.uniform(-1, 1, (n, env.action_size)), jnp.float32),
-                      reward=jnp.asarray(r.normal(size=n) * 3, jnp.float32),
-                      next_obs=jnp.asarray(r.normal(size=(n, env.obs_size)), jnp.float32),
-                      discount=jnp.asarray(r.random(n) > 0.2, jnp.float32))
-
-
-def shifted_targets(ts, seed):
-    """Target networks apart from the online ones, so a wiring of the wrong networks shows."""
-    k = iter(jax.random.split(jax.random.PRNGKey(seed), 64))
-    shift = lambda tree: jax.tree.map(lambda x: x + 0.3 * jax.random.normal(next(k), x.shape), tree)
-    return ts._replace(actor_target=shift(ts.actor), adversary_target=shift(ts.adversary),
-                       critic_target=shift(ts.critic))
-
-
 @pytest.mark.parametrize("method", ["pr", "nr"])
 def test_the_trainers_targets_read_the_target_networks(method):
     """The trainer's targets of a categorical critic: softmax of the target critic's logits at the target
-    policies' actions of the normalised s', combined by the criterion and projected, here in NumPy."""
+    policies' actions of the normalised s', combined by the criterion and projected, here in NumPy. The
+    state's targets and normaliser are apart from their initial values, so wrong wiring of either shows."""
     from arjax.networks import networks_of
     c = CATEGORICAL.replace(method=method)
     trainer = make_trainer(c)
     env, nets = trainer.env, networks_of(c, trainer.env.obs_size, trainer.env.action_size)
-    ts = shifted_targets(jax.jit(trainer.init)(jax.random.PRNGKey(0), 0.3), 1)
-    batch = random_batch(env, c.batch_size, 2)
+    ts = random_state(trainer, jax.random.PRNGKey(0))
+    batch = jax.tree.map(lambda x: x[0], random_batches(env, 1, c.batch_size))
     got = np.asarray(jax.jit(trainer.critic_targets)(ts, batch))
     obs = normalizer.normalize(ts.obs_stats, batch.next_obs, c.obs_clip, c.obs_norm)
     a, abar = nets.policy_apply(ts.actor_target, obs), nets.policy_apply(ts.adversary_target, obs)
@@ -213,9 +198,9 @@ def test_a_round_reads_the_distributions_mean_as_q():
     c = CATEGORICAL.replace(method="pr", update_order="simultaneous")
     trainer = make_trainer(c)
     nets = networks_of(c, trainer.env.obs_size, trainer.env.action_size)
-    ts = shifted_targets(jax.jit(trainer.init)(jax.random.PRNGKey(3), 0.3), 4)
-    rows = [random_batch(trainer.env, c.batch_size, 10 + i) for i in range(c.ratio + 1)]
-    batches = jax.tree.map(lambda *x: jnp.stack(x), *rows)
+    ts = random_state(trainer, jax.random.PRNGKey(3))
+    batches = random_batches(trainer.env, c.ratio + 1, c.batch_size)
+    rows = [jax.tree.map(lambda x: x[i], batches) for i in range(c.ratio + 1)]
     _, metrics = jax.jit(trainer.update_round)(ts, (batches, None))
     y = np.asarray(jax.jit(trainer.critic_targets)(ts, batches), np.float64)
     support = np.linspace(c.critic_v_min, c.critic_v_max, c.critic_atoms)
