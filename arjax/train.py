@@ -168,7 +168,7 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         return lambda obs, act: nets.critic_apply(params, obs, act)
 
     def distribution_of(params):
-        return lambda obs, act: jax.nn.softmax(nets.critic_apply(params, obs, act), axis=-1)
+        return lambda obs, act: jax.nn.softmax(critic_output(params)(obs, act), axis=-1)
 
     def q_of(params):
         """Q(s, a): a categorical critic's is its distribution's mean."""
