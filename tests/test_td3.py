@@ -13,6 +13,7 @@ from arjax import robust
 from arjax.config import CPU, validate
 from arjax.train import make_trainer
 from test_train import adam_count
+from test_update_order import random_batches, random_state
 
 TOL = dict(rtol=2e-5, atol=2e-6)
 B, S, K = 9, 4, 3
@@ -126,23 +127,12 @@ def test_delayed_updates_are_counted(method, flipped):
 def test_alpha_zero_gives_the_non_robust_target_and_actor_gradient(backbone):
     """At alpha = 0 the PR and NR critic targets equal DDPG's bit for bit, with the same smoothing draws
     under td3, and the actor's gradient of each criterion equals DDPG's."""
-    from arjax.train import Transition
     base = TINY.replace(backbone=backbone)
     trainers = {m: make_trainer(base.replace(method=m)) for m in ("pr", "nr", "baseline")}
     env = trainers["pr"].env
-    ts = jax.jit(trainers["pr"].init)(jax.random.PRNGKey(0), 0.0)
-    # Targets apart from the online networks, and a batch of random transitions.
-    k = iter(jax.random.split(jax.random.PRNGKey(1), 64))
-    shift = lambda tree: jax.tree.map(lambda x: x + 0.1 * jax.random.normal(next(k), x.shape), tree)
-    ts = ts._replace(actor_target=shift(ts.actor), adversary_target=shift(ts.adversary),
-                     critic_target=shift(ts.critic), adversary=shift(ts.adversary))
-    r = np.random.default_rng(2)
-    n = base.batch_size
-    batch = Transition(obs=jnp.asarray(r.normal(size=(n, env.obs_size)), jnp.float32),
-                       action=jnp.asarray(r.uniform(-1, 1, (n, env.action_size)), jnp.float32),
-                       reward=jnp.asarray(r.normal(size=n), jnp.float32),
-                       next_obs=jnp.asarray(r.normal(size=(n, env.obs_size)), jnp.float32),
-                       discount=jnp.asarray(r.random(n) > 0.2, jnp.float32))
+    # Targets, adversary and normaliser apart from their initial values, and a batch of random transitions.
+    ts = random_state(trainers["pr"], jax.random.PRNGKey(0))._replace(alpha=jnp.asarray(0.0, jnp.float32))
+    batch = jax.tree.map(lambda x: x[0], random_batches(env, 1, base.batch_size))
     key = jax.random.PRNGKey(2)
     targets = {m: np.asarray(jax.jit(t.critic_targets)(ts, batch, key)) for m, t in trainers.items()}
     grads = {m: jax.jit(functools.partial(actor_gradient, base.replace(method=m), env))(ts, batch) for m in trainers}
