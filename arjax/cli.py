@@ -25,7 +25,8 @@ class OneLineErrors(argparse.ArgumentParser):
         raise SystemExit(2)
 
 CONFIG_HELP = {
-    "env": f"one of the paper's {', '.join(ENVS)}, or brax's {', '.join(BRAX_ENVS[len(ENVS):])}",
+    "env": f"one of the paper's {', '.join(ENVS)}, or brax's {', '.join(BRAX_ENVS[len(ENVS):])}, or "
+           "playground:<name> for a MuJoCo Playground env (pip install 'arjax[playground]')",
     "backend": f"physics pipeline, one of {', '.join(BACKENDS)} (default mjx; swimmer supports only "
                "'generalized' in brax and picks it automatically)",
     "method": f"one of {', '.join(METHODS)}: PR-MDP, NR-MDP, or DDPG (baseline, adversary never used)",

@@ -16,6 +16,8 @@ ENVS = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid", "inverted_pendul
 # Every env of brax's registry (brax 0.14.2) with a physical system to scale: its test env "fast" has none.
 # A test checks this list against the installed brax's registry.
 BRAX_ENVS = ENVS + ("humanoidstandup", "inverted_double_pendulum", "pusher", "reacher")
+# MuJoCo Playground envs (arjax.playground) are named with this prefix: playground:CartpoleBalance.
+PLAYGROUND_PREFIX = "playground:"
 BACKENDS = ("mjx", "generalized", "positional", "spring")
 # brax's swimmer is written against the generalized pipeline only; the others default to MJX.
 DEFAULT_BACKEND = {name: ("generalized" if name == "swimmer" else "mjx") for name in BRAX_ENVS}
@@ -191,8 +193,17 @@ def _require(cond: bool, field: str, allowed: str, value) -> None:
 
 
 def validate(c: Config) -> Config:
-    """Raise ConfigError naming the first bad field. Pure Python: nothing here touches JAX."""
-    _require(c.env in BRAX_ENVS, "env", f"one of {', '.join(BRAX_ENVS)}", c.env)
+    """Raise ConfigError naming the first bad field. Nothing here compiles or touches a device; only a
+    MuJoCo Playground env's name is looked up, in the registry of the installed package."""
+    if c.env.startswith(PLAYGROUND_PREFIX):
+        from arjax.playground import name_error
+        problem = name_error(c.env)
+        if problem:
+            raise ConfigError(f"env={c.env!r}: {problem}")
+        _require(c.backend in ("", "mjx"), "backend", "'mjx' for a Playground env (it runs on MJX only)", c.backend)
+    else:
+        _require(c.env in BRAX_ENVS, "env", f"one of {', '.join(BRAX_ENVS)}, or {PLAYGROUND_PREFIX}<name> for "
+                 "a MuJoCo Playground env", c.env)
     _require(c.backend in ("",) + BACKENDS, "backend", f"one of {', '.join(BACKENDS)}", c.backend)
     if c.env == "swimmer":
         _require(c.resolved_backend == "generalized", "backend",

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from arjax.config import BRAX_ENVS, DEFAULT_BACKEND
+from arjax.playground import is_playground, make_playground_env
 
 
 class EnvState(NamedTuple):
@@ -75,7 +76,12 @@ def _patch_swimmer_fluid():
 
 
 def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = None):
-    """The unwrapped brax env. ``ls_iterations`` (opt-in) overrides MJX's line-search iterations."""
+    """The unwrapped brax env, or a MuJoCo Playground env behind the same interface (arjax.playground).
+    ``ls_iterations`` (opt-in) overrides MJX's line-search iterations."""
+    if is_playground(name):
+        if backend not in ("", "mjx"):
+            raise ValueError(f"backend={backend!r}: a Playground env runs on MJX only")
+        return make_playground_env(name, ls_iterations)
     if name not in BRAX_ENVS:
         raise ValueError(f"env={name!r}: must be one of {', '.join(BRAX_ENVS)}")
     # brax's import probes mujoco's optional warp backend and prints two "Failed to import warp" lines, and
@@ -93,12 +99,12 @@ def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = N
     return env
 
 
-def body_mask(sys, names: Optional[Sequence[str]]):
-    """(nbody,) 1.0 for the named bodies, 0.0 elsewhere; None means every body."""
+def body_mask(model, names: Optional[Sequence[str]]):
+    """(nbody,) 1.0 for the named bodies of ``model`` (a ``mujoco.MjModel``), 0.0 elsewhere; None means
+    every body."""
     if names is None:
         return None
     import mujoco
-    model = sys.mj_model
     all_names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(model.nbody)]
     unknown = sorted(set(names) - set(all_names[1:]))
     if unknown:
@@ -111,24 +117,23 @@ def scale_mass(sys, m, mask=None):
 
     With ``mask`` (from ``body_mask``) only the masked bodies are scaled; their ``body_invweight0`` is
     divided by m, and ``dof_invweight0``, which mixes bodies, is left as it is (an approximation)."""
+    # A brax System also carries each link's inertia for its generalized/positional/spring pipelines; a
+    # Playground env's plain MJX model has no links.
+    links = hasattr(sys, "link")
     if mask is None:
-        return sys.tree_replace({
-            "body_mass": sys.body_mass * m,
-            "body_inertia": sys.body_inertia * m,
-            "body_invweight0": sys.body_invweight0 / m,
-            "dof_invweight0": sys.dof_invweight0 / m,
-            "link.inertia.mass": sys.link.inertia.mass * m,
-            "link.inertia.i": sys.link.inertia.i * m,
-        })
+        fields = {"body_mass": sys.body_mass * m, "body_inertia": sys.body_inertia * m,
+                  "body_invweight0": sys.body_invweight0 / m, "dof_invweight0": sys.dof_invweight0 / m}
+        if links:
+            fields.update({"link.inertia.mass": sys.link.inertia.mass * m, "link.inertia.i": sys.link.inertia.i * m})
+        return sys.tree_replace(fields)
     factor = 1.0 + mask * (m - 1.0)  # per body, world included
-    link_factor = factor[1:]  # brax links are the bodies without the world
-    return sys.tree_replace({
-        "body_mass": sys.body_mass * factor,
-        "body_inertia": sys.body_inertia * factor[:, None],
-        "body_invweight0": sys.body_invweight0 / factor[:, None],
-        "link.inertia.mass": sys.link.inertia.mass * link_factor,
-        "link.inertia.i": sys.link.inertia.i * link_factor[:, None, None],
-    })
+    fields = {"body_mass": sys.body_mass * factor, "body_inertia": sys.body_inertia * factor[:, None],
+              "body_invweight0": sys.body_invweight0 / factor[:, None]}
+    if links:
+        link_factor = factor[1:]  # brax links are the bodies without the world
+        fields.update({"link.inertia.mass": sys.link.inertia.mass * link_factor,
+                       "link.inertia.i": sys.link.inertia.i * link_factor[:, None, None]})
+    return sys.tree_replace(fields)
 
 
 def perturb_action(key, action, prob):
@@ -199,7 +204,7 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
         raise ValueError(f"parallel_copies must be >= 1, got {parallel_copies}")
     env = make_brax_env(name, backend, ls_iterations)
     base_sys = env.sys
-    mask = body_mask(base_sys, scaled_bodies)
+    mask = body_mask(env.mj_model if is_playground(name) else base_sys.mj_model, scaled_bodies)
 
     def with_sys(sys, fn, *args):
         # brax envs read self.sys; swap in this env's scaled system while tracing (brax's own
@@ -258,7 +263,7 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
                             truncated=truncated, done=done, episode_return=ep_return)
         return new_state, result
 
-    return VecEnv(name=name, backend=backend or DEFAULT_BACKEND[name], obs_size=obs_size,
+    return VecEnv(name=name, backend=backend or DEFAULT_BACKEND.get(name, "mjx"), obs_size=obs_size,
                   action_size=action_size, episode_length=episode_length, reset=reset, step=step,
                   reset_single=reset_single, step_single=step_single, map_envs=batched)
 

@@ -14,18 +14,23 @@ instead (PR: the adversary w.p. alpha, NR: the mixed action). It stops at the fi
 - ``.gif``, ``.png`` and ``.mp4`` are drawn by MuJoCo's renderer, which needs an OpenGL backend:
   ``MUJOCO_GL=egl`` (the default where libEGL exists: a GPU driver's or Mesa's software one) or ``osmesa``. ``.mp4``
   also needs ``imageio`` with its ffmpeg plugin. A missing backend is a one-line error.
+
+A MuJoCo Playground env (arjax.playground) has no brax System for the HTML viewer: its episodes are drawn
+as ``.gif``, ``.png`` or ``.mp4`` only.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+from types import SimpleNamespace
 from typing import List, NamedTuple, Optional, Sequence
 
 import numpy as np
 
 from arjax.cli import OneLineErrors, run_command
 from arjax.config import ConfigError
+from arjax.playground import is_playground
 
 FORMATS = (".html", ".gif", ".png", ".mp4")
 FILMSTRIP_FRAMES = 6  # frames per row of a .png still
@@ -40,19 +45,19 @@ class Frame(NamedTuple):
     """What the viewers read of a physics state: generalized coordinates and the bodies' world poses."""
     q: np.ndarray
     qd: np.ndarray
-    x: object  # brax.base.Transform (pos, rot) of every body
+    x: object  # brax.base.Transform (pos, rot) of every body; None for a Playground env (no HTML viewer)
 
 
 class Episode(NamedTuple):
     frames: List[Frame]
     episode_return: float
     dt: float  # seconds of simulated time per frame
-    sys: object  # the brax System (unscaled: the viewers need geometry only)
+    sys: object  # the brax System, or a Playground env's (unscaled: the viewers need geometry only)
 
 
 class Rollout(NamedTuple):
     play: object  # (mass, seed) -> Episode
-    sys: object  # the brax System, for the renderer
+    sys: object  # the brax System, or a Playground env's, for the renderer: its .mj_model is drawn
 
 
 def default_gl_backend() -> str:
@@ -121,6 +126,12 @@ def make_rollout(policy_file, noise_prob: float = 0.0, adversary: bool = False, 
     length = min(steps or c.episode_length, c.episode_length)
     env = make_vec_env(c.env, c.resolved_backend, length, c.ls_iterations)
     brax_env = make_brax_env(c.env, c.resolved_backend, c.ls_iterations)
+    playground = is_playground(c.env)
+    # What the viewers read: a Playground env's state holds MJX data, and has no brax transforms.
+    coordinates = ((lambda s: (s.data.qpos, s.data.qvel, None)) if playground else
+                   (lambda s: (s.pipeline_state.q, s.pipeline_state.qd, s.pipeline_state.x)))
+    # The renderer reads only the MuJoCo model; a brax System carries it, a Playground env beside its MJX model.
+    model = SimpleNamespace(mj_model=brax_env.mj_model) if playground else brax_env.sys
     pi = networks_of(c, env.obs_size, env.action_size).policy_apply
 
     def act(obs, key):
@@ -139,12 +150,10 @@ def make_rollout(policy_file, noise_prob: float = 0.0, adversary: bool = False, 
             k_act, k_noise = jax.random.split(k)
             action = perturb_action(k_noise, act(state.obs, k_act), noise_prob)
             nxt = env.step_single(state, action, mass)
-            ps = nxt.pipeline_state
-            return nxt, (ps.q, ps.qd, ps.x, nxt.reward, nxt.done)
+            return nxt, coordinates(nxt) + (nxt.reward, nxt.done)
 
-        first = state.pipeline_state
         _, (q, qd, x, reward, done) = jax.lax.scan(body, state, jax.random.split(k_run, length))
-        return (first.q, first.qd, first.x), (q, qd, x, reward, done)
+        return coordinates(state), (q, qd, x, reward, done)
 
     def play(mass: float, seed: int = 0) -> Episode:
         (q0, qd0, x0), (q, qd, x, reward, done) = jax.device_get(
@@ -153,9 +162,9 @@ def make_rollout(policy_file, noise_prob: float = 0.0, adversary: bool = False, 
         n = int(ended[0]) + 1 if ended.size else length  # the steps up to and including the first done
         frames = [Frame(q0, qd0, x0)] + [Frame(q[i], qd[i], jax.tree.map(lambda v: v[i], x)) for i in range(n)]
         return Episode(frames=frames, episode_return=float(np.sum(reward[:n])), dt=float(brax_env.dt),
-                       sys=brax_env.sys)
+                       sys=model)
 
-    return Rollout(play, brax_env.sys)
+    return Rollout(play, model)
 
 
 def rollout(policy_file, mass: float, noise_prob: float = 0.0, adversary: bool = False, seed: int = 0,
@@ -252,8 +261,11 @@ def render(folder: str, out: str, masses: Sequence[float] = (1.0,), which: str =
     from arjax import export
     name = {"latest": export.LATEST, "best": export.BEST}[which]
     policy_file = export.load_exported(os.path.join(folder, name))
-    rollouts = make_rollout(policy_file, noise_prob, adversary, steps)  # one env build, one compile for all masses
     ext = os.path.splitext(out)[1].lower()
+    if ext == ".html" and is_playground(policy_file.config.env):
+        raise RenderError("--out .html: brax's viewer draws brax envs only; for a Playground env write "
+                          ".png, .gif or .mp4")
+    rollouts = make_rollout(policy_file, noise_prob, adversary, steps)  # one env build, one compile for all masses
     renderer = None
     if ext != ".html":  # a missing GL backend fails here, before the episodes compile
         renderer = open_renderer(rollouts.sys, height, width)

@@ -127,16 +127,16 @@ def test_per_body_scaling():
     mask over every body is exactly the uniform scaling of masses and inertias."""
     from arjax.envs import body_mask, make_brax_env
     sys = make_brax_env("hopper", "mjx").sys
-    torso = scale_mass(sys, 2.0, body_mask(sys, ("torso",)))
+    torso = scale_mass(sys, 2.0, body_mask(sys.mj_model, ("torso",)))
     np.testing.assert_allclose(torso.body_mass, sys.body_mass * np.array([1, 2, 1, 1, 1]))
     np.testing.assert_allclose(torso.link.inertia.mass, sys.link.inertia.mass * np.array([2, 1, 1, 1]))
     np.testing.assert_allclose(torso.body_inertia[2:], sys.body_inertia[2:])
-    every = scale_mass(sys, 2.0, body_mask(sys, ("torso", "thigh", "leg", "foot")))
+    every = scale_mass(sys, 2.0, body_mask(sys.mj_model, ("torso", "thigh", "leg", "foot")))
     uniform = scale_mass(sys, 2.0)
     np.testing.assert_allclose(every.body_mass, uniform.body_mass)
     np.testing.assert_allclose(every.link.inertia.i, uniform.link.inertia.i)
     with pytest.raises(ValueError, match="head"):
-        body_mask(sys, ("head",))
+        body_mask(sys.mj_model, ("head",))
 
 
 def test_cpu_env_batch_limit_keeps_lapack_batches_inline():
