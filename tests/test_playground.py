@@ -12,7 +12,7 @@ import pytest
 
 from arjax.config import CPU, ConfigError, validate
 
-pytest.importorskip("mujoco_playground", reason="the playground extra is not installed")
+pytest.importorskip("mujoco_playground", reason="the playground extra is not installed (.ci/playground runs these)")
 
 NAME = "playground:CartpoleBalance"  # its XML ships with the package; robot envs fetch mujoco_menagerie
 
