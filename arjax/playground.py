@@ -93,8 +93,6 @@ class PlaygroundEnv:
 
 def make_playground_env(env_name: str, ls_iterations: Optional[int] = None) -> PlaygroundEnv:
     """The Playground env ``env_name`` (``playground:<registry name>``) on MJX's JAX implementation."""
-    if not is_playground(env_name):
-        raise ValueError(f"env={env_name!r} is not a Playground env (those are named {PREFIX}<name>)")
     problem = name_error(env_name)
     if problem:
         raise ValueError(f"env={env_name!r}: {problem}")
