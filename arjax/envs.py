@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from arjax.config import BRAX_ENVS, DEFAULT_BACKEND
-from arjax.playground import is_playground, make_playground_env
+from arjax.playground import PlaygroundEnv, is_playground, make_playground_env
 
 
 class EnvState(NamedTuple):
@@ -97,6 +97,12 @@ def make_brax_env(name: str, backend: str = "", ls_iterations: Optional[int] = N
     if ls_iterations is not None:
         env.unwrapped.sys = env.sys.replace(opt=env.sys.opt.replace(ls_iterations=ls_iterations))
     return env
+
+
+def mujoco_model(env):
+    """The ``mujoco.MjModel`` behind ``make_brax_env``'s env: a brax System carries it, a Playground env
+    holds it beside its MJX model."""
+    return env.mj_model if isinstance(env, PlaygroundEnv) else env.sys.mj_model
 
 
 def body_mask(model, names: Optional[Sequence[str]]):
@@ -204,7 +210,7 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
         raise ValueError(f"parallel_copies must be >= 1, got {parallel_copies}")
     env = make_brax_env(name, backend, ls_iterations)
     base_sys = env.sys
-    mask = body_mask(env.mj_model if is_playground(name) else base_sys.mj_model, scaled_bodies)
+    mask = body_mask(mujoco_model(env), scaled_bodies)
 
     def with_sys(sys, fn, *args):
         # brax envs read self.sys; swap in this env's scaled system while tracing (brax's own

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import os
 import sys
-from types import SimpleNamespace
 from typing import List, NamedTuple, Optional, Sequence
 
 import numpy as np
@@ -52,12 +51,13 @@ class Episode(NamedTuple):
     frames: List[Frame]
     episode_return: float
     dt: float  # seconds of simulated time per frame
-    sys: object  # the brax System, or a Playground env's (unscaled: the viewers need geometry only)
+    mj_model: object  # the unscaled MuJoCo model: the renderer needs geometry only
+    brax_sys: object  # the brax System, for brax's HTML viewer; None for a Playground env
 
 
 class Rollout(NamedTuple):
     play: object  # (mass, seed) -> Episode
-    sys: object  # the brax System, or a Playground env's, for the renderer: its .mj_model is drawn
+    mj_model: object  # what the renderer draws
 
 
 def default_gl_backend() -> str:
@@ -110,14 +110,14 @@ def check_args(args) -> List[float]:
 
 
 def make_rollout(policy_file, noise_prob: float = 0.0, adversary: bool = False, steps: Optional[int] = None):
-    """``Rollout(play, sys)``: ``play(mass, seed) -> Episode`` plays an episode of the exported policy
+    """``Rollout(play, mj_model)``: ``play(mass, seed) -> Episode`` plays an episode of the exported policy
     (``arjax.export.ExportedPolicy``) as the evaluation plays it. The env is built and the episode compiled
     once, for every mass and seed."""
     import jax
     import jax.numpy as jnp
 
     from arjax import normalizer, robust
-    from arjax.envs import make_brax_env, make_vec_env, perturb_action
+    from arjax.envs import make_brax_env, make_vec_env, mujoco_model, perturb_action
     from arjax.networks import networks_of
     c = policy_file.config
     if adversary and policy_file.adversary is None:
@@ -130,8 +130,7 @@ def make_rollout(policy_file, noise_prob: float = 0.0, adversary: bool = False, 
     # What the viewers read: a Playground env's state holds MJX data, and has no brax transforms.
     coordinates = ((lambda s: (s.data.qpos, s.data.qvel, None)) if playground else
                    (lambda s: (s.pipeline_state.q, s.pipeline_state.qd, s.pipeline_state.x)))
-    # The renderer reads only the MuJoCo model; a brax System carries it, a Playground env beside its MJX model.
-    model = SimpleNamespace(mj_model=brax_env.mj_model) if playground else brax_env.sys
+    mj_model, brax_sys = mujoco_model(brax_env), (None if playground else brax_env.sys)
     pi = networks_of(c, env.obs_size, env.action_size).policy_apply
 
     def act(obs, key):
@@ -162,9 +161,9 @@ def make_rollout(policy_file, noise_prob: float = 0.0, adversary: bool = False, 
         n = int(ended[0]) + 1 if ended.size else length  # the steps up to and including the first done
         frames = [Frame(q0, qd0, x0)] + [Frame(q[i], qd[i], jax.tree.map(lambda v: v[i], x)) for i in range(n)]
         return Episode(frames=frames, episode_return=float(np.sum(reward[:n])), dt=float(brax_env.dt),
-                       sys=model)
+                       mj_model=mj_model, brax_sys=brax_sys)
 
-    return Rollout(play, model)
+    return Rollout(play, mj_model)
 
 
 def rollout(policy_file, mass: float, noise_prob: float = 0.0, adversary: bool = False, seed: int = 0,
@@ -177,12 +176,11 @@ def write_html(path: str, ep: Episode) -> None:
     from brax.io import html
     # The viewer plays one frame per opt.timestep: the env's control step, not the physics substep.
     with open(path, "w") as f:
-        f.write(html.render(ep.sys.tree_replace({"opt.timestep": ep.dt}), ep.frames))
+        f.write(html.render(ep.brax_sys.tree_replace({"opt.timestep": ep.dt}), ep.frames))
 
 
-def _camera(sys, name: Optional[str]):
+def _camera(model, name: Optional[str]):
     import mujoco
-    model = sys.mj_model
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
     if name is not None:
         if name not in names:
@@ -192,11 +190,11 @@ def _camera(sys, name: Optional[str]):
     return tracking[0] if tracking else (names[0] if names else -1)
 
 
-def open_renderer(sys, height: int, width: int):
+def open_renderer(mj_model, height: int, width: int):
     """MuJoCo's offscreen renderer; RenderError in one line where no OpenGL backend works."""
     import mujoco
     try:
-        return mujoco.Renderer(sys.mj_model, height=height, width=width)
+        return mujoco.Renderer(mj_model, height=height, width=width)
     except Exception as exc:  # no usable GL backend: mujoco raises one of several types
         raise RenderError(f"MuJoCo's renderer found no OpenGL backend (MUJOCO_GL="
                            f"{os.environ.get('MUJOCO_GL', 'unset')}: {type(exc).__name__}: "
@@ -207,8 +205,8 @@ def open_renderer(sys, height: int, width: int):
 def draw(renderer, ep: Episode, camera: Optional[str], stride: int = 1) -> List[np.ndarray]:
     """Every ``stride``-th frame as an (height, width, 3) uint8 image."""
     import mujoco
-    model = ep.sys.mj_model
-    cam = _camera(ep.sys, camera)
+    model = ep.mj_model
+    cam = _camera(model, camera)
     data = mujoco.MjData(model)
     images = []
     for frame in ep.frames[::stride]:
@@ -268,7 +266,7 @@ def render(folder: str, out: str, masses: Sequence[float] = (1.0,), which: str =
     rollouts = make_rollout(policy_file, noise_prob, adversary, steps)  # one env build, one compile for all masses
     renderer = None
     if ext != ".html":  # a missing GL backend fails here, before the episodes compile
-        renderer = open_renderer(rollouts.sys, height, width)
+        renderer = open_renderer(rollouts.mj_model, height, width)
     try:
         episodes = [rollouts.play(m, seed) for m in masses]
         for m, ep in zip(masses, episodes):

@@ -143,7 +143,7 @@ def test_a_playground_policys_rendered_episode_is_the_evaluations(tmp_path, monk
     first = trainer.env.reset_single(jax.random.split(jax.random.PRNGKey(4))[0], jnp.float32(1.5))
     np.testing.assert_array_equal(ep.frames[0].q, first.data.qpos)  # the episode's reset, as MuJoCo reads it
     np.testing.assert_array_equal(ep.frames[0].qd, first.data.qvel)
-    monkeypatch.setattr(render, "open_renderer", lambda sys, h, w: FakeRenderer(h, w))
+    monkeypatch.setattr(render, "open_renderer", lambda model, h, w: FakeRenderer(h, w))
     render.render(str(tmp_path), str(tmp_path / "e.png"), [1.0], height=4, width=6, progress=lambda s: None)
     assert (tmp_path / "e.png").stat().st_size > 0
     with pytest.raises(render.RenderError, match="brax's viewer draws brax envs only"):

@@ -84,7 +84,7 @@ class FakeRenderer:
 
 def test_gif_mp4_and_filmstrip_hold_the_drawn_frames(policy_folder, tmp_path, monkeypatch):
     from PIL import Image
-    monkeypatch.setattr(render, "open_renderer", lambda sys, h, w: FakeRenderer(h, w))
+    monkeypatch.setattr(render, "open_renderer", lambda model, h, w: FakeRenderer(h, w))
     folder, _ = policy_folder
     quiet = lambda s: None
     eps = render.render(folder, str(tmp_path / "e.png"), [1.0, 2.0], height=4, width=6, progress=quiet)
