@@ -97,8 +97,9 @@ def _pretend_the_first_process_took(seconds, metrics_path):
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):
     assert TINY.epochs == 4
-    whole = _child(tmp_path / "whole")
-    assert whole.returncode == 0, whole.stderr[-2000:]
+    # The uninterrupted reference runs in this process, whose programs for TINY are compiled already; the
+    # children below run the same programs from the compilation cache.
+    run(TINY, str(tmp_path / "whole"), progress=lambda s: None)
     reference, _, _ = _final_state(tmp_path / "whole")
     ref_rows = read_metrics(str(tmp_path / "whole" / "metrics.jsonl"))
     # Killed before any checkpoint, and inside the second save after its epoch's metrics line was written
