@@ -6,7 +6,10 @@ the trainer, sweep, evaluation and checkpoint logic, which hold whatever the dyn
 on brax's spring pipeline: its programs compile in about half MJX's time on a CPU (docs/benchmarks-log.md). The env
 tests, the learning test and the solver-fidelity tests keep MJX, the pipeline the project trains on."""
 
+import json
 import os
+import subprocess
+import sys
 import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -37,17 +40,34 @@ import pytest  # noqa: E402
 @pytest.fixture(scope="session")
 def trained_pendulum(tmp_path_factory):
     """One short PR (alpha 0.1) InvertedPendulum run on CPU, shared by the learning and best-response
-    tests (about a minute). OU noise: in 8000 steps it learns more than parameter noise does (see the
+    tests (about a minute, in a child process: run_optimised). OU noise: in 8000 steps it learns more than parameter noise does (see the
     demo): seen 1000 from 6,200 steps on. Returns (run folder, config)."""
     from arjax.config import CPU, validate
-    from arjax.runner import run
     config = validate(CPU.replace(env="inverted_pendulum", method="pr", alpha=0.1, ratio=2, rounds_per_step=4,
                                   num_envs=4, batch_size=128, hidden=(64, 64), steps_per_epoch=50,
                                   learning_starts=400, total_steps=8000, eval_envs=4, param_groups=4,
                                   exploration="ou", checkpoint_every=0, eval_every=1))
     folder = str(tmp_path_factory.mktemp("pendulum") / "run")
-    run(config, folder, progress=lambda s: None)
+    run_optimised(config, folder)
     return folder, config
+
+
+RUN_CODE = """import json, sys
+from arjax.config import Config
+from arjax.runner import run
+run(Config.from_dict(json.loads(sys.argv[1])), sys.argv[2], progress=lambda s: None)
+"""
+
+
+def run_optimised(config, folder):
+    """Train ``config`` into ``folder`` in a child process whose programs are compiled with XLA's usual
+    optimisation. The 22,800 updates of the learning run are the one place where the suite's cheap codegen
+    loses: it compiles in about a third of the time but runs the updates about five times slower
+    (docs/benchmarks-log.md)."""
+    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "").replace(CHEAP_CODEGEN, "").strip())
+    done = subprocess.run([sys.executable, "-c", RUN_CODE, json.dumps(config.to_dict()), folder], env=env,
+                          capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stderr[-3000:]
 
 
 # Which tests share an xdist worker (tests/suite.py runs `--dist loadgroup`): each file is a group, as
