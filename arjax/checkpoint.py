@@ -92,11 +92,30 @@ def save(directory: str, epoch: int, state, digest: str, include_buffer: bool = 
         for name in os.listdir(directory):  # orbax's half-written folder: free its space, keep the others
             if name.startswith(f"{int(epoch)}.") and "tmp" in name:
                 shutil.rmtree(os.path.join(directory, name), ignore_errors=True)
-        kept = latest_epoch(directory)
         raise CheckpointError(f"disk full: the checkpoint of epoch {epoch} could not be written to {directory}; "
-                              + (f"the newest complete one is epoch {kept}" if kept is not None else
-                                 "no complete checkpoint is there yet")
-                              + " (free some space, then --resume)") from None
+                              + _what_resumes(directory)) from None
+
+
+def _what_resumes(directory: str) -> str:
+    kept = latest_epoch(directory)
+    return ((f"the newest complete one is epoch {kept}" if kept is not None else "no complete checkpoint is there yet")
+            + " (free some space, then --resume)")
+
+
+@contextlib.contextmanager
+def disk_full_is_one_line(directory: str):
+    """A full disk met by any other write of a run (its metrics, exported policy, event files, figures) ends
+    as the same one line as a checkpoint's: what could not be written, and the checkpoint to resume from."""
+    try:
+        yield
+    except CheckpointError:
+        raise
+    except Exception as exc:
+        if not _disk_full(exc):
+            raise
+        what = getattr(exc, "filename", None) or "a file of the run"
+        raise CheckpointError(f"disk full: {what} could not be written; in {directory} "
+                              + _what_resumes(directory)) from None
 
 
 def _disk_full(exc: BaseException) -> bool:

@@ -148,10 +148,13 @@ def run(config: Config, out: str, resume: bool = False, include_buffer: bool = T
     if not writes_files():
         return _train_into(config, out, resume, include_buffer, lambda line: None, max_epochs, devices, on_epoch,
                            tracking)
+    from arjax.checkpoint import disk_full_is_one_line
     lock = lock_folder(out)
     try:
         prepare_run_folder(out, config, resume)  # again under the lock: a run that ended meanwhile is kept
-        return _train_into(config, out, resume, include_buffer, progress, max_epochs, devices, on_epoch, tracking)
+        with disk_full_is_one_line(os.path.join(out, "checkpoints")):
+            return _train_into(config, out, resume, include_buffer, progress, max_epochs, devices, on_epoch,
+                               tracking)
     finally:
         unlock_folder(lock)
 

@@ -412,10 +412,12 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 text += f" | eval best {means.max():8.1f} median {np.median(means):8.1f}"
             return text
 
-        ts, _ = train_epochs(config, chunk_members, ts, epoch_compiled,
-                             lambda ts, e: evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)),
-                             first=first, n_epochs=n_epochs, stacked=True, logs=logs, save=save, progress_line=line,
-                             progress=progress, wall_before=wall_before, t_start=t_start, checkpoints=pop_dir)
+        with checkpoint.disk_full_is_one_line(pop_dir):
+            ts, _ = train_epochs(config, chunk_members, ts, epoch_compiled,
+                                 lambda ts, e: evaluate_v(ts, jax.vmap(jax.random.fold_in, (0, None))(k_evals, e)),
+                                 first=first, n_epochs=n_epochs, stacked=True, logs=logs, save=save,
+                                 progress_line=line, progress=progress, wall_before=wall_before, t_start=t_start,
+                                 checkpoints=pop_dir)
         if n_epochs < config.epochs:
             continue
         host = jax.device_get(ts)
