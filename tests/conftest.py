@@ -40,8 +40,8 @@ import pytest  # noqa: E402
 @pytest.fixture(scope="session")
 def trained_pendulum(tmp_path_factory):
     """One short PR (alpha 0.1) InvertedPendulum run on CPU, shared by the learning and best-response
-    tests (about a minute, in a child process: run_optimised). OU noise: in 8000 steps it learns more than parameter noise does (see the
-    demo): seen 1000 from 6,200 steps on. Returns (run folder, config)."""
+    tests (about a minute, in a child process: run_optimised). OU noise: in 8000 steps it learns more than
+    parameter noise does (see the demo): seen 1000 from 6,200 steps on. Returns (run folder, config)."""
     from arjax.config import CPU, validate
     config = validate(CPU.replace(env="inverted_pendulum", method="pr", alpha=0.1, ratio=2, rounds_per_step=4,
                                   num_envs=4, batch_size=128, hidden=(64, 64), steps_per_epoch=50,

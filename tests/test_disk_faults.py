@@ -38,7 +38,7 @@ def test_a_full_disk_is_one_line_naming_the_epoch_kept_and_so_is_its_resume(smal
     for done in (first, again):
         errors = [ln for ln in done.stderr.splitlines() if ln.strip() and not ln.startswith("warning:")]
         assert done.returncode == 1 and len(errors) == 1, done.stderr[-3000:]
-        assert errors[0].startswith("error: disk full: ") and "--resume" in errors[0], errors
+        assert errors[0].startswith("error: disk full: the checkpoint of epoch ") and "--resume" in errors[0], errors
         assert "Traceback" not in done.stderr
     kept = checkpoint.latest_epoch(f"{out}/checkpoints")
     assert kept is not None and f"the newest complete one is epoch {kept}" in again.stderr
