@@ -222,7 +222,9 @@ def add_stability(record: dict, start: float) -> None:
 
 
 def table(records: List[dict]) -> str:
-    head = (f"{'lever':50s} {'alpha':>5s} " + " ".join(f"{'t>=' + format(th, 'g'):>8s}" for th in THRESHOLDS)
+    # As wide as the longest lever: levers often differ only in their last override.
+    width = max([len("lever")] + [len(r["lever"]) for r in records])
+    head = (f"{'lever':{width}s} {'alpha':>5s} " + " ".join(f"{'t>=' + format(th, 'g'):>8s}" for th in THRESHOLDS)
             + f" {'final':>7s} {'best':>7s} {'fall':>5s} {'upd/s':>7s} {'env/s':>10s} {'floor/s':>10s}"
               f" {'ratio':>5s} {'ready s':>7s}")
     lines = [head]
@@ -233,7 +235,7 @@ def table(records: List[dict]) -> str:
             falls = [f for f in e.get("worst_fall_after", {}).get("per_seed", []) if f is not None]
             fall = f"{max(falls):5.2f}" if falls else f"{'-':>5s}"
             floor = r.get("floor_steps_per_s")
-            lines.append(f"{r['lever'][:50]:50s} {a:>5s} {tt} {e['final_mean']:7.0f} {e['best_mean']:7.0f} {fall} "
+            lines.append(f"{r['lever']:{width}s} {a:>5s} {tt} {e['final_mean']:7.0f} {e['best_mean']:7.0f} {fall} "
                          f"{r['updates_per_s']:7,.0f} {r['env_steps_per_s']:10,.0f} "
                          + (f"{floor:10,.0f} {r['env_steps_per_s'] / floor:5.2f}" if floor else f"{'-':>10s} {'-':>5s}")
                          + (f" {r['phases']['ready_s']:7.1f}" if r["phases"].get("ready_s") is not None

@@ -47,6 +47,7 @@ def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
     assert rc == 0
     printed = capsys.readouterr().out
     assert "t>=3000" in printed and "upd/s" in printed and "floor/s" in printed
+    assert f"\n{lever}     0 " in printed  # the whole lever names its row, however long
     (record,) = json.loads(out.read_text())
     assert record["lever"] == lever and record["members"] == [[0.0, 0], [0.0, 1], [0.1, 0], [0.1, 1]]
     assert record["config"]["backend"] == "spring"  # the lever's backend, not the env's default
