@@ -1,7 +1,7 @@
 """Sweeps over alpha and seeds as one vmapped program: ``python -m arjax.sweep``.
 
     python -m arjax.sweep --env hopper --method pr --alphas 0.01,0.1,0.2 --seeds 5 [--ratios 2,5,10,20]
-        [--exploration param] [--steps 2e7] [--preset fast] --out runs/sweep-NAME
+        [--exploration param] [--steps 2e7] [--preset fast] [--out runs/sweep-NAME]
 
 Which axes are vmapped, and why:
 - alpha, the seed, the learning rates and the ratio N are traced data (alpha, the learning rates and
@@ -37,7 +37,7 @@ from arjax.cli import (OneLineErrors, add_config_flags, add_distributed_flags, c
                        run_command, start_distributed)
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.sweep_processes import die_with_parent
-from arjax.config import PRESETS, ConfigError, validate
+from arjax.config import PRESETS, Config, ConfigError, validate
 
 
 def parse_floats(text: str, name: str) -> List[float]:
@@ -102,7 +102,9 @@ def parse_args(argv):
     g.add_argument("--critic-lrs", default=None,
                    help="critic learning rates, a grid axis inside the one program (default: the preset's)")
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS))
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", default=None,
+                   help="the sweep's folder (default runs/sweep-<env>-<method>-a<alphas>-<n>seeds, and each "
+                        "other axis given, e.g. runs/sweep-hopper-pr-a0.01_0.1_0.2-5seeds); --merge needs it")
     p.add_argument("--resume", action="store_true", help="continue a killed sweep from its population checkpoints")
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="leave the replay buffers out of the checkpoints (a sixth of the size for the fast "
@@ -123,6 +125,19 @@ def parse_args(argv):
     add_distributed_flags(p)
     add_config_flags(p, skip=SWEEP_AXES)  # every member's config
     return p.parse_args(argv)
+
+
+def default_out(args) -> str:
+    """The folder a sweep gets without --out, named by its env, method and axes so that a different sweep
+    gets a different folder (the same command line always gets the same one: a resume, every shard)."""
+    def values(text, name):
+        return "_".join(exact_number(v) for v in parse_floats(text, name))
+    parts = [f"sweep-{args.env or Config.env}-{args.method or Config.method}", "a" + values(args.alphas, "alphas"),
+             f"{DEFAULT_SEEDS if args.seeds is None else args.seeds}seeds"]
+    for flag, prefix in (("ratios", "n"), ("actor_lrs", "actor-lr"), ("critic_lrs", "critic-lr")):
+        if getattr(args, flag):
+            parts.append(prefix + values(getattr(args, flag), flag.replace("_", "-")))
+    return os.path.join("runs", "-".join(parts))
 
 
 def learning_rate_grid(args, base) -> List[tuple]:
@@ -456,6 +471,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 def _main(args, argv=()) -> int:
     from arjax.folder_lock import LOCK_NAME, lock_folder, unlock_folder
+    if args.out is None:
+        if args.merge:
+            raise ConfigError("--merge needs --out: the folder of the sweep whose shards have finished")
+        args.out = default_out(args)
+        print(f"note: --out not given: the sweep's folder is {args.out}", file=sys.stderr)
     if args.merge:
         lock = lock_folder(args.out)
         try:

@@ -271,8 +271,27 @@ def test_bad_shard_and_merge_of_no_sweep_are_one_line_errors(tmp_path, capsys):
     from arjax.sweep import main
     assert main(["--out", str(tmp_path / "a"), "--shard", "3/2"]) == 2
     assert main(["--out", str(tmp_path / "b"), "--merge"]) == 2
+    assert main(["--merge"]) == 2  # a merge names the folder it merges: no default
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 2 and "shard='3/2'" in err[0] and "no sweep.json" in err[1], err
+    assert len(err) == 3 and "shard='3/2'" in err[0] and "no sweep.json" in err[1], err
+    assert err[2] == "error: --merge needs --out: the folder of the sweep whose shards have finished", err
+
+
+def test_without_out_a_sweep_gets_a_folder_named_by_its_axes(tmp_path, capsys, monkeypatch):
+    """`python -m arjax.sweep --alphas 0.01,0.1,0.2` needs no --out: the folder names env, method and every
+    axis given, so the same command line finds its folder again (a resume, each shard) and another sweep
+    gets another one."""
+    from arjax.sweep import default_out, main, parse_args
+    monkeypatch.chdir(tmp_path)
+    assert main(["--plan", "--env", "inverted_pendulum", "--preset", "cpu", "--alphas", "0,0.1", "--seeds", "2",
+                 "--steps", "2000", "--backend", "spring"]) == 0
+    captured = capsys.readouterr()
+    folder = os.path.join("runs", "sweep-inverted_pendulum-pr-a0_0.1-2seeds")
+    assert f"note: --out not given: the sweep's folder is {folder}" in captured.err
+    assert f"starts it in {folder}" in captured.out and not os.path.exists("runs")
+    assert default_out(parse_args(["--alphas", "0.01,0.1,0.2"])) == os.path.join("runs", "sweep-hopper-pr-a0.01_0.1_0.2-5seeds")
+    axes = parse_args(["--method", "nr", "--alphas", "0.1", "--seeds", "1", "--ratios", "1,10", "--critic-lrs", "1e-3,3e-4"])
+    assert default_out(axes) == os.path.join("runs", "sweep-hopper-nr-a0.1-1seeds-n1_10-critic-lr0.001_0.0003")
 
 
 def test_plan_prints_the_members_and_writes_nothing(tmp_path, capsys):
