@@ -476,6 +476,7 @@ def _main(args, argv=()) -> int:
             raise ConfigError("--merge needs --out: the folder of the sweep whose shards have finished")
         args.out = default_out(args)
         print(f"note: --out not given: the sweep's folder is {args.out}", file=sys.stderr)
+        argv = list(argv) + ["--out", args.out]  # the processes a distributed sweep starts get it, not re-derive it
     if args.merge:
         lock = lock_folder(args.out)
         try:
