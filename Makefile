@@ -31,9 +31,11 @@ venv: $(STAMP)
 
 # PR-MDP, alpha 0.1, N 10, parameter noise (the paper's best PR setting). `auto` picks the `fast`
 # preset on a GPU and the CPU-sized one elsewhere (with a warning). Re-running resumes the same run.
+# Six line-search iterations: Hopper's next states were the shipped solver's bit for bit on the states
+# checked, and a GPU trains 1.29-1.33x the updates per second (docs/benchmarks-log.md).
 hopper-pr: venv
 	$(PY) -m arjax.train --env hopper --method pr --alpha 0.1 --ratio 10 --exploration param \
-		--preset auto --out runs/hopper-pr --resume $(ARGS)
+		--preset auto --ls-iterations 6 --out runs/hopper-pr --resume $(ARGS)
 
 # InvertedPendulum under PR (OU noise) on 2 CPU cores, about a minute.
 demo: venv

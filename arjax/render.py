@@ -202,34 +202,35 @@ def open_renderer(mj_model, height: int, width: int):
                            "--out x.html, which needs none") from None
 
 
-def draw(renderer, ep: Episode, camera: Optional[str], stride: int = 1) -> List[np.ndarray]:
-    """Every ``stride``-th frame as an (height, width, 3) uint8 image."""
+def draw(renderer, ep: Episode, camera: Optional[str], frames: Optional[Sequence[int]] = None) -> List[np.ndarray]:
+    """The episode's frames at the indices ``frames`` (default: all) as (height, width, 3) uint8 images."""
     import mujoco
     model = ep.mj_model
     cam = _camera(model, camera)
     data = mujoco.MjData(model)
     images = []
-    for frame in ep.frames[::stride]:
-        data.qpos[:], data.qvel[:] = np.asarray(frame.q), np.asarray(frame.qd)
+    for i in range(len(ep.frames)) if frames is None else frames:
+        data.qpos[:], data.qvel[:] = np.asarray(ep.frames[i].q), np.asarray(ep.frames[i].qd)
         mujoco.mj_forward(model, data)
         renderer.update_scene(data, camera=cam)
         images.append(renderer.render().copy())
     return images
 
 
-def video_stride(dt: float, fps: int = VIDEO_FPS) -> int:
-    """Frames to skip so that the video plays in real time at about ``fps``."""
-    return max(1, int(round(1.0 / (fps * dt))))
+def video_frames(n: int, dt: float, fps: int = VIDEO_FPS) -> range:
+    """The indices of ``n`` frames that play in real time at about ``fps``."""
+    return range(0, n, max(1, int(round(1.0 / (fps * dt)))))
 
 
-def filmstrip(rows: Sequence[List[np.ndarray]], frames: int = FILMSTRIP_FRAMES) -> np.ndarray:
-    """One row of ``frames`` evenly spaced images per episode, episodes stacked top to bottom; a short
-    episode's row is padded with its last image."""
-    strips = []
-    for images in rows:
-        picks = np.linspace(0, len(images) - 1, frames).round().astype(int)
-        strips.append(np.concatenate([images[i] for i in picks], axis=1))
-    return np.concatenate(strips, axis=0)
+def filmstrip_frames(n: int, frames: int = FILMSTRIP_FRAMES) -> List[int]:
+    """``frames`` evenly spaced indices of ``n`` frames, first and last included; only these are drawn,
+    since a software renderer takes most of a second per image."""
+    return [int(i) for i in np.linspace(0, n - 1, frames).round()]
+
+
+def filmstrip(rows: Sequence[List[np.ndarray]]) -> np.ndarray:
+    """Each row's images side by side, the rows (one per episode) stacked top to bottom."""
+    return np.concatenate([np.concatenate(images, axis=1) for images in rows], axis=0)
 
 
 def write_images(path: str, images: List[np.ndarray], fps: float) -> None:
@@ -275,11 +276,12 @@ def render(folder: str, out: str, masses: Sequence[float] = (1.0,), which: str =
         if ext == ".html":
             write_html(out, episodes[0])
         elif ext == ".png":
-            write_images(out, [filmstrip([draw(renderer, ep, camera) for ep in episodes])], VIDEO_FPS)
+            rows = [draw(renderer, ep, camera, filmstrip_frames(len(ep.frames))) for ep in episodes]
+            write_images(out, [filmstrip(rows)], VIDEO_FPS)
         else:
             ep = episodes[0]
-            stride = video_stride(ep.dt)
-            write_images(out, draw(renderer, ep, camera, stride), 1.0 / (stride * ep.dt))
+            shown = video_frames(len(ep.frames), ep.dt)
+            write_images(out, draw(renderer, ep, camera, shown), 1.0 / (shown.step * ep.dt))
     finally:
         if renderer is not None:
             renderer.close()

@@ -84,18 +84,21 @@ class FakeRenderer:
 
 def test_gif_mp4_and_filmstrip_hold_the_drawn_frames(policy_folder, tmp_path, monkeypatch):
     from PIL import Image
-    monkeypatch.setattr(render, "open_renderer", lambda model, h, w: FakeRenderer(h, w))
+    renderers = []
+    monkeypatch.setattr(render, "open_renderer",
+                        lambda model, h, w: renderers.append(FakeRenderer(h, w)) or renderers[-1])
     folder, _ = policy_folder
     quiet = lambda s: None
     eps = render.render(folder, str(tmp_path / "e.png"), [1.0, 2.0], height=4, width=6, progress=quiet)
     strip = np.asarray(Image.open(tmp_path / "e.png"))
     assert strip.shape == (2 * 4, render.FILMSTRIP_FRAMES * 6, 3)
+    assert renderers[-1].drawn == 2 * render.FILMSTRIP_FRAMES  # only the still's frames are drawn
     for row, ep in enumerate(eps):  # first and last frame of each episode, left and right
         for col, frame in ((0, ep.frames[0]), (-1, ep.frames[-1])):
             expect = int(np.clip(128 + 100 * float(frame.q[0]), 0, 255))
             assert strip[4 * row, col, 0] == expect
     (ep,) = render.render(folder, str(tmp_path / "e.gif"), [1.0], height=4, width=6, progress=quiet)
-    shown = len(ep.frames[::render.video_stride(ep.dt)])
+    shown = len(render.video_frames(len(ep.frames), ep.dt))
     assert Image.open(tmp_path / "e.gif").n_frames == shown
     try:
         import imageio.v3 as iio
@@ -131,12 +134,13 @@ def test_no_gl_is_one_line(policy_folder, tmp_path, monkeypatch):
     assert "\n" not in str(err.value)
 
 
-def test_filmstrip_and_stride():
-    rows = [[np.full((2, 3, 3), i, np.uint8) for i in range(10)], [np.full((2, 3, 3), 7, np.uint8)] * 3]
-    strip = render.filmstrip(rows, frames=4)
+def test_filmstrip_and_video_frames():
+    assert render.filmstrip_frames(10, frames=4) == [0, 3, 6, 9] and render.filmstrip_frames(3, frames=4) == [0, 1, 1, 2]
+    rows = [[np.full((2, 3, 3), i, np.uint8) for i in range(4)], [np.full((2, 3, 3), 7, np.uint8)] * 4]
+    strip = render.filmstrip(rows)
     assert strip.shape == (4, 12, 3)
-    assert [strip[0, 3 * j, 0] for j in range(4)] == [0, 3, 6, 9] and np.all(strip[2:] == 7)
-    assert render.video_stride(0.008) == 4 and render.video_stride(0.05) == 1
+    assert [strip[0, 3 * j, 0] for j in range(4)] == [0, 1, 2, 3] and np.all(strip[2:] == 7)
+    assert list(render.video_frames(9, 0.008)) == [0, 4, 8] and list(render.video_frames(3, 0.05)) == [0, 1, 2]
 
 
 @pytest.mark.parametrize("argv, says", [
