@@ -242,15 +242,37 @@ def _train_into(config: Config, out: str, resume: bool, include_buffer: bool, pr
         return _progress_line(rows[0], n_epochs - e - 1, epoch_seconds)
 
     logs = [MetricsLog(out, config, kept_rows, tracking or Tracking())] if writer else None
-    _, rows = train_epochs(config, [Member("", out if writer else None, config)], ts, epoch_compiled,
-                           lambda ts, e: evaluate(ts, jax.random.fold_in(k_eval, e)), first=start_epoch,
-                           n_epochs=n_epochs, stacked=False, logs=logs, save=save, progress_line=line,
-                           progress=progress, wall_before=wall_before, t_start=t_start, checkpoints=ckpt_dir,
-                           on_epoch=on_epoch)
+    try:
+        _, rows = train_epochs(config, [Member("", out if writer else None, config)], ts, epoch_compiled,
+                               lambda ts, e: evaluate(ts, jax.random.fold_in(k_eval, e)), first=start_epoch,
+                               n_epochs=n_epochs, stacked=False, logs=logs, save=save, progress_line=line,
+                               progress=progress, wall_before=wall_before, t_start=t_start, checkpoints=ckpt_dir,
+                               on_epoch=on_epoch)
+    except Stopped:
+        if writer:
+            progress(exported_policies(out))
+        raise
     if writer:
         plot_curve(read_metrics(metrics_path), os.path.join(out, "curve.png"),
                    title=f"{config.env} {config.method} alpha={config.alpha}")
+        progress(exported_policies(out))
     return rows[0] if rows else {}
+
+
+def exported_policies(out: str) -> str:
+    """Which exported policy is which, said where a run stops: a deterministic policy's return can swing by
+    thousands between evaluations (Hopper), so the last policy is often not the best."""
+    from arjax import export
+    said = []
+    for name, what in ((export.BEST, "the best evaluation"), (export.LATEST, "the last checkpoint")):
+        try:
+            meta = export.load_exported(os.path.join(out, name)).meta
+        except export.ExportError:
+            continue
+        value = meta.get("eval_return")
+        said.append(f"{os.path.join(out, name)} ({what}, epoch {meta['epoch']}"
+                    + (f", return {value:.1f})" if value is not None else ")"))
+    return "policies: " + "; ".join(said) if said else "policies: none exported yet"
 
 
 # Flags that a config's choices make inert: (does the config ignore them, the fields, why).

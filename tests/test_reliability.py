@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from arjax import checkpoint
+from arjax import checkpoint, export
 from arjax.run_io import read_metrics
 from arjax.runner import run
 from arjax.stopping import Stopped
@@ -71,9 +71,15 @@ def test_sigterm_checkpoints_the_epoch_then_resume_finishes(tmp_path):
     folder = str(tmp_path / "r")
     terminate = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s.startswith("epoch     1") else None
     handler = signal.getsignal(signal.SIGTERM)
+    said = []
     with pytest.raises(Stopped, match="after epoch 1"):
-        run(config, folder, progress=terminate)
+        run(config, folder, progress=lambda s: said.append(s) or terminate(s))
     assert signal.getsignal(signal.SIGTERM) == handler
+    # the stop says which policy file is which, with the epoch and return each file holds
+    best, last = (export.load_exported(f"{folder}/{name}").meta for name in (export.BEST, export.LATEST))
+    assert said[-1] == (f"policies: {folder}/{export.BEST} (the best evaluation, epoch {best['epoch']}, return "
+                        f"{best['eval_return']:.1f}); {folder}/{export.LATEST} (the last checkpoint, epoch 1"
+                        + (f", return {last['eval_return']:.1f})" if last["eval_return"] is not None else ")")), said[-1]
     assert checkpoint.latest_epoch(f"{folder}/checkpoints") == 1
     _pretend_the_first_process_took(1000.0, f"{folder}/metrics.jsonl")
     said, t0 = [], time.time()
@@ -498,7 +504,9 @@ def test_first_run_messages(tmp_path, capsys):
     folder = str(tmp_path / "r")
     flags = cli_flags(TINY) + ["--out", folder]
     assert runner.main(flags) == 0
-    capsys.readouterr()
+    first = capsys.readouterr().out.splitlines()
+    assert first[-1].startswith(f"policies: {folder}/{export.BEST} (the best evaluation, epoch ") and \
+        f"; {folder}/{export.LATEST} (the last checkpoint, epoch {TINY.epochs}, return " in first[-1], first[-1]
     assert runner.main(flags + ["--resume"]) == 0
     out = capsys.readouterr().out
     assert f"already finished at epoch {TINY.epochs}" in out and folder in out
