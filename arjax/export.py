@@ -22,6 +22,7 @@ from typing import Any, NamedTuple, Optional
 import numpy as np
 
 from arjax import __version__
+from arjax.run_io import names_its_file
 
 LATEST = "policy.npz"
 BEST = "policy_best.npz"
@@ -84,10 +85,11 @@ def export_policy(path: str, actor, obs_stats, config, epoch: int, eval_return: 
     buf = io.BytesIO()
     np.savez(buf, meta=np.asarray(json.dumps(meta)), **arrays)
     tmp = path + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
+    with names_its_file(path):
+        with open(tmp, "wb") as f:
+            f.write(buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
     os.replace(tmp, path)
 
 

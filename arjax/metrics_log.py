@@ -18,6 +18,8 @@ import shutil
 import sys
 from typing import NamedTuple, Optional
 
+from arjax.run_io import names_its_file
+
 METRICS = "metrics.jsonl"
 TENSORBOARD = "tensorboard"
 
@@ -129,7 +131,7 @@ class MetricsLog:
             self._wandb.log(values, step=step, commit=True)
 
     def append(self, row: dict) -> None:
-        with open(self.path, "a") as f:
+        with names_its_file(self.path), open(self.path, "a") as f:
             f.write(json.dumps(row) + "\n")
             f.flush()
         self._views(row)

@@ -5,6 +5,7 @@ members gathered into one file for results/.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from typing import Optional, Sequence
@@ -14,12 +15,25 @@ import numpy as np
 from arjax.grid import EvaluationError
 
 
+@contextlib.contextmanager
+def names_its_file(path: str):
+    """An OSError met while writing ``path`` carries that name: one raised by write(), flush() or close() of an
+    open file has none, and a full disk's one-line error (checkpoint.disk_full_is_one_line) names the file."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename is None and exc.errno is not None:
+            raise OSError(exc.errno, exc.strerror, path) from exc
+        raise
+
+
 def write_json_atomic(path: str, data) -> None:
     tmp = f"{path}.tmp{os.getpid()}"  # per process: the shards of a sweep write the same sweep.json at once
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
+    with names_its_file(path):
+        with open(tmp, "w") as f:
+            json.dump(data, f, indent=2, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
     os.replace(tmp, path)
 
 

@@ -2,9 +2,12 @@
 elsewhere the tests are skipped and say why. Each case runs the train command in a process of its own."""
 
 import errno
+import os
+import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from arjax import checkpoint
@@ -38,7 +41,10 @@ def test_a_full_disk_is_one_line_naming_the_epoch_kept_and_so_is_its_resume(smal
     for done in (first, again):
         errors = [ln for ln in done.stderr.splitlines() if ln.strip() and not ln.startswith("warning:")]
         assert done.returncode == 1 and len(errors) == 1, done.stderr[-3000:]
-        assert errors[0].startswith("error: disk full: the checkpoint of epoch ") and "--resume" in errors[0], errors
+        # The checkpoint or another file of the run meets the full disk first, as orbax's deletion of an older
+        # checkpoint and the exported policies' writes fall; either way the line names what was not written.
+        assert re.match(rf"error: disk full: (the checkpoint of epoch \d+|{re.escape(out)}/\S+) could not be written",
+                        errors[0]) and "--resume" in errors[0], errors
         assert "Traceback" not in done.stderr
     kept = checkpoint.latest_epoch(f"{out}/checkpoints")
     assert kept is not None and f"the newest complete one is epoch {kept}" in again.stderr
@@ -60,6 +66,27 @@ def test_a_full_disk_met_outside_a_checkpoint_is_the_same_one_line(tmp_path):
     with pytest.raises(PermissionError):
         with checkpoint.disk_full_is_one_line(ckpts):
             raise PermissionError(errno.EACCES, "Permission denied", metrics)
+
+
+def test_a_write_that_meets_a_full_disk_names_its_file(small_disk):
+    """write() and close() of an open file raise ENOSPC without a file name; the run's writers add it."""
+    from arjax import export
+    from arjax.config import CPU
+    from arjax.normalizer import RunningStats
+    from arjax.run_io import write_json_atomic
+    with open(small_disk / "filler", "wb") as f:
+        with pytest.raises(OSError):
+            f.write(b"\0" * 400 * 1024)
+            f.flush()
+            os.fsync(f.fileno())
+    ckpts = str(small_disk / "checkpoints")
+    stats = RunningStats(mean=np.zeros(3), var=np.ones(3), count=np.ones(()))
+    for path, write in ((small_disk / "config.json", lambda p: write_json_atomic(p, {"rows": list(range(20_000))})),
+                        (small_disk / export.LATEST, lambda p: export.export_policy(
+                            p, {"w": np.zeros((256, 256), np.float32)}, stats, CPU, 1))):
+        with pytest.raises(checkpoint.CheckpointError, match=f"^disk full: {re.escape(str(path))} could not be written"):
+            with checkpoint.disk_full_is_one_line(ckpts):
+                write(str(path))
 
 
 def test_an_out_on_a_read_only_file_system_is_one_line(small_disk):
