@@ -473,7 +473,7 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(tmp_pat
             h.truncate(1)
     said = []
     run(TINY, broken, resume=True, progress=said.append)
-    warned = [s for s in said if "damaged" in s]
+    warned = [s for s in said if "is damaged" in s]  # the tmp folder's name holds "damaged" too
     assert len(warned) == 1 and f"epoch {last}" in warned[0] and f"from epoch {last - 1}" in warned[0], said
     assert os.path.isdir(f"{broken}/checkpoints-damaged/{last}")
     got, want = _final_state(broken), _final_state(whole)
