@@ -41,8 +41,8 @@ def test_a_full_disk_is_one_line_naming_the_epoch_kept_and_so_is_its_resume(smal
     for done in (first, again):
         errors = [ln for ln in done.stderr.splitlines() if ln.strip() and not ln.startswith("warning:")]
         assert done.returncode == 1 and len(errors) == 1, done.stderr[-3000:]
-        # The checkpoint or another file of the run meets the full disk first, as orbax's deletion of an older
-        # checkpoint and the exported policies' writes fall; either way the line names what was not written.
+        # Which write meets the full disk first varies with the timing of orbax's deletion of older checkpoints:
+        # the checkpoint, or another file of the run. Either way the line names what was not written.
         assert re.match(rf"error: disk full: (the checkpoint of epoch \d+|{re.escape(out)}/\S+) could not be written",
                         errors[0]) and "--resume" in errors[0], errors
         assert "Traceback" not in done.stderr
