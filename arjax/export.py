@@ -22,7 +22,7 @@ from typing import Any, NamedTuple, Optional
 import numpy as np
 
 from arjax import __version__
-from arjax.run_io import names_its_file
+from arjax.run_io import write_atomic
 
 LATEST = "policy.npz"
 BEST = "policy_best.npz"
@@ -84,13 +84,7 @@ def export_policy(path: str, actor, obs_stats, config, epoch: int, eval_return: 
             "eval_return": None if eval_return is None else float(eval_return), "sha256": _checksum(arrays)}
     buf = io.BytesIO()
     np.savez(buf, meta=np.asarray(json.dumps(meta)), **arrays)
-    tmp = path + ".tmp"
-    with names_its_file(path):
-        with open(tmp, "wb") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_atomic(path, buf.getvalue())
 
 
 def load_exported(path: str) -> ExportedPolicy:

@@ -202,14 +202,14 @@ def open_renderer(mj_model, height: int, width: int):
                            "--out x.html, which needs none") from None
 
 
-def draw(renderer, ep: Episode, camera: Optional[str], frames: Optional[Sequence[int]] = None) -> List[np.ndarray]:
-    """The episode's frames at the indices ``frames`` (default: all) as (height, width, 3) uint8 images."""
+def draw(renderer, ep: Episode, camera: Optional[str], frames: Sequence[int]) -> List[np.ndarray]:
+    """The episode's frames at the indices ``frames`` as (height, width, 3) uint8 images."""
     import mujoco
     model = ep.mj_model
     cam = _camera(model, camera)
     data = mujoco.MjData(model)
     images = []
-    for i in range(len(ep.frames)) if frames is None else frames:
+    for i in frames:
         data.qpos[:], data.qvel[:] = np.asarray(ep.frames[i].q), np.asarray(ep.frames[i].qd)
         mujoco.mj_forward(model, data)
         renderer.update_scene(data, camera=cam)

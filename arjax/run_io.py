@@ -27,14 +27,20 @@ def names_its_file(path: str):
         raise
 
 
-def write_json_atomic(path: str, data) -> None:
+def write_atomic(path: str, data: bytes) -> None:
+    """``data`` into ``path`` through a synced temporary file and a rename, so a kill leaves the old file or
+    the new one, never half of one."""
     tmp = f"{path}.tmp{os.getpid()}"  # per process: the shards of a sweep write the same sweep.json at once
     with names_its_file(path):
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=2, sort_keys=True)
+        with open(tmp, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def write_json_atomic(path: str, data) -> None:
+    write_atomic(path, json.dumps(data, indent=2, sort_keys=True).encode())
 
 
 def truncate_metrics(path: str, epoch: int) -> float:
