@@ -315,8 +315,12 @@ def main(argv=None):
     g.add_argument("--seconds", type=float, default=130.0, help="wall-time budget per lever, compile included")
     g.add_argument("--snapshot-every", type=float, default=5.0, help="seconds between policy snapshots")
     g.add_argument("--learning-episodes", type=int, default=32, help="evaluation episodes per snapshot and member")
-    g.add_argument("--stable-from", type=float, default=2500.0,
-                   help="the return after which a seed's fall below its best is reported")
+    g.add_argument("--thresholds", default=None, metavar="R,R,...",
+                   help="returns to time the mean to (default: the domain's, e.g. Hopper 1000,2000,3000, "
+                        "HalfCheetah 2000,4000,8000, Humanoid 1000,3000,5000)")
+    g.add_argument("--stable-from", type=float, default=None,
+                   help="the return after which a seed's fall below its best is reported (default: 5/6 of the "
+                        "domain's last threshold, Hopper 2500)")
     g.add_argument("--no-floor", action="store_true", help="skip the env-only floor at each lever's batch")
     g.add_argument("--peer", default=None, choices=["sac"],
                    help="also train brax's SAC with its published settings, timed by the same clock")

@@ -117,10 +117,10 @@ def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings
 
 def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_every: float, eval_every: int,
                settings: Optional[dict] = None, progress: Callable = print, env=None) -> dict:
-    """The peer's row in learning_bench's record format (one 'alpha' key, "0": SAC is not robust)."""
+    """The peer's row in learning_bench's record format (one 'alpha' key, "0": SAC is not robust); its times
+    to thresholds come from ``learning_bench.summarise``."""
     import jax
 
-    from arjax.learning_bench import THRESHOLDS, time_to
     runs = []
     for seed in seeds:
         progress(f"[brax sac] {env_name} seed {seed}, {seconds:g} s")
@@ -137,7 +137,6 @@ def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_eve
     upe = settings["grad_updates_per_step"] / settings["num_envs"]  # updates per env step
     grad_steps = [int(max(0.0, x - settings["min_replay_size"]) * upe) for x in steps]
     entry = {"mean_curve": mean.tolist(), "seed_curves": [list(c) for c in seed_curves],
-             "time_to": {f"{th:g}": time_to(grid, mean, th) for th in THRESHOLDS},
              "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
              "best_mean_at_s": float(grid[int(mean.argmax())])}
     return {"lever": "brax sac (published settings)", "peer": "sac", "config": {"env": env_name, **settings},

@@ -20,11 +20,13 @@ Every snapshot meets the same episode starts (common random numbers), so curves 
 clock after the levers (arjax/brax_peer.py).
 
 ``--learning-from a.json,b.json`` prints the table of earlier runs together (and ``--figure``, ``--csv``),
-so levers timed in separate jobs on the same card can be shown side by side.
+so levers timed in separate jobs on the same card can be shown side by side; records of several domains
+get one panel each.
 
-Reported per lever and alpha: the time to a mean (over seeds) return of each threshold, the final and
-best mean return, the worst fall of any seed below its best after it first passed ``--stable-from``
-(as a fraction of that best), critic updates/s per member, env steps/s in all, and the env-only floor
+Reported per lever and alpha: the time to a mean (over seeds) return of each threshold (``--thresholds``,
+by default the domain's: ``THRESHOLDS``), the final and best mean return, the worst fall of any seed below
+its best after it first passed ``--stable-from`` (as a fraction of that best; by default 5/6 of the
+domain's target), critic updates/s per member, env steps/s in all, and the env-only floor
 at the same batch (every member's envs) measured in the same process after the clock stopped.
 """
 
@@ -39,7 +41,26 @@ from typing import Any, List, NamedTuple, Optional, Sequence
 
 import numpy as np
 
-THRESHOLDS = (1000.0, 2000.0, 3000.0)
+DEFAULT_THRESHOLDS = (1000.0, 2000.0, 3000.0)
+# The learning targets of BENCHMARKS.md, per domain: each row's times are to a return on the way there
+# and to the target itself, so a HalfCheetah row is not read against Hopper's 3000.
+THRESHOLDS = {"hopper": DEFAULT_THRESHOLDS, "walker2d": DEFAULT_THRESHOLDS, "ant": DEFAULT_THRESHOLDS,
+              "halfcheetah": (2000.0, 4000.0, 8000.0), "humanoid": (1000.0, 3000.0, 5000.0)}
+
+
+def thresholds_of(env_name: str) -> tuple:
+    return THRESHOLDS.get(env_name, DEFAULT_THRESHOLDS)
+
+
+def stable_from_of(env_name: str) -> float:
+    """Where a seed's fall below its best starts to count: 5/6 of the domain's target, as Hopper's 2500 of 3000."""
+    return 5.0 / 6.0 * thresholds_of(env_name)[-1]
+
+
+def thresholds_in(record: dict) -> tuple:
+    """The thresholds a record was timed to, read from its own keys (older records included)."""
+    entry = next(iter(record["by_alpha"].values()))
+    return tuple(sorted(float(k) for k in entry["time_to"]))
 
 
 class Snapshot(NamedTuple):
@@ -107,7 +128,8 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     """Train every (alpha, seed) member of ``config`` on ``env_name`` as one vmapped program for ``seconds``,
     then evaluate its snapshots. Returns the lever's record (curves, phases, throughput). ``export_dir``
     receives each member's last snapshot as ``a<alpha>-s<seed>/policy.npz`` and its best-evaluated one as
-    ``policy_best.npz`` (arjax.export), folders that ``arjax.load_policy`` and ``arjax.evaluate`` read."""
+    ``policy_best.npz`` (arjax.export), folders that ``arjax.load_policy`` and ``arjax.evaluate`` read.
+    ``summarise`` adds the times to thresholds and the falls."""
     import jax
     import jax.numpy as jnp
 
@@ -185,7 +207,6 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
         by_alpha[f"{a:g}"] = {
             "mean_curve": mean.tolist(),
             "seed_curves": per_member[:, cols].T.tolist(),
-            "time_to": {f"{th:g}": time_to(walls, mean, th) for th in THRESHOLDS},
             "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
             "best_mean_at_s": float(walls[int(mean.argmax())]),
         }
@@ -215,23 +236,35 @@ def export_snapshots(folder: str, config, members, snaps: Sequence[Snapshot], pe
                                  snap[2] if config.uses_adversary else None)
 
 
-def add_stability(record: dict, start: float) -> None:
+def summarise(record: dict, thresholds: Sequence[float], stable_from: float) -> dict:
+    """Time the mean curve of each alpha to ``thresholds`` and find each seed's worst fall after ``stable_from``.
+    Both read only the stored curves, so earlier records can be summarised again (--learning-from)."""
     for entry in record["by_alpha"].values():
-        falls = [worst_fall(curve, start) for curve in entry["seed_curves"]]
-        entry["worst_fall_after"] = {"from": start, "per_seed": falls}
+        entry["time_to"] = {f"{th:g}": time_to(record["walls"], entry["mean_curve"], th) for th in thresholds}
+        falls = [worst_fall(curve, stable_from) for curve in entry["seed_curves"]]
+        entry["worst_fall_after"] = {"from": stable_from, "per_seed": falls}
+    return record
 
 
 def table(records: List[dict]) -> str:
+    """One row per lever and alpha; records of several domains get a block each, headed by the domain."""
     # As wide as the longest lever: levers often differ only in their last override.
     width = max([len("lever")] + [len(r["lever"]) for r in records])
-    head = (f"{'lever':{width}s} {'alpha':>5s} " + " ".join(f"{'t>=' + format(th, 'g'):>8s}" for th in THRESHOLDS)
-            + f" {'final':>7s} {'best':>7s} {'fall':>5s} {'upd/s':>7s} {'env/s':>10s} {'floor/s':>10s}"
-              f" {'ratio':>5s} {'ready s':>7s}")
-    lines = [head]
+    several = len({r["config"]["env"] for r in records}) > 1
+    lines, shown = [], None
     for r in records:
+        ths = thresholds_in(r)
+        if (r["config"]["env"], ths) != shown:
+            if several:
+                lines.append(f"{r['config']['env']}:")
+            lines.append(f"{'lever':{width}s} {'alpha':>5s} "
+                         + " ".join(f"{'t>=' + format(th, 'g'):>8s}" for th in ths)
+                         + f" {'final':>7s} {'best':>7s} {'fall':>5s} {'upd/s':>7s} {'env/s':>10s} {'floor/s':>10s}"
+                           f" {'ratio':>5s} {'ready s':>7s}")
+            shown = (r["config"]["env"], ths)
         for a, e in r["by_alpha"].items():
-            tt = " ".join(f"{e['time_to'][format(th, 'g')]:8.0f}" if e["time_to"][format(th, "g")] is not None
-                          else f"{'-':>8s}" for th in THRESHOLDS)
+            reached = [e["time_to"][format(th, "g")] for th in ths]
+            tt = " ".join(f"{t:8.0f}" if t is not None else f"{'-':>8s}" for t in reached)
             falls = [f for f in e.get("worst_fall_after", {}).get("per_seed", []) if f is not None]
             fall = f"{max(falls):5.2f}" if falls else f"{'-':>5s}"
             floor = r.get("floor_steps_per_s")
@@ -260,25 +293,40 @@ def write_csv(path: str, records: List[dict]) -> None:
 
 
 def plot(path: str, records: List[dict], title: str) -> None:
+    """Return against wall time, one line per lever and alpha; one panel per domain where records span several."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for r in records:
-        for a, e in r["by_alpha"].items():
-            label = textwrap.shorten(r["lever"], 60) + (f" (alpha {a})" if len(r["by_alpha"]) > 1 else "")
-            line, = ax.plot(r["walls"], e["mean_curve"], label=label, lw=2)
-            for s in e["seed_curves"]:
-                ax.plot(r["walls"], s, color=line.get_color(), lw=0.6, alpha=0.35)
-    top = max(max(e["mean_curve"]) for r in records for e in r["by_alpha"].values())
-    for th in THRESHOLDS:
-        if th <= 1.2 * top:
-            ax.axhline(th, color="grey", lw=0.5, ls=":")
-    ax.set_xlim(0, max(r["walls"][-1] for r in records))
-    ax.set_xlabel("wall time since the lever's start, compile included (s)")
-    ax.set_ylabel("deterministic return at nominal mass")
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=6, loc="upper left")
+    envs = list(dict.fromkeys(r["config"]["env"] for r in records))
+    cols = min(len(envs), 3)
+    rows = -(-len(envs) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(7 if cols == 1 else 4.2 * cols, 4.2 if rows == 1 else 3.4 * rows),
+                             squeeze=False)
+    for i, (ax, env) in enumerate(zip(axes.flat, envs)):
+        mine = [r for r in records if r["config"]["env"] == env]
+        for r in mine:
+            for a, e in r["by_alpha"].items():
+                label = textwrap.shorten(r["lever"], 60) + (f" (alpha {a})" if len(r["by_alpha"]) > 1 else "")
+                line, = ax.plot(r["walls"], e["mean_curve"], label=label, lw=2)
+                for s in e["seed_curves"]:
+                    ax.plot(r["walls"], s, color=line.get_color(), lw=0.6, alpha=0.35)
+        top = max(max(e["mean_curve"]) for r in mine for e in r["by_alpha"].values())
+        for th in sorted({th for r in mine for th in thresholds_in(r)}):
+            if th <= 1.2 * top:
+                ax.axhline(th, color="grey", lw=0.5, ls=":")
+        ax.set_xlim(0, max(r["walls"][-1] for r in mine))
+        if len(envs) == 1:
+            ax.set_xlabel("wall time since the lever's start, compile included (s)")
+            ax.set_ylabel("deterministic return at nominal mass")
+        else:
+            ax.set_title(env, fontsize=9)
+            ax.set_xlabel("wall time, compile included (s)", fontsize=8)
+            if i % cols == 0:
+                ax.set_ylabel("deterministic return, nominal mass", fontsize=8)
+        ax.legend(fontsize=6, loc="upper left")
+    for ax in list(axes.flat)[len(envs):]:
+        ax.set_visible(False)
+    (axes[0, 0].set_title if len(envs) == 1 else fig.suptitle)(title, fontsize=9)
     fig.tight_layout()
     tmp = path + ".tmp.png"
     fig.savefig(tmp, dpi=120)
@@ -297,20 +345,25 @@ def floor_at(env_name: str, config, total_envs: int) -> float:
     return env_floor(env, total_envs, 50, 2, jax.random.PRNGKey(0))[0]
 
 
-def merge(paths: Sequence[str], figure: Optional[str], csv_path: Optional[str]) -> int:
-    """The table (and figure, CSV) of records that separate runs wrote with --json, side by side."""
+def merge(paths: Sequence[str], figure: Optional[str], csv_path: Optional[str],
+          thresholds: Optional[Sequence[float]] = None, stable_from: Optional[float] = None) -> int:
+    """The table (and figure, CSV) of records that separate runs wrote with --json, side by side, each timed
+    to ``thresholds`` and ``stable_from`` (default: its own domain's)."""
     records = []
     for path in paths:
         with open(path) as f:
             records += json.load(f)
+    for r in records:
+        env = r["config"]["env"]
+        summarise(r, thresholds or thresholds_of(env), stable_from_of(env) if stable_from is None else stable_from)
     print(table(records))
     if csv_path:
         write_csv(csv_path, records)
     if figure:
         devices = sorted({r["device"] for r in records})
-        env = records[0]["config"]["env"]
+        envs = ", ".join(dict.fromkeys(r["config"]["env"] for r in records))
         seeds = sorted({len(r["members"]) for r in records})
-        plot(figure, records, f"{env}, {'/'.join(map(str, seeds))} members per lever, {', '.join(devices)}")
+        plot(figure, records, f"{envs}, {'/'.join(map(str, seeds))} members per lever, {', '.join(devices)}")
     return 0
 
 
@@ -324,10 +377,13 @@ def main(args) -> int:
     """``python -m arjax.bench --learning ENV ...`` (arjax.bench parses the flags)."""
     from arjax.config import BRAX_ENVS, ConfigError, validate
     from arjax.sweep import parse_floats
+    given = tuple(sorted(parse_floats(args.thresholds, "thresholds"))) if args.thresholds else None
     if args.learning_from:
-        return merge(args.learning_from.split(","), args.figure, args.csv)
+        return merge(args.learning_from.split(","), args.figure, args.csv, given, args.stable_from)
     if args.learning not in BRAX_ENVS:
         raise ConfigError(f"learning={args.learning!r} must be one of {', '.join(BRAX_ENVS)}")
+    thresholds = given or thresholds_of(args.learning)
+    stable_from = stable_from_of(args.learning) if args.stable_from is None else args.stable_from
     # --peer without --lever times the peer alone (to be merged with --learning-from).
     levers = [(spec, validate(parse_lever(spec).replace(env=args.learning)))  # every lever checked up front
               for spec in (args.lever or ([] if args.peer else ["fast"]))]
@@ -367,7 +423,7 @@ def main(args) -> int:
         r = learning_run(config, args.learning, lever_alphas, list(range(args.seeds)), args.seconds,
                          args.snapshot_every, args.learning_episodes, export_dir=export_dir)
         r["lever"] = spec
-        add_stability(r, args.stable_from)
+        summarise(r, thresholds, stable_from)
         if not args.no_floor:
             r["floor_steps_per_s"] = floor_at(args.learning, config, len(r["members"]) * config.num_envs)
         records.append(r)
@@ -378,7 +434,7 @@ def main(args) -> int:
         from arjax.brax_peer import sac_record
         r = sac_record(args.learning, list(range(peer_seeds)), args.seconds, args.snapshot_every,
                        args.peer_eval_every)
-        add_stability(r, args.stable_from)
+        summarise(r, thresholds, stable_from)
         records.append(r)
         print(table([r]), flush=True)
         write(records)

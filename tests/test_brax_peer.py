@@ -52,7 +52,7 @@ def test_a_tiny_peer_run_gives_a_row_of_the_learning_table():
     from brax import envs
 
     from arjax.brax_peer import sac_record
-    from arjax.learning_bench import add_stability, table, write_csv
+    from arjax.learning_bench import summarise, table, write_csv
     tiny = dict(num_timesteps=100_000, reward_scaling=10, episode_length=64, normalize_observations=True,
                 action_repeat=1, discounting=0.99, learning_rate=3e-4, num_envs=16, batch_size=32,
                 grad_updates_per_step=4, max_devices_per_host=1, max_replay_size=10_000, min_replay_size=64,
@@ -60,7 +60,7 @@ def test_a_tiny_peer_run_gives_a_row_of_the_learning_table():
     seconds = 4.0
     r = sac_record("fast", [0, 1], seconds, 1.0, 1024, settings=tiny, env=envs.get_environment("fast"),
                    progress=lambda line: None)
-    add_stability(r, 2500.0)
+    summarise(r, (1000.0, 2000.0, 3000.0), 2500.0)
     runs = r["seed_runs"]
     assert len(runs) == 2
     for run in runs:

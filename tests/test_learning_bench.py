@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from arjax.config import ConfigError
-from arjax.learning_bench import lever_slug, parse_lever, time_to, worst_fall
+from arjax.learning_bench import lever_slug, parse_lever, stable_from_of, summarise, thresholds_of, time_to, worst_fall
 
 
 def test_time_to_is_the_first_wall_time_at_or_over_the_threshold():
@@ -23,6 +23,55 @@ def test_worst_fall_counts_only_after_the_curve_first_reaches_the_start():
     assert worst_fall([2000, 100, 2600, 3000, 2100, 2900], 2500) == pytest.approx(0.3)
     assert worst_fall([2000, 100, 2400], 2500) is None
     assert worst_fall([2600, 2700, 2800], 2500) == 0.0
+
+
+def test_each_domain_is_timed_to_its_own_target():
+    assert thresholds_of("hopper") == (1000.0, 2000.0, 3000.0) and stable_from_of("hopper") == pytest.approx(2500.0)
+    assert thresholds_of("halfcheetah")[-1] == 8000.0 and thresholds_of("humanoid")[-1] == 5000.0
+    assert thresholds_of("swimmer") == (1000.0, 2000.0, 3000.0)  # no target of its own
+
+
+def record_of(env, walls, seed_curves, lever="fast"):
+    """A record as --json writes it, with only the fields the summaries, table, figure and CSV read."""
+    curves = np.asarray(seed_curves, float)
+    mean = curves.mean(axis=0)
+    return {"lever": lever, "config": {"env": env}, "members": [[0.1, s] for s in range(len(curves))],
+            "walls": list(walls), "env_steps": [0] * len(walls), "grad_steps": [0] * len(walls),
+            "phases": {"ready_s": 5.0}, "updates_per_s": 1.0, "env_steps_per_s": 1.0, "device": "cpu",
+            "by_alpha": {"0.1": {"mean_curve": mean.tolist(), "seed_curves": curves.tolist(),
+                                 "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
+                                 "best_mean_at_s": float(walls[int(mean.argmax())])}}}
+
+
+def test_summarise_times_the_mean_and_finds_each_seeds_fall():
+    r = summarise(record_of("humanoid", [10, 20, 30, 40], [[0, 2000, 6000, 3000], [0, 4000, 4000, 5000]]),
+                  (1000.0, 3000.0, 5000.0), 4000.0)
+    entry = r["by_alpha"]["0.1"]
+    # mean curve 0, 3000, 5000, 4000
+    assert entry["time_to"] == {"1000": 20.0, "3000": 20.0, "5000": 30.0}
+    assert entry["worst_fall_after"] == {"from": 4000.0, "per_seed": [pytest.approx(0.5), 0.0]}
+
+
+def test_earlier_records_of_two_domains_are_retimed_to_their_own_targets(tmp_path, capsys):
+    from arjax.bench import main
+    walls = [10.0, 20.0, 30.0]
+    a, b = tmp_path / "hopper.json", tmp_path / "cheetah.json"
+    a.write_text(json.dumps([record_of("hopper", walls, [[500, 2600, 3100], [500, 2400, 2900]])]))
+    b.write_text(json.dumps([record_of("halfcheetah", walls, [[500, 4500, 9000], [500, 3500, 7400]])]))
+    assert main(["--learning-from", f"{a},{b}", "--figure", str(tmp_path / "both.png"),
+                 "--csv", str(tmp_path / "both.csv")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [l for l in lines if l.endswith(":")] == ["hopper:", "halfcheetah:"]
+    heads = [l.split() for l in lines if l.startswith("lever")]
+    assert [h[2:5] for h in heads] == [["t>=1000", "t>=2000", "t>=3000"], ["t>=2000", "t>=4000", "t>=8000"]]
+    rows = [l.split() for l in lines if l.startswith("fast")]
+    assert rows[0][2:5] == ["20", "20", "30"]  # Hopper's mean 500, 2500, 3000
+    assert rows[1][2:5] == ["20", "20", "30"] and rows[1][7] == "0.00"  # HalfCheetah's mean 4000 and 8200; no fall
+    assert (tmp_path / "both.png").stat().st_size > 0
+    # Given thresholds apply to every record.
+    assert main(["--learning-from", f"{a},{b}", "--thresholds", "3000,100"]) == 0
+    heads = [l.split() for l in capsys.readouterr().out.splitlines() if l.startswith("lever")]
+    assert [h[2:4] for h in heads] == [["t>=100", "t>=3000"]] * 2
 
 
 def test_parse_lever_applies_overrides_and_refuses_bad_ones():
