@@ -322,6 +322,12 @@ def main(argv=None):
                    help="the return after which a seed's fall below its best is reported (default: 5/6 of the "
                         "domain's last threshold, Hopper 2500)")
     g.add_argument("--no-floor", action="store_true", help="skip the env-only floor at each lever's batch")
+    g.add_argument("--target-actor", action="store_true",
+                   help="also evaluate each snapshot's target actor (the Polyak average the critic's target reads), "
+                        "as a row of its own; training is unchanged")
+    g.add_argument("--averaged-actor", type=float, default=None, metavar="SECONDS",
+                   help="also evaluate, at each snapshot, the mean of the actor's snapshots over the last SECONDS, "
+                        "as a row of its own; training is unchanged")
     g.add_argument("--peer", default=None, choices=["sac"],
                    help="also train brax's SAC with its published settings, timed by the same clock")
     g.add_argument("--peer-seeds", type=int, default=None, help="seeds of the peer, one after another "

@@ -19,6 +19,10 @@ Every snapshot meets the same episode starts (common random numbers), so curves 
 ``--peer sac`` adds brax's own SAC with its published settings as a reference row, timed by the same
 clock after the levers (arjax/brax_peer.py).
 
+``--target-actor`` and ``--averaged-actor SECONDS`` also evaluate, at the same snapshots and in the same
+call, the actor's Polyak target and the mean of its recent snapshots: policies that make the learner no
+slower, read off the same training, each as a row of its own.
+
 ``--learning-from a.json,b.json`` prints the table of earlier runs together (and ``--figure``, ``--csv``),
 so levers timed in separate jobs on the same card can be shown side by side; records of several domains
 get one panel each.
@@ -71,6 +75,7 @@ class Snapshot(NamedTuple):
     actor: Any  # stacked over members
     obs_stats: Any
     adversary: Any
+    actor_target: Any  # the Polyak average the critic's target reads (tau per update)
 
 
 def parse_lever(spec: str):
@@ -123,13 +128,29 @@ def worst_fall(curve: Sequence[float], start: float) -> Optional[float]:
     return float(worst) if armed else None
 
 
+def averaged_actors(walls: Sequence[float], actors: Sequence[Any], window: float) -> List[Any]:
+    """For each snapshot i, the mean of the actor parameters of the snapshots taken in (walls[i] - window,
+    walls[i]]: a policy that training made without changing training, read off the snapshots."""
+    import jax
+    out = []
+    for i, w in enumerate(walls):
+        mine = [a for v, a in zip(walls[:i + 1], actors[:i + 1]) if v > w - window] or [actors[i]]
+        out.append(jax.tree.map(lambda *xs: sum(xs) / len(xs), *mine))
+    return out
+
+
 def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence[int], seconds: float,
-                 snapshot_every: float, eval_episodes: int, progress=print, export_dir: Optional[str] = None) -> dict:
+                 snapshot_every: float, eval_episodes: int, progress=print, export_dir: Optional[str] = None,
+                 target_actor: bool = False, averaged_over: Optional[float] = None) -> List[dict]:
     """Train every (alpha, seed) member of ``config`` on ``env_name`` as one vmapped program for ``seconds``,
-    then evaluate its snapshots. Returns the lever's record (curves, phases, throughput). ``export_dir``
-    receives each member's last snapshot as ``a<alpha>-s<seed>/policy.npz`` and its best-evaluated one as
-    ``policy_best.npz`` (arjax.export), folders that ``arjax.load_policy`` and ``arjax.evaluate`` read.
-    ``summarise`` adds the times to thresholds and the falls."""
+    then evaluate its snapshots. Returns the lever's record (curves, phases, throughput), then one record per
+    other policy evaluated at the same snapshots: ``target_actor`` (the actor's Polyak target) and
+    ``averaged_over`` (the mean of the actor's snapshots over that many seconds, ``averaged_actors``); each
+    record's ``view`` names its policy. Every view runs on each snapshot's own normaliser, in the same
+    batched evaluation. ``export_dir`` receives each member's last snapshot as ``a<alpha>-s<seed>/policy.npz``
+    and its best-evaluated one as ``policy_best.npz`` (arjax.export), folders that ``arjax.load_policy`` and
+    ``arjax.evaluate`` read; another view's go to ``export_dir-<view>``. ``summarise`` adds the times to
+    thresholds and the falls."""
     import jax
     import jax.numpy as jnp
 
@@ -165,7 +186,8 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     def snapshot(ts, wall):
         copy = lambda tree: jax.tree.map(jnp.copy, tree)
         return Snapshot(wall=wall, env_steps=int(ts.env_steps[0]), grad_steps=int(ts.grad_steps[0]), epochs=epochs,
-                        actor=copy(ts.actor), obs_stats=copy(ts.obs_stats), adversary=copy(ts.adversary))
+                        actor=copy(ts.actor), obs_stats=copy(ts.obs_stats), adversary=copy(ts.adversary),
+                        actor_target=copy(ts.actor_target) if target_actor else None)
 
     snaps = [snapshot(ts, time.time() - t0)]
     env_steps0, grad_steps0, t_train0 = int(ts.env_steps[0]), int(ts.grad_steps[0]), time.time()
@@ -182,44 +204,57 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     env_steps1, grad_steps1 = int(ts.env_steps[0]), int(ts.grad_steps[0])
     del ts
 
-    # Evaluation, after the clock: every snapshot of every member in one flat batch, default physics.
+    # Evaluation, after the clock: every snapshot of every member and view in one flat batch, default physics.
     t = time.time()
+    walls = [s.wall for s in snaps]
+    views = {"actor": [s.actor for s in snaps]}
+    if target_actor:
+        views["target actor"] = [s.actor_target for s in snaps]
+    if averaged_over:
+        views[f"actor averaged over {averaged_over:g} s"] = averaged_actors(walls, views["actor"], averaged_over)
     eval_env = make_vec_env(env_name, c.resolved_backend, c.episode_length)
     policy = deterministic_policy(networks_of(c, eval_env.obs_size, eval_env.action_size).policy_apply, c)
     batch_return = jax.jit(make_batch_return(eval_env, policy))
     stack = lambda *xs: jnp.concatenate(xs)
-    params = (jax.tree.map(stack, *[s.actor for s in snaps]), jax.tree.map(stack, *[s.obs_stats for s in snaps]))
-    n_pol = len(snaps) * n
+    params = (jax.tree.map(stack, *[a for actors in views.values() for a in actors]),
+              jax.tree.map(stack, *[s.obs_stats for s in snaps] * len(views)))
+    n_pol = len(views) * len(snaps) * n
     episode_keys = jax.random.split(jax.random.PRNGKey(12345), eval_episodes)
     keys_all = jnp.broadcast_to(episode_keys, (n_pol,) + episode_keys.shape)
     ones = jnp.ones((n_pol, eval_episodes))
-    returns = np.asarray(batch_return(params, keys_all, ones, 0.0 * ones))  # (snapshots * members, episodes)
-    per_member = returns.mean(axis=1).reshape(len(snaps), n)  # (snapshots, members)
+    returns = np.asarray(batch_return(params, keys_all, ones, 0.0 * ones))  # (views * snapshots * members, episodes)
+    per_view = returns.mean(axis=1).reshape(len(views), len(snaps), n)  # (views, snapshots, members)
     eval_s = time.time() - t
-    if export_dir:
-        export_snapshots(export_dir, c, members, snaps, per_member)
 
-    walls = [s.wall for s in snaps]
-    by_alpha = {}
-    for a in sorted(set(alphas)):
-        cols = [i for i, (ma, _) in enumerate(members) if ma == float(a)]
-        mean = per_member[:, cols].mean(axis=1)
-        by_alpha[f"{a:g}"] = {
-            "mean_curve": mean.tolist(),
-            "seed_curves": per_member[:, cols].T.tolist(),
-            "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
-            "best_mean_at_s": float(walls[int(mean.argmax())]),
-        }
-    return {"config": c.to_dict(), "members": members, "seconds": seconds, "walls": walls,
-            "env_steps": [s.env_steps for s in snaps], "grad_steps": [s.grad_steps for s in snaps],
-            "phases": phases, "epochs": epochs, "train_s": train_s, "eval_s": eval_s,
-            "env_steps_per_s": n * (env_steps1 - env_steps0) / max(train_s, 1e-9),
-            "updates_per_s": (grad_steps1 - grad_steps0) / max(train_s, 1e-9),
-            "by_alpha": by_alpha, "device": jax.devices()[0].device_kind}
+    records = []
+    for (view, actors), per_member in zip(views.items(), per_view):
+        if export_dir:
+            export_snapshots(export_dir if view == "actor" else f"{export_dir}-{lever_slug(view)}", c, members,
+                             snaps, actors, per_member)
+        by_alpha = {}
+        for a in sorted(set(alphas)):
+            cols = [i for i, (ma, _) in enumerate(members) if ma == float(a)]
+            mean = per_member[:, cols].mean(axis=1)
+            by_alpha[f"{a:g}"] = {
+                "mean_curve": mean.tolist(),
+                "seed_curves": per_member[:, cols].T.tolist(),
+                "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
+                "best_mean_at_s": float(walls[int(mean.argmax())]),
+            }
+        records.append({"view": view, "config": c.to_dict(), "members": members, "seconds": seconds,
+                        "walls": walls, "env_steps": [s.env_steps for s in snaps],
+                        "grad_steps": [s.grad_steps for s in snaps], "phases": phases, "epochs": epochs,
+                        "train_s": train_s, "eval_s": eval_s,
+                        "env_steps_per_s": n * (env_steps1 - env_steps0) / max(train_s, 1e-9),
+                        "updates_per_s": (grad_steps1 - grad_steps0) / max(train_s, 1e-9),
+                        "by_alpha": by_alpha, "device": jax.devices()[0].device_kind})
+    return records
 
 
-def export_snapshots(folder: str, config, members, snaps: Sequence[Snapshot], per_member: np.ndarray) -> None:
-    """Each member's last snapshot as policy.npz and its best-evaluated one as policy_best.npz."""
+def export_snapshots(folder: str, config, members, snaps: Sequence[Snapshot], actors: Sequence[Any],
+                     per_member: np.ndarray) -> None:
+    """Each member's last snapshot as policy.npz and its best-evaluated one as policy_best.npz, with the
+    snapshots' ``actors`` (one view's)."""
     import jax
 
     from arjax import export
@@ -229,7 +264,7 @@ def export_snapshots(folder: str, config, members, snaps: Sequence[Snapshot], pe
         member_cfg = config.replace(alpha=a, seed=s)
         best = int(per_member[:, i].argmax())
         for name, j, value in ((export.LATEST, len(snaps) - 1, None), (export.BEST, best, per_member[best, i])):
-            snap = jax.device_get(jax.tree.map(lambda x: x[i], (snaps[j].actor, snaps[j].obs_stats,
+            snap = jax.device_get(jax.tree.map(lambda x: x[i], (actors[j], snaps[j].obs_stats,
                                                                     snaps[j].adversary)))
             export.export_policy(os.path.join(out, name), *snap[:2], member_cfg, snaps[j].epochs,
                                  per_member[j, i] if value is None else value,
@@ -390,6 +425,8 @@ def main(args) -> int:
     alphas = parse_floats(args.alphas, "alphas") if args.alphas else None
     if args.seeds < 1 or args.seconds <= 0 or args.snapshot_every <= 0 or args.learning_episodes < 1:
         raise ConfigError("seeds, seconds, snapshot-every and learning-episodes must be positive")
+    if args.averaged_actor is not None and args.averaged_actor <= 0:
+        raise ConfigError(f"averaged-actor={args.averaged_actor:g} must be a positive number of seconds")
     peer_seeds = args.seeds if args.peer_seeds is None else args.peer_seeds
     if args.peer:
         from arjax.brax_peer import PUBLISHED_SAC
@@ -420,15 +457,19 @@ def main(args) -> int:
         print(f"[{spec}] {args.learning} {config.method} alphas {lever_alphas} x {args.seeds} seeds, "
               f"{args.seconds:g} s", flush=True)
         export_dir = os.path.join(args.export, lever_slug(spec)) if args.export else None
-        r = learning_run(config, args.learning, lever_alphas, list(range(args.seeds)), args.seconds,
-                         args.snapshot_every, args.learning_episodes, export_dir=export_dir)
-        r["lever"] = spec
-        summarise(r, thresholds, stable_from)
-        if not args.no_floor:
-            r["floor_steps_per_s"] = floor_at(args.learning, config, len(r["members"]) * config.num_envs)
-        records.append(r)
-        print(f"  evaluated {len(r['walls'])} snapshots in {r['eval_s']:.1f} s", flush=True)
-        print(table([r]), flush=True)
+        mine = learning_run(config, args.learning, lever_alphas, list(range(args.seeds)), args.seconds,
+                            args.snapshot_every, args.learning_episodes, export_dir=export_dir,
+                            target_actor=args.target_actor, averaged_over=args.averaged_actor)
+        floor = None if args.no_floor else floor_at(args.learning, config, len(mine[0]["members"]) * config.num_envs)
+        for r in mine:
+            r["lever"] = spec if r["view"] == "actor" else f"{spec} [{r['view']}]"
+            summarise(r, thresholds, stable_from)
+            if floor is not None:
+                r["floor_steps_per_s"] = floor
+        records += mine
+        print(f"  evaluated {len(mine[0]['walls'])} snapshots of {len(mine)} "
+              f"{'policies' if len(mine) > 1 else 'policy'} in {mine[0]['eval_s']:.1f} s", flush=True)
+        print(table(mine), flush=True)
         write(records)
     if args.peer:  # after the levers, so it is not the one that pays the process's CUDA start-up
         from arjax.brax_peer import sac_record

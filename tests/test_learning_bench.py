@@ -3,12 +3,13 @@ curves, its lever parsing, and one tiny end-to-end run whose table, JSON and CSV
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
 
 from arjax.config import ConfigError
-from arjax.learning_bench import lever_slug, parse_lever, stable_from_of, summarise, thresholds_of, time_to, worst_fall
+from arjax.learning_bench import averaged_actors, lever_slug, parse_lever, stable_from_of, summarise, thresholds_of, time_to, worst_fall
 
 
 def test_time_to_is_the_first_wall_time_at_or_over_the_threshold():
@@ -74,6 +75,17 @@ def test_earlier_records_of_two_domains_are_retimed_to_their_own_targets(tmp_pat
     assert [h[2:4] for h in heads] == [["t>=100", "t>=3000"]] * 2
 
 
+def test_averaged_actors_are_the_mean_of_the_snapshots_inside_the_window():
+    walls = [0.0, 5.0, 10.0, 20.0]
+    rng = np.random.default_rng(0)
+    actors = [{"w": rng.normal(size=(2, 3)), "b": rng.normal(size=(2,))} for _ in walls]
+    got = averaged_actors(walls, actors, 10.0)
+    # (w - 10, w]: snapshot 0 alone; 0 and 1; 1 and 2 (0 is exactly 10 s old); 3 alone
+    for i, members in enumerate([[0], [0, 1], [1, 2], [3]]):
+        for k in ("w", "b"):
+            np.testing.assert_allclose(got[i][k], np.mean([actors[j][k] for j in members], axis=0), rtol=1e-12)
+
+
 def test_parse_lever_applies_overrides_and_refuses_bad_ones():
     c = parse_lever("fast backbone=td3 hidden=32,16 rounds_per_step=4 eval_inline=true steps=1e6")
     assert (c.backbone, c.hidden, c.rounds_per_step, c.eval_inline, c.total_steps) == ("td3", (32, 16), 4, True,
@@ -92,12 +104,19 @@ def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
     rc = main(["--learning", "inverted_pendulum", "--lever", lever, "--seeds", "2", "--alphas", "0,0.1",
                "--seconds", "1", "--snapshot-every", "0.01", "--learning-episodes", "2",
                "--json", str(out), "--csv", str(tmp_path / "lb.csv"), "--figure", str(tmp_path / "lb.png"),
-               "--export", str(tmp_path / "policies")])
+               "--export", str(tmp_path / "policies"), "--target-actor", "--averaged-actor", "100"])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "t>=3000" in printed and "upd/s" in printed and "floor/s" in printed
-    assert f"\n{lever}     0 " in printed  # the whole lever names its row, however long
-    (record,) = json.loads(out.read_text())
+    assert re.search(rf"\n{re.escape(lever)} +0 ", printed)  # the whole lever names its row, however long
+    record, target, averaged = json.loads(out.read_text())
+    assert (target["lever"], averaged["lever"]) == (f"{lever} [target actor]", f"{lever} [actor averaged over 100 s]")
+    for other in (target, averaged):
+        assert other["walls"] == record["walls"] and other["grad_steps"] == record["grad_steps"]
+        # The untrained snapshot: the target starts as a copy of the actor, and the average is that one snapshot.
+        for alpha in ("0", "0.1"):
+            assert [c[0] for c in other["by_alpha"][alpha]["seed_curves"]] == \
+                [c[0] for c in record["by_alpha"][alpha]["seed_curves"]]
     assert record["lever"] == lever and record["members"] == [[0.0, 0], [0.0, 1], [0.1, 0], [0.1, 1]]
     assert record["config"]["backend"] == "spring"  # the lever's backend, not the env's default
     assert set(record["phases"]) == {"env_build_s", "init_prefill_s", "epoch_compile_s", "ready_s"}
@@ -115,9 +134,11 @@ def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
     # Untrained members of both alphas start from the same init and episodes: the same first return.
     assert record["by_alpha"]["0"]["seed_curves"][0][0] == record["by_alpha"]["0.1"]["seed_curves"][0][0]
     rows = list(csv.DictReader(open(tmp_path / "lb.csv")))
-    assert len(rows) == 2 * len(walls) and {"seed0", "seed1", "mean_return", "critic_updates"} <= set(rows[0])
+    assert len(rows) == 3 * 2 * len(walls) and {"seed0", "seed1", "mean_return", "critic_updates"} <= set(rows[0])
     assert (tmp_path / "lb.png").stat().st_size > 0
     # --export: each member's last and best snapshot, in folders that load_policy reads
+    import jax
+
     import arjax
     from arjax.export import load_exported
     for alpha in ("0", "0.1"):
@@ -130,6 +151,14 @@ def test_a_tiny_learning_run_reports_every_field(tmp_path, capsys):
             assert (last.config.alpha, last.config.seed) == (float(alpha), seed)
             policy = arjax.load_policy(str(folder))
             assert np.all(np.isfinite(np.asarray(policy.act(np.zeros((3, policy.obs_stats.mean.shape[-1]))))))
+            # The other views' exports: their own returns, and parameters other than the actor's (the target
+            # moves by tau an update, the average over 100 s holds every snapshot of the run).
+            for other, slug in ((target, "target-actor"), (averaged, "actor-averaged-over-100-s")):
+                view = load_exported(str(tmp_path / "policies" / f"{lever_slug(lever)}-{slug}" / f"a{alpha}-s{seed}"
+                                         / "policy.npz"))
+                assert view.meta["eval_return"] == pytest.approx(other["by_alpha"][alpha]["seed_curves"][seed][-1])
+                differ = [not np.allclose(x, y) for x, y in zip(jax.tree.leaves(view.actor), jax.tree.leaves(last.actor))]
+                assert any(differ), slug
 
 
 def test_bad_learning_input_fails_in_one_line_before_jax_compiles(capsys):
@@ -139,5 +168,8 @@ def test_bad_learning_input_fails_in_one_line_before_jax_compiles(capsys):
     assert main(["--learning", "hopper", "--seconds", "0"]) == 2
     # a lever's backend is kept, so one the env cannot run on is refused before the first lever trains
     assert main(["--learning", "swimmer", "--lever", "fast", "--lever", "fast backend=mjx"]) == 2
+    assert main(["--learning", "hopper", "--averaged-actor", "0"]) == 2
+    assert main(["--learning", "hopper", "--thresholds", "1000,x"]) == 2
     lines = [l for l in capsys.readouterr().err.splitlines() if l]
-    assert len(lines) == 4 and all(l.startswith("error: ") for l in lines) and "swimmer" in lines[3]
+    assert len(lines) == 6 and all(l.startswith("error: ") for l in lines) and "swimmer" in lines[3]
+    assert "averaged-actor" in lines[4] and "thresholds" in lines[5]
