@@ -1,14 +1,17 @@
-"""The tuned DDPG of the fair comparison: plain DDPG (parameter noise) on Hopper at a few update
-schedules, each trained as one vmapped program of its seeds. The schedule whose deterministic nominal
-return is highest at the end is the one experiments.fair gives DDPG and domain-randomised DDPG on every
-domain, so the baseline is tuned as PR's preset was, not left on PR's schedule.
+"""The tuned DDPG of the fair comparison: plain DDPG on Hopper at a few update schedules, each trained as
+one vmapped program of its seeds. The schedule whose deterministic nominal return is highest at the end is
+the one experiments.fair gives DDPG and domain-randomised DDPG on every domain, so the baseline is tuned as
+PR's preset was, not left on PR's schedule.
 
-    python -m experiments.ddpg_schedule [--rounds 8,32,88] [--seeds 3] [--steps 5e6] [--arms ...]
+    python -m experiments.ddpg_schedule [--rounds 8,32,88] [--explorations param,ou] [--seeds 3] [--steps 5e6]
 
 A schedule is a number of update rounds per vectorised env step (one DDPG round is one actor and one
-critic update). The default is the preset's rounds times 1, 4 and N + 1 = 11: under ``fast`` 8, 32 and
-88, the last giving DDPG as many critic updates as PR with N = 10 makes. No grid is evaluated: the
-choice reads the training's own deterministic evaluations at nominal mass.
+critic update) and an exploration scheme. The default rounds are the preset's times 1, 4 and N + 1 = 11:
+under ``fast`` 8, 32 and 88, the last giving DDPG as many critic updates as PR with N = 10 makes. The
+default exploration is parameter noise alone, the paper's baseline ("DDPG with parameter space noise for
+exploration, which performed best in our experiments", the paper's Hyperparameter Ablation); ``--explorations param,ou`` searches
+OU noise too, since PR at alpha 0 on Hopper stood still under parameter noise (BENCHMARKS.md). No grid is
+evaluated: the choice reads the training's own deterministic evaluations at nominal mass.
 
 Writes ``<out>/summary.json``. A call trains the arms of ``--arms`` (default all) and keeps the entries
 of arms that earlier calls into the same ``--out`` trained, so the schedules can train in separate
@@ -42,9 +45,14 @@ def default_rounds(preset_rounds: int) -> tuple:
     return preset_rounds, 4 * preset_rounds, (PR_RATIO + 1) * preset_rounds
 
 
-def arms_for(rounds: Sequence[int]):
-    return [arm(f"DDPG rounds={r}", alphas=(0.0,), method="baseline", exploration="param", rounds_per_step=r)
-            for r in rounds]
+def schedule_label(rounds: int, exploration: str = "param") -> str:
+    # parameter noise, the paper's baseline, goes unnamed, so searches of rounds alone keep their labels
+    return f"DDPG rounds={rounds}" + ("" if exploration == "param" else f" exploration={exploration}")
+
+
+def arms_for(rounds: Sequence[int], explorations: Sequence[str] = ("param",)):
+    return [arm(schedule_label(r, e), alphas=(0.0,), method="baseline", exploration=e, rounds_per_step=r)
+            for e in explorations for r in rounds]
 
 
 def end_return(curve: Sequence[Sequence[float]]) -> float:
@@ -55,7 +63,7 @@ def end_return(curve: Sequence[Sequence[float]]) -> float:
 
 
 def choose(entries: Dict[str, dict]) -> Optional[dict]:
-    """RULE over the arms' summary entries: {"label", "rounds_per_step", "end_return", "rule"}."""
+    """RULE over the arms' summary entries: {"label", "rounds_per_step", "exploration", "end_return", "rule"}."""
     scores = {label: float(np.mean([end_return(c) for c in e["curves"]])) for label, e in entries.items()}
     if not scores or any(s != s for s in scores.values()):
         return None
@@ -63,6 +71,7 @@ def choose(entries: Dict[str, dict]) -> Optional[dict]:
     close = [label for label, s in scores.items() if s >= scores[best] - 0.05 * abs(scores[best])]
     pick = min(close, key=lambda label: (entries[label]["changes"]["rounds_per_step"], -scores[label]))
     return {"label": pick, "rounds_per_step": int(entries[pick]["changes"]["rounds_per_step"]),
+            "exploration": entries[pick]["changes"].get("exploration", "param"),
             "end_return": scores[pick], "rule": RULE}
 
 
@@ -73,7 +82,12 @@ def search(args, argv, progress=print) -> dict:
     rounds = [int(r) for r in args.rounds.split(",") if r] if args.rounds else list(default_rounds(base.rounds_per_step))
     if not rounds or min(rounds) < 1 or len(set(rounds)) != len(rounds):
         raise ConfigError(f"rounds={args.rounds!r}: a comma-separated list of distinct integers >= 1")
-    all_arms = arms_for(rounds)
+    from arjax.config import EXPLORATIONS
+    explorations = [e for e in args.explorations.split(",") if e]
+    if not explorations or len(set(explorations)) != len(explorations) or set(explorations) - set(EXPLORATIONS):
+        raise ConfigError(f"explorations={args.explorations!r}: a comma-separated list of distinct schemes, "
+                          f"each one of {', '.join(EXPLORATIONS)}")
+    all_arms = arms_for(rounds, explorations)
     arms = select_arms(all_arms, args.arms)
     for a in arms:
         a.config(base)
@@ -132,6 +146,9 @@ def parser():
     p.add_argument("--env", default="hopper")
     p.add_argument("--rounds", default=None,
                    help="comma-separated update rounds per vectorised step (default: the preset's x 1, 4 and 11)")
+    p.add_argument("--explorations", default="param",
+                   help="comma-separated exploration schemes, each searched at every --rounds (default: param, "
+                        "the paper's baseline)")
     return p
 
 

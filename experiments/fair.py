@@ -7,8 +7,9 @@ from U(0.5, 2), the evaluation's mass range) on that schedule.
     python -m experiments.fair [--envs hopper,walker2d,...] [--seeds 5] [--steps 5e6] [--arms ...]
 
 At alpha 0 both criteria are the non-robust one (tests/test_td3.py holds the critic target and the actor
-gradient to it), so a twin differs from its robust arm only in alpha. The tuned schedule is read from
-``results/ddpg_schedule/summary.json`` (``--ddpg-schedule``) unless ``--ddpg-rounds`` gives it.
+gradient to it), so a twin differs from its robust arm only in alpha. The tuned schedule (rounds per step
+and exploration) is read from ``results/ddpg_schedule/summary.json`` (``--ddpg-schedule``) unless
+``--ddpg-rounds`` (and ``--ddpg-exploration``) give it.
 
 Writes ``results/fair/<env>/`` per env (see experiments/common.py); experiments.report adds the IQM,
 the relative robustness and the probability of improvement of each robust arm over each baseline.
@@ -19,9 +20,9 @@ from __future__ import annotations
 import json
 import os
 import sys
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
-from arjax.config import DOMAIN_RANDOMISATION, ENVS, ConfigError
+from arjax.config import DOMAIN_RANDOMISATION, ENVS, EXPLORATIONS, ConfigError
 from experiments.common import Arm, arm, common_parser, main_guard, run_per_env
 
 # Runs over --envs (run_per_env): its summaries are named per env (experiments.common.summary_name).
@@ -29,11 +30,11 @@ PER_ENV = True
 DDPG_SCHEDULE = os.path.join("results", "ddpg_schedule", "summary.json")
 
 
-def arms_for(ddpg_rounds: int) -> List[Arm]:
+def arms_for(ddpg_rounds: int, ddpg_exploration: str = "param") -> List[Arm]:
     """The six arms, named as arjax.evaluate names their configs (experiments.assemble relies on it)."""
     return [
-        arm("DDPG", alphas=(0.0,), method="baseline", exploration="param", rounds_per_step=ddpg_rounds),
-        arm("DDPG domain-randomised", alphas=(0.0,), method="baseline", exploration="param",
+        arm("DDPG", alphas=(0.0,), method="baseline", exploration=ddpg_exploration, rounds_per_step=ddpg_rounds),
+        arm("DDPG domain-randomised", alphas=(0.0,), method="baseline", exploration=ddpg_exploration,
             rounds_per_step=ddpg_rounds, mass_range=DOMAIN_RANDOMISATION),
         arm("NR a=0.0 N=1", alphas=(0.0,), method="nr", exploration="ou", ratio=1),
         arm("NR a=0.1 N=1", method="nr", exploration="ou", ratio=1),
@@ -42,8 +43,9 @@ def arms_for(ddpg_rounds: int) -> List[Arm]:
     ]
 
 
-def tuned_rounds(path: str = DDPG_SCHEDULE) -> int:
-    """The update rounds per step that experiments.ddpg_schedule chose, from its summary."""
+def tuned_schedule(path: str = DDPG_SCHEDULE) -> Tuple[int, str]:
+    """The update rounds per step and the exploration that experiments.ddpg_schedule chose, from its summary
+    (a search of rounds alone chose parameter noise)."""
     if not os.path.isfile(path):
         raise ConfigError(f"no tuned DDPG schedule at {path}: run python -m experiments.ddpg_schedule first, "
                           "or pass --ddpg-rounds")
@@ -52,12 +54,15 @@ def tuned_rounds(path: str = DDPG_SCHEDULE) -> int:
     if not summary.get("chosen"):
         raise ConfigError(f"the DDPG schedule search in {path} has not finished: run python -m "
                           "experiments.ddpg_schedule for its remaining arms, or pass --ddpg-rounds")
-    return int(summary["chosen"]["rounds_per_step"])
+    return int(summary["chosen"]["rounds_per_step"]), summary["chosen"].get("exploration", "param")
 
 
-def experiment_arms(ddpg_rounds: Optional[int] = None, schedule: str = DDPG_SCHEDULE) -> List[Arm]:
-    """The arms with the tuned schedule (experiments.assemble calls this with no arguments)."""
-    return arms_for(tuned_rounds(schedule) if ddpg_rounds is None else ddpg_rounds)
+def experiment_arms(ddpg_rounds: Optional[int] = None, schedule: str = DDPG_SCHEDULE,
+                    ddpg_exploration: Optional[str] = None) -> List[Arm]:
+    """The arms with the tuned schedule (experiments.assemble calls this with no arguments); ``ddpg_rounds``
+    and ``ddpg_exploration`` override its parts (rounds alone: parameter noise)."""
+    rounds, exploration = tuned_schedule(schedule) if ddpg_rounds is None else (ddpg_rounds, "param")
+    return arms_for(rounds, ddpg_exploration or exploration)
 
 
 def main(argv=None) -> int:
@@ -66,13 +71,18 @@ def main(argv=None) -> int:
     p.add_argument("--envs", default=",".join(ENVS), help="comma-separated, default all seven")
     p.add_argument("--ddpg-rounds", type=int, default=None,
                    help="DDPG's update rounds per vectorised step (default: the tuned one of --ddpg-schedule)")
+    p.add_argument("--ddpg-exploration", default=None,
+                   help="DDPG's exploration (default: the tuned one, or param with --ddpg-rounds)")
     p.add_argument("--ddpg-schedule", default=DDPG_SCHEDULE, help="experiments.ddpg_schedule's summary.json")
     args = p.parse_args(argv)
 
     def run() -> int:
         if args.ddpg_rounds is not None and args.ddpg_rounds < 1:
             raise ConfigError(f"ddpg_rounds={args.ddpg_rounds!r}: must be >= 1")
-        return run_per_env("fair", args, experiment_arms(args.ddpg_rounds, args.ddpg_schedule), argv)
+        if args.ddpg_exploration is not None and args.ddpg_exploration not in EXPLORATIONS:
+            raise ConfigError(f"ddpg_exploration={args.ddpg_exploration!r}: must be one of {', '.join(EXPLORATIONS)}")
+        return run_per_env("fair", args, experiment_arms(args.ddpg_rounds, args.ddpg_schedule,
+                                                         args.ddpg_exploration), argv)
     return main_guard(run)
 
 

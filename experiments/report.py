@@ -304,13 +304,14 @@ def budget_note(summary: dict) -> str:
 def fair_table(summary: dict) -> list:
     arms = summary["arms"]
     rounds = arms.get("DDPG", {}).get("changes", {}).get("rounds_per_step")
+    exploration = arms.get("DDPG", {}).get("changes", {}).get("exploration", "param")
     lines = ["| arm | critic updates | nominal (m=1) | mass-grid mean | mass-grid IQM | mass-grid worst | "
              "noise-grid mean | relative (mass mean / nominal) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for label, name in FAIR_BASELINES + FAIR_ROBUST:
         if label not in arms:
             continue
         if label == "DDPG" and rounds:
-            name += f" ({rounds} rounds per step)"
+            name += f" ({rounds} rounds per step" + ("" if exploration == "param" else f", {exploration} noise") + ")"
         st, updates = fair_statistics(arms[label]), arms[label].get("critic_updates") or [None]
         cols = [cell(arms[label].get(k)) for k in ("nominal", "mass_mean")]
         cols.append(estimate_cell(st["mass_iqm"]) if "mass_iqm" in st else "")
@@ -347,7 +348,10 @@ def fair_overview(summaries: list) -> list:
 def schedule_lines(summary: dict) -> list:
     """experiments.ddpg_schedule's search: one row per schedule, and the choice."""
     lines = ["| schedule | critic updates | end return (mean of each seed's last evaluations) |", "|---|---:|---:|"]
-    for label, e in sorted(summary["arms"].items(), key=lambda kv: kv[1]["changes"]["rounds_per_step"]):
+    def order(kv):  # parameter noise (the paper's baseline) first, then each other scheme, by rounds
+        exploration = kv[1]["changes"].get("exploration", "param")
+        return exploration != "param", exploration, kv[1]["changes"]["rounds_per_step"]
+    for label, e in sorted(summary["arms"].items(), key=order):
         lines.append(f"| {label} | {e['critic_updates'][0]:,} | {cell(e['end_return'])} |")
     chosen = summary.get("chosen")
     lines += ["", f"Chosen: **{chosen['label']}**, by the rule: {chosen['rule']}." if chosen else

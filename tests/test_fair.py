@@ -34,17 +34,23 @@ def test_fair_arms_are_named_as_evaluate_names_them_and_each_twin_shares_its_arm
 
 
 def test_the_tuned_schedule_is_read_from_a_finished_search_only(tmp_path):
-    from experiments.fair import experiment_arms, tuned_rounds
+    from experiments.fair import experiment_arms, tuned_schedule
     path = tmp_path / "summary.json"
     with pytest.raises(ConfigError, match="run python -m experiments.ddpg_schedule first"):
-        tuned_rounds(str(path))
+        tuned_schedule(str(path))
     path.write_text(json.dumps({"arms": {}}))
     with pytest.raises(ConfigError, match="has not finished"):
-        tuned_rounds(str(path))
-    path.write_text(json.dumps({"chosen": {"rounds_per_step": 32}}))
-    assert tuned_rounds(str(path)) == 32
-    assert dict(experiment_arms(schedule=str(path))[0].changes)["rounds_per_step"] == 32
-    assert dict(experiment_arms(5, schedule=str(tmp_path / "none.json"))[0].changes)["rounds_per_step"] == 5
+        tuned_schedule(str(path))
+    path.write_text(json.dumps({"chosen": {"rounds_per_step": 32}}))  # a search of rounds alone
+    assert tuned_schedule(str(path)) == (32, "param")
+    path.write_text(json.dumps({"chosen": {"rounds_per_step": 32, "exploration": "ou"}}))
+    assert tuned_schedule(str(path)) == (32, "ou")
+    ddpg, dr = experiment_arms(schedule=str(path))[:2]
+    for a in (ddpg, dr):  # both DDPG arms take the whole tuned schedule
+        assert (dict(a.changes)["rounds_per_step"], dict(a.changes)["exploration"]) == (32, "ou")
+    assert dict(experiment_arms(schedule=str(path), ddpg_exploration="param")[0].changes)["exploration"] == "param"
+    given = dict(experiment_arms(5, schedule=str(tmp_path / "none.json"))[0].changes)
+    assert (given["rounds_per_step"], given["exploration"]) == (5, "param")
 
 
 def test_fair_command_refuses_bad_input_in_one_line(capsys, tmp_path):
@@ -52,9 +58,11 @@ def test_fair_command_refuses_bad_input_in_one_line(capsys, tmp_path):
     assert fair.main(["--envs", "hopper", "--ddpg-schedule", str(tmp_path / "none.json")]) == 2
     assert fair.main(["--envs", "hopper", "--ddpg-rounds", "0"]) == 2
     assert fair.main(["--envs", "hoper", "--ddpg-rounds", "8"]) == 2
+    assert fair.main(["--envs", "hopper", "--ddpg-rounds", "8", "--ddpg-exploration", "gauss"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 3 and all(line.startswith("error: ") for line in err), err
+    assert len(err) == 4 and all(line.startswith("error: ") for line in err), err
     assert "ddpg_schedule first" in err[0] and "ddpg_rounds=0" in err[1] and "hoper" in err[2]
+    assert "ddpg_exploration='gauss'" in err[3]
 
 
 def curve(returns, updates_per_eval=10):
@@ -121,6 +129,31 @@ def test_the_schedule_rule_takes_the_best_unless_a_cheaper_one_is_within_five_pe
     assert choose({"a": entry(8, 960), "b": entry(32, 1000), "c": entry(88, 990)})["label"] == "a"
     assert choose({"a": entry(8, 940), "b": entry(32, 1000)})["label"] == "b"
     assert choose({"a": {"changes": {"rounds_per_step": 8}, "curves": [[]]}}) is None
+    # An exploration scheme is part of the schedule: the choice names it (parameter noise where unnamed).
+    ou = lambda r, end: {**entry(r, end), "changes": {"rounds_per_step": r, "exploration": "ou"}}
+    assert choose({"a": entry(8, 500), "b": ou(8, 1000)})["exploration"] == "ou"
+    assert choose({"a": entry(8, 1000), "b": ou(8, 500)})["exploration"] == "param"
+
+
+def test_ddpg_schedule_searches_each_exploration_at_every_rounds(tmp_path, monkeypatch, capsys):
+    from experiments import ddpg_schedule
+    arms = ddpg_schedule.arms_for([8, 32], ["param", "ou"])
+    assert [a.label for a in arms] == ["DDPG rounds=8", "DDPG rounds=32", "DDPG rounds=8 exploration=ou",
+                                       "DDPG rounds=32 exploration=ou"]
+    assert [(dict(a.changes)["rounds_per_step"], dict(a.changes)["exploration"]) for a in arms] == [
+        (8, "param"), (32, "param"), (8, "ou"), (32, "ou")]
+    out, runs = str(tmp_path / "out"), str(tmp_path / "runs")
+    common = ["--preset", "cpu", "--seeds", "2", "--steps", "1e5", "--rounds", "1,4", "--explorations", "param,ou",
+              "--out", out, "--runs", runs]
+    monkeypatch.setattr(ddpg_schedule, "train_arms", fake_training(
+        {"DDPG rounds=1": 500.0, "DDPG rounds=4": 600.0, "DDPG rounds=1 exploration=ou": 900.0,
+         "DDPG rounds=4 exploration=ou": 1000.0}, []))
+    summary = ddpg_schedule.search(ddpg_schedule.parser().parse_args(common), common, progress=lambda line: None)
+    assert summary["chosen"]["label"] == "DDPG rounds=4 exploration=ou" and summary["chosen"]["exploration"] == "ou"
+    for bad in ("param,param", "gauss", ","):
+        with pytest.raises(ConfigError, match="explorations="):
+            ddpg_schedule.search(ddpg_schedule.parser().parse_args(common[:-4] + ["--explorations", bad, "--out", out]),
+                                 common, progress=lambda line: None)
 
 
 def poi_by_loops(x, y):
@@ -175,6 +208,8 @@ def test_fair_tables_against_loops_and_the_verdict_rules(tmp_path):
     assert st["relative"].value == pytest.approx(grid.mean() / grid[:, 2].mean())
     table = "\n".join(report.fair_table(summary))
     assert "| DDPG, tuned schedule (32 rounds per step) | 1,000 |" in table
+    summary["arms"]["DDPG"]["changes"]["exploration"] = "ou"
+    assert "| DDPG, tuned schedule (32 rounds per step, ou noise) | 1,000 |" in "\n".join(report.fair_table(summary))
     assert "| PR alpha 0.1, N 10 | 6,000 | " in table and "| 1.00 [1.00, 1.00] |" in table
     assert report.fair_verdict(summary).endswith("this agrees with the paper, which reports PR above the baseline here.")
     pendulum = synthetic_fair("inverted_pendulum", ddpg_nominal=950.0)
@@ -208,11 +243,13 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
         folder = results / "fair" / env
         folder.mkdir(parents=True)
         (folder / "summary.json").write_text(json.dumps(synthetic_fair(env)))
+    entry = lambda r, end, **changes: {"changes": {"rounds_per_step": r, **changes}, "critic_updates": [r * 1000],
+                                       "end_return": {"mean": end, "ci_low": end - 1, "ci_high": end + 1}}
+    # stored out of order: the report lists parameter noise first, then each other scheme, by rounds
     schedule = {"experiment": "ddpg_schedule", "commands": ["python -m experiments.ddpg_schedule"], "env": "hopper",
                 "seeds": [0, 1, 2], "total_steps": 5_000_000, "preset_num_envs": 1024, "device": "NVIDIA H100 80GB HBM3",
-                "arms": {f"DDPG rounds={r}": {"changes": {"rounds_per_step": r}, "critic_updates": [r * 1000],
-                                              "end_return": {"mean": r, "ci_low": r - 1, "ci_high": r + 1}}
-                         for r in (32, 8)},
+                "arms": {"DDPG rounds=8 exploration=ou": entry(8, 9, exploration="ou"), "DDPG rounds=32": entry(32, 32),
+                         "DDPG rounds=8": entry(8, 8)},
                 "chosen": {"label": "DDPG rounds=32", "rule": "the rule"}}
     (results / "ddpg_schedule").mkdir()
     (results / "ddpg_schedule" / "summary.json").write_text(json.dumps(schedule))
@@ -227,7 +264,8 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
         assert (results / "fair" / env / "learning_fair.png").exists()
         assert f"![learning_fair.png](results/fair/{env}/learning_fair.png)" in text
     schedule_rows = [r for r in text.splitlines() if r.startswith("| DDPG rounds=")]
-    assert schedule_rows == ["| DDPG rounds=8 | 8,000 | 8 [7, 9] |", "| DDPG rounds=32 | 32,000 | 32 [31, 33] |"]
+    assert schedule_rows == ["| DDPG rounds=8 | 8,000 | 8 [7, 9] |", "| DDPG rounds=32 | 32,000 | 32 [31, 33] |",
+                             "| DDPG rounds=8 exploration=ou | 8,000 | 9 [8, 10] |"]
     assert "Chosen: **DDPG rounds=32**, by the rule: the rule." in text
 
 
