@@ -282,13 +282,11 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             return ts, (policy_loss, jnp.mean(q_losses))
         return step
 
-    if td3:
-        policy_step = delayed_policy_step
-
+    pair = delayed_policy_step if td3 else policy_step
     # A frozen actor (best-response evaluation) keeps its critic updates but never moves the actor.
     frozen_actor = lambda ts, batch: (ts, jnp.zeros(()))
-    actor_step = policy_step(frozen_actor if c.freeze_actor else actor_update)
-    adversary_step = policy_step(adversary_update)
+    actor_step = pair(frozen_actor if c.freeze_actor else actor_update)
+    adversary_step = pair(adversary_update)
 
     def step_batches(buffer, key):
         """The batch of one policy step, or under td3 its ``policy_delay`` critic batches stacked."""
