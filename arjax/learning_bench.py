@@ -130,7 +130,7 @@ def worst_fall(curve: Sequence[float], start: float) -> Optional[float]:
 
 def averaged_actors(walls: Sequence[float], actors: Sequence[Any], window: float) -> List[Any]:
     """For each snapshot i, the mean of the actor parameters of the snapshots taken in (walls[i] - window,
-    walls[i]]: a policy that training made without changing training, read off the snapshots."""
+    walls[i]]: policies read off the snapshots, with training unchanged."""
     import jax
     out = []
     for i, w in enumerate(walls):
