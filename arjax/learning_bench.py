@@ -226,6 +226,13 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
     per_view = returns.mean(axis=1).reshape(len(views), len(snaps), n)  # (views, snapshots, members)
     eval_s = time.time() - t
 
+    # What every view's record shares: the one training's curves' axes, phases and throughput.
+    shared = {"config": c.to_dict(), "members": members, "seconds": seconds, "walls": walls,
+              "env_steps": [s.env_steps for s in snaps], "grad_steps": [s.grad_steps for s in snaps],
+              "phases": phases, "epochs": epochs, "train_s": train_s, "eval_s": eval_s,
+              "env_steps_per_s": n * (env_steps1 - env_steps0) / max(train_s, 1e-9),
+              "updates_per_s": (grad_steps1 - grad_steps0) / max(train_s, 1e-9),
+              "device": jax.devices()[0].device_kind}
     records = []
     for (view, actors), per_member in zip(views.items(), per_view):
         if export_dir:
@@ -241,13 +248,7 @@ def learning_run(config, env_name: str, alphas: Sequence[float], seeds: Sequence
                 "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
                 "best_mean_at_s": float(walls[int(mean.argmax())]),
             }
-        records.append({"view": view, "config": c.to_dict(), "members": members, "seconds": seconds,
-                        "walls": walls, "env_steps": [s.env_steps for s in snaps],
-                        "grad_steps": [s.grad_steps for s in snaps], "phases": phases, "epochs": epochs,
-                        "train_s": train_s, "eval_s": eval_s,
-                        "env_steps_per_s": n * (env_steps1 - env_steps0) / max(train_s, 1e-9),
-                        "updates_per_s": (grad_steps1 - grad_steps0) / max(train_s, 1e-9),
-                        "by_alpha": by_alpha, "device": jax.devices()[0].device_kind})
+        records.append({"view": view, **shared, "by_alpha": by_alpha})
     return records
 
 
