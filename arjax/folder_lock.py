@@ -7,6 +7,7 @@ only so the refusal can name it; the lock itself, not the file's presence, is wh
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import os
@@ -44,3 +45,16 @@ def lock_folder(folder: str, field: str = "out", name: str = LOCK_NAME) -> int:
 
 def unlock_folder(fd: int) -> None:
     os.close(fd)  # closing the descriptor releases the flock
+
+
+@contextlib.contextmanager
+def held_lock(path: str):
+    """Hold an exclusive lock on the file ``path`` for the ``with`` block, waiting while another process
+    holds it: for a short read-modify-write of a file that several processes add to."""
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)

@@ -15,7 +15,8 @@ evaluated: the choice reads the training's own deterministic evaluations at nomi
 
 Writes ``<out>/summary.json``. A call trains the arms of ``--arms`` (default all) and keeps the entries
 of arms that earlier calls into the same ``--out`` trained, so the schedules can train in separate
-device jobs; once every schedule is in, the summary names the chosen one (``"chosen"``) and the rule.
+device jobs, or as separate processes at the same time (the summary is re-read and written under a lock
+when a call ends); once every schedule is in, the summary names the chosen one (``"chosen"``) and the rule.
 """
 
 from __future__ import annotations
@@ -75,6 +76,22 @@ def choose(entries: Dict[str, dict]) -> Optional[dict]:
             "end_return": scores[pick], "rule": RULE}
 
 
+def kept_summary(path: str, plan: dict, device: str) -> Optional[dict]:
+    """The summary that earlier calls wrote to ``path`` (None if none), after checking that it is a search
+    of the same ``plan`` on the same card: schedules compared by their budget belong on one card."""
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        kept = json.load(f)
+    if {k: kept.get(k) for k in plan} != plan:
+        raise ConfigError(f"{path} holds a search of {({k: kept.get(k) for k in plan})}, not {plan}: "
+                          "give this one another --out")
+    if kept.get("device") not in (None, device):
+        raise ConfigError(f"{path} was trained on {kept['device']}, this call runs on {device}: "
+                          "schedules compared by wall time or budget belong on one card; give this one another --out")
+    return kept
+
+
 def search(args, argv, progress=print) -> dict:
     from arjax.run_io import read_metrics, write_json_atomic
     from arjax.stats import bootstrap_ci
@@ -95,23 +112,13 @@ def search(args, argv, progress=print) -> dict:
         return {}
     seeds = list(range(args.seeds))
     path = os.path.join(args.out, "summary.json")
-    kept = None
-    if os.path.isfile(path):
-        with open(path) as f:
-            kept = json.load(f)
     # what every schedule of one search must share, so that only the schedule differs between its arms
     plan = {"env": base.env, "seeds": seeds, "total_steps": base.total_steps, "preset_num_envs": base.num_envs,
             "ls_iterations": base.ls_iterations, "eval_inline": base.eval_inline}
-    if kept is not None and {k: kept.get(k) for k in plan} != plan:
-        raise ConfigError(f"{path} holds a search of {({k: kept.get(k) for k in plan})}, not {plan}: "
-                          "give this one another --out")
     import jax
+    device = jax.devices()[0].device_kind
     command = command_line("experiments.ddpg_schedule", argv)
-    summary = {"experiment": "ddpg_schedule", **plan, "device": jax.devices()[0].device_kind, "arms": {},
-               "commands": list(dict.fromkeys((kept or {}).get("commands", []) + [command]))}
-    if kept is not None and kept.get("device") not in (None, summary["device"]):
-        raise ConfigError(f"{path} was trained on {kept['device']}, this call runs on {summary['device']}: "
-                          "schedules compared by wall time or budget belong on one card; give this one another --out")
+    kept_summary(path, plan, device)  # a mismatch fails here, before anything trains
     members = train_arms("ddpg_schedule", base, arms, seeds, runs_folder(args), progress,
                          include_buffer=not args.no_buffer_checkpoint)
     trained = {}
@@ -122,14 +129,20 @@ def search(args, argv, progress=print) -> dict:
         entry["end_return"] = {"per_seed": ends.tolist(), "mean": float(mean[0]), "ci_low": float(lo[0]),
                                "ci_high": float(hi[0])}
         trained[label] = entry
-    previous = (kept or {}).get("arms", {})
-    for a in all_arms:  # in the order of --rounds, this call's entries replacing earlier ones
-        if a.label in trained or a.label in previous:
-            summary["arms"][a.label] = trained.get(a.label, previous.get(a.label))
-    if len(summary["arms"]) == len(all_arms):
-        summary["chosen"] = choose(summary["arms"])
-    os.makedirs(args.out, exist_ok=True)
-    write_json_atomic(path, summary)
+    # Calls into one --out may run at the same time (one schedule per process on a shared card), so the
+    # summary is read again and written under a lock: each call adds its arms to whatever is there by then.
+    from arjax.folder_lock import held_lock
+    with held_lock(path + ".lock"):
+        kept = kept_summary(path, plan, device)
+        summary = {"experiment": "ddpg_schedule", **plan, "device": device, "arms": {},
+                   "commands": list(dict.fromkeys((kept or {}).get("commands", []) + [command]))}
+        previous = (kept or {}).get("arms", {})
+        for a in all_arms:  # in the order of --rounds, this call's entries replacing earlier ones
+            if a.label in trained or a.label in previous:
+                summary["arms"][a.label] = trained.get(a.label, previous.get(a.label))
+        if len(summary["arms"]) == len(all_arms):
+            summary["chosen"] = choose(summary["arms"])
+        write_json_atomic(path, summary)
     for label, e in summary["arms"].items():
         progress(f"[ddpg_schedule] {label}: end return {e['end_return']['mean']:.0f} "
                  f"[{e['end_return']['ci_low']:.0f}, {e['end_return']['ci_high']:.0f}], "

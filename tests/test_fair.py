@@ -122,6 +122,60 @@ def test_ddpg_schedule_keeps_earlier_calls_and_chooses_by_its_rule(tmp_path, mon
                              progress=lines.append)
 
 
+def test_ddpg_schedule_calls_running_at_once_into_one_out_keep_each_others_arms(tmp_path, monkeypatch):
+    """A second call into the same --out starts and finishes while the first is training: the first's
+    summary, written last, holds both calls' arms and the choice."""
+    from experiments import ddpg_schedule
+    out, runs = str(tmp_path / "out"), str(tmp_path / "runs")
+    common = ["--preset", "cpu", "--seeds", "2", "--steps", "1e5", "--rounds", "1,4", "--out", out, "--runs", runs]
+    train = fake_training({"DDPG rounds=1": 500.0, "DDPG rounds=4": 900.0}, [])
+
+    def train_while_another_call_runs(name, base, arms, *rest, **keywords):
+        if arms[0].label == "DDPG rounds=1":
+            monkeypatch.setattr(ddpg_schedule, "train_arms", train)
+            other = ddpg_schedule.search(ddpg_schedule.parser().parse_args(common + ["--arms", "DDPG rounds=4"]),
+                                         common, progress=lambda line: None)
+            assert sorted(other["arms"]) == ["DDPG rounds=4"]
+        return train(name, base, arms, *rest, **keywords)
+
+    monkeypatch.setattr(ddpg_schedule, "train_arms", train_while_another_call_runs)
+    first = ddpg_schedule.search(ddpg_schedule.parser().parse_args(common + ["--arms", "DDPG rounds=1"]), common,
+                                 progress=lambda line: None)
+    assert list(first["arms"]) == ["DDPG rounds=1", "DDPG rounds=4"]
+    assert first["chosen"]["label"] == "DDPG rounds=4"
+    assert json.loads(open(os.path.join(out, "summary.json")).read()) == first
+
+
+def test_held_lock_waits_for_the_holder():
+    import tempfile
+    import threading
+    from arjax.folder_lock import held_lock
+    path = os.path.join(tempfile.mkdtemp(), "sub", "summary.json.lock")
+    order, holding, release = [], threading.Event(), threading.Event()
+
+    def holder():
+        with held_lock(path):
+            order.append("first in")
+            holding.set()
+            release.wait(10)
+            order.append("first out")
+
+    def waiter():
+        holding.wait(10)
+        with held_lock(path):
+            order.append("second in")
+
+    threads = [threading.Thread(target=holder), threading.Thread(target=waiter)]
+    for t in threads:
+        t.start()
+    holding.wait(10)
+    threads[1].join(0.5)  # the second must still be waiting for the lock
+    release.set()
+    for t in threads:
+        t.join(10)
+    assert order == ["first in", "first out", "second in"], order
+
+
 def test_the_schedule_rule_takes_the_best_unless_a_cheaper_one_is_within_five_percent():
     from experiments.ddpg_schedule import choose
     entry = lambda r, end: {"changes": {"rounds_per_step": r}, "curves": [curve([0, 0, end, end, end])]}
