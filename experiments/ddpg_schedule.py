@@ -131,8 +131,8 @@ def search(args, argv, progress=print) -> dict:
         trained[label] = entry
     # Calls into one --out may run at the same time (one schedule per process on a shared card), so the
     # summary is read again and written under a lock: each call adds its arms to whatever is there by then.
-    from arjax.folder_lock import held_lock
-    with held_lock(path + ".lock"):
+    from arjax.folder_lock import LOCK_NAME, held_lock
+    with held_lock(os.path.join(args.out, LOCK_NAME)):  # the lock file's name is the one .gitignore lists
         kept = kept_summary(path, plan, device)
         summary = {"experiment": "ddpg_schedule", **plan, "device": device, "arms": {},
                    "commands": list(dict.fromkeys((kept or {}).get("commands", []) + [command]))}
