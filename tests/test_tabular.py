@@ -67,7 +67,7 @@ def test_theorem_2_contraction_and_lemma_3_monotonicity(gamma, alpha, eta):
     rate = 1 - eta + gamma * eta
     keys = jax.random.split(jax.random.PRNGKey(7), 200)
     for i, key in enumerate(keys):
-        # five shapes, not every (S, A) pair: each shape is a compile, and 40 MDPs of each test as much
+        # five shapes, not all fifteen (S, A) pairs: each shape compiles the solvers anew
         S, A = [(3, 2), (4, 3), (5, 4), (6, 2), (7, 3)][i % 5]
         P, r = tabular.random_mdp(key, S, A)
         v_star = tabular.pr_value_iteration(P, r, gamma, alpha, tol=1e-12)
