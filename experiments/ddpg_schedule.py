@@ -9,9 +9,10 @@ A schedule is a number of update rounds per vectorised env step (one DDPG round 
 critic update) and an exploration scheme. The default rounds are the preset's times 1, 4 and N + 1 = 11:
 under ``fast`` 8, 32 and 88, the last giving DDPG as many critic updates as PR with N = 10 makes. The
 default exploration is parameter noise alone, the paper's baseline ("DDPG with parameter space noise for
-exploration, which performed best in our experiments", the paper's Hyperparameter Ablation); ``--explorations param,ou`` searches
-OU noise too, since PR at alpha 0 on Hopper stood still under parameter noise (BENCHMARKS.md). No grid is
-evaluated: the choice reads the training's own deterministic evaluations at nominal mass.
+exploration, which performed best in our experiments", the paper's Hyperparameter Ablation);
+``--explorations param,ou`` searches OU noise too, since PR at alpha 0 on Hopper stood still under
+parameter noise (BENCHMARKS.md). No grid is evaluated: the choice reads the training's own deterministic
+evaluations at nominal mass.
 
 Writes ``<out>/summary.json``. A call trains the arms of ``--arms`` (default all) and keeps the entries
 of arms that earlier calls into the same ``--out`` trained, so the schedules can train in separate

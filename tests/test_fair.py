@@ -146,11 +146,10 @@ def test_ddpg_schedule_calls_running_at_once_into_one_out_keep_each_others_arms(
     assert json.loads(open(os.path.join(out, "summary.json")).read()) == first
 
 
-def test_held_lock_waits_for_the_holder():
-    import tempfile
+def test_held_lock_waits_for_the_holder(tmp_path):
     import threading
     from arjax.folder_lock import held_lock
-    path = os.path.join(tempfile.mkdtemp(), "sub", "summary.json.lock")
+    path = str(tmp_path / "sub" / ".lock")
     order, holding, release = [], threading.Event(), threading.Event()
 
     def holder():
