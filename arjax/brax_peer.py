@@ -14,6 +14,8 @@ evaluation past the budget after at least one training epoch. The table's "ready
 peer: brax's first training epoch cannot be seen from outside, only its start-up to the initial evaluation
 (``initial_eval_s``). Seeds train one after another (brax trains one seed a call) and their curves meet on a
 common grid of wall times, each seed's return at time t being that of its last evaluation at or before t.
+The benchmark writes the peer's row after every evaluation, so a job cut off at its time limit keeps what
+the peer had measured, marked partial.
 """
 
 from __future__ import annotations
@@ -84,10 +86,11 @@ def common_grid(runs: Sequence[dict], every: float):
 
 
 def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings: Optional[dict] = None,
-             progress: Callable = print, env=None) -> dict:
-    """One seed of brax's SAC for ``seconds`` of its clock: its evaluations (clock, env steps, return).
-    ``settings`` replace the published ones and ``env`` (a brax Env) arjax's build of ``env_name``, for a
-    test's tiny run."""
+             progress: Callable = print, env=None, on_eval: Optional[Callable[[dict], None]] = None) -> dict:
+    """One seed of brax's SAC for ``seconds`` of its clock: its evaluations (clock, env steps, return, and the
+    job's wall time with the evaluations, which is what a time-limited job pays). ``on_eval`` sees the run so
+    far after every evaluation. ``settings`` replace the published ones and ``env`` (a brax Env) arjax's build
+    of ``env_name``, for a test's tiny run."""
     from brax.training.agents.sac import train as sac
 
     from arjax.envs import make_brax_env
@@ -97,34 +100,54 @@ def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings
     s["num_evals"] = max(2, s["num_timesteps"] // eval_every + 1)
     t0 = time.time()
     env = make_brax_env(env_name) if env is None else env
-    evals = []
+    run = {"walls": [], "env_steps": [], "returns": [], "job_walls": [], "seed": seed, "settings": s}
 
-    def on_eval(step, metrics):
-        clock = time.time() - t0 - float(metrics["eval/walltime"])
-        evals.append((clock, int(step), float(metrics["eval/episode_reward"])))
-        progress(f"  t {clock:6.1f} s | {int(step):>11,d} env steps | return {evals[-1][2]:8.1f}")
+    def on_progress(step, metrics):
+        job = time.time() - t0
+        clock = job - float(metrics["eval/walltime"])
+        for key, value in zip(("walls", "env_steps", "returns", "job_walls"),
+                              (clock, int(step), float(metrics["eval/episode_reward"]), job)):
+            run[key].append(value)
+        progress(f"  t {clock:6.1f} s | {int(step):>11,d} env steps | return {run['returns'][-1]:8.1f}"
+                 f" | job {job:6.1f} s")
+        if on_eval is not None:
+            on_eval(run)
         if clock >= seconds and step > 0:  # at least one training epoch, however long the start-up took
             raise PeerStopped
 
     with replicated_stand_in():
         try:
-            sac.train(env, seed=seed, deterministic_eval=True, progress_fn=on_eval, **s)
+            sac.train(env, seed=seed, deterministic_eval=True, progress_fn=on_progress, **s)
         except PeerStopped:
             pass
-    return {"walls": [e[0] for e in evals], "env_steps": [e[1] for e in evals],
-            "returns": [e[2] for e in evals], "settings": s}
+    return run
 
 
 def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_every: float, eval_every: int,
-               settings: Optional[dict] = None, progress: Callable = print, env=None) -> dict:
+               settings: Optional[dict] = None, progress: Callable = print, env=None,
+               on_partial: Optional[Callable[[dict], None]] = None) -> dict:
     """The peer's row in learning_bench's record format (one 'alpha' key, "0": SAC is not robust); its times
-    to thresholds come from ``learning_bench.summarise``."""
-    import jax
-
+    to thresholds come from ``learning_bench.summarise``. ``on_partial`` gets the row of the evaluations so
+    far (``"partial": True``) after each one past a seed's first, so a job killed at its time limit can keep
+    what the peer had measured."""
     runs = []
+
+    def partial(run):
+        if len(run["walls"]) >= 2:
+            on_partial(peer_record(env_name, runs + [run], seconds, snapshot_every, partial=True))
+
     for seed in seeds:
         progress(f"[brax sac] {env_name} seed {seed}, {seconds:g} s")
-        runs.append(sac_seed(env_name, seed, seconds, eval_every, settings, progress, env))
+        runs.append(sac_seed(env_name, seed, seconds, eval_every, settings, progress, env,
+                             on_eval=None if on_partial is None else partial))
+    return peer_record(env_name, runs, seconds, snapshot_every)
+
+
+def peer_record(env_name: str, runs: Sequence[dict], seconds: float, snapshot_every: float,
+                partial: bool = False) -> dict:
+    """The row of the seeds' runs (``sac_seed``'s)."""
+    import jax
+
     grid, seed_curves, steps = common_grid(runs, snapshot_every)
     mean = np.mean(seed_curves, axis=0)
     # Throughput from the end of the first training epoch on (its prefill and compile excluded), as
@@ -139,12 +162,17 @@ def sac_record(env_name: str, seeds: Sequence[int], seconds: float, snapshot_eve
     entry = {"mean_curve": mean.tolist(), "seed_curves": [list(c) for c in seed_curves],
              "final_mean": float(mean[-1]), "best_mean": float(mean.max()),
              "best_mean_at_s": float(grid[int(mean.argmax())])}
-    return {"lever": "brax sac (published settings)", "peer": "sac", "config": {"env": env_name, **settings},
-            "members": [(0.0, int(s)) for s in seeds], "seconds": seconds, "walls": grid,
+    # A partial row says so in its name, where the table and the figure show it.
+    return {"lever": "brax sac (published settings)" + (" [partial]" if partial else ""), "peer": "sac",
+            "partial": partial,
+            "config": {"env": env_name, **settings},
+            "members": [(0.0, int(r["seed"])) for r in runs], "seconds": seconds, "walls": grid,
             "env_steps": [int(x) for x in steps], "grad_steps": grad_steps,
             # brax's first epoch is not observable from outside: only the start-up to its initial evaluation.
             "phases": {"ready_s": None, "initial_eval_s": float(np.mean([r["walls"][0] for r in runs]))},
             "epochs": None,
             "train_s": float(train_s), "eval_s": None, "env_steps_per_s": float(env_rate),
             "updates_per_s": float(env_rate * upe), "by_alpha": {"0": entry},
-            "seed_runs": runs, "device": jax.devices()[0].device_kind}
+            # What the peer cost the job, its evaluations included: brax's are about as long as its training.
+            "job_s": float(sum(r["job_walls"][-1] for r in runs)),
+            "seed_runs": list(runs), "device": jax.devices()[0].device_kind}

@@ -442,7 +442,7 @@ def main(args) -> int:
           f"backend start {time.time() - t:.1f} s", flush=True)
     records = []
 
-    def write(records):
+    def write(records, figure=True):
         if args.json:
             tmp = args.json + ".tmp"
             with open(tmp, "w") as f:
@@ -450,7 +450,7 @@ def main(args) -> int:
             os.replace(tmp, args.json)
         if args.csv:
             write_csv(args.csv, records)
-        if args.figure:
+        if args.figure and figure:
             plot(args.figure, records, f"{args.learning}, {args.seeds} seeds, {records[0]['device']}")
 
     for spec, config in levers:
@@ -474,8 +474,10 @@ def main(args) -> int:
         write(records)
     if args.peer:  # after the levers, so it is not the one that pays the process's CUDA start-up
         from arjax.brax_peer import sac_record
+        # The JSON and CSV after every evaluation (no figure: its drawing would count on the peer's clock).
         r = sac_record(args.learning, list(range(peer_seeds)), args.seconds, args.snapshot_every,
-                       args.peer_eval_every)
+                       args.peer_eval_every,
+                       on_partial=lambda p: write(records + [summarise(p, thresholds, stable_from)], figure=False))
         summarise(r, thresholds, stable_from)
         records.append(r)
         print(table([r]), flush=True)

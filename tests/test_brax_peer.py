@@ -2,6 +2,8 @@
 stand-in for jax.device_put_replicated, and one tiny peer run on brax's test env whose row carries every field
 the table, CSV and figure read."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -58,11 +60,21 @@ def test_a_tiny_peer_run_gives_a_row_of_the_learning_table():
                 grad_updates_per_step=4, max_devices_per_host=1, max_replay_size=10_000, min_replay_size=64,
                 num_eval_envs=4)
     seconds = 4.0
+    partials = []  # as written at the time: the runs' lists grow on afterwards
     r = sac_record("fast", [0, 1], seconds, 1.0, 1024, settings=tiny, env=envs.get_environment("fast"),
-                   progress=lambda line: None)
+                   progress=lambda line: None, on_partial=lambda p: partials.append(json.loads(json.dumps(p))))
     summarise(r, (1000.0, 2000.0, 3000.0), 2500.0)
     runs = r["seed_runs"]
-    assert len(runs) == 2
+    assert len(runs) == 2 and not r["partial"] and [s for _, s in r["members"]] == [0, 1]
+    # A partial row after every evaluation past each seed's first, the seeds so far in it; the last holds
+    # what the final row holds.
+    assert len(partials) == sum(len(run["walls"]) - 1 for run in runs)
+    assert all(p["partial"] and p["lever"].endswith("[partial]") for p in partials)
+    assert [len(p["members"]) for p in partials] == sorted(len(p["members"]) for p in partials)
+    assert partials[-1]["by_alpha"]["0"]["mean_curve"] == r["by_alpha"]["0"]["mean_curve"]
+    for run in runs:
+        assert all(job >= wall for job, wall in zip(run["job_walls"], run["walls"]))
+    assert r["job_s"] == pytest.approx(sum(run["job_walls"][-1] for run in runs))
     for run in runs:
         # Each seed evaluates its initial policy, then trains until its first evaluation past the budget,
         # one training epoch at least.
@@ -91,3 +103,28 @@ def test_a_peer_without_published_settings_is_a_one_line_error(capsys):
     assert main(["--learning", "hopper", "--peer", "sac", "--peer-seeds", "0"]) == 2
     lines = [l for l in capsys.readouterr().err.splitlines() if l]
     assert len(lines) == 2 and all(l.startswith("error: ") for l in lines) and "walker2d" in lines[0]
+
+
+def test_the_benchmark_keeps_the_peers_evaluations_when_its_job_is_cut_off(tmp_path, monkeypatch):
+    import arjax.brax_peer as peer
+    from arjax.bench import main
+
+    def cut_off(env_name, seeds, seconds, snapshot_every, eval_every, on_partial=None, **kw):
+        run = {"walls": [], "env_steps": [], "returns": [], "job_walls": [], "seed": 0,
+               "settings": dict(peer.PUBLISHED_SAC[env_name])}
+        for wall, step, ret in [(90.0, 0, 80.0), (140.0, 50_000, 1000.0), (150.0, 100_000, 2100.0)]:
+            for key, value in zip(("walls", "env_steps", "returns", "job_walls"), (wall, step, ret, 2 * wall)):
+                run[key].append(value)
+            if len(run["walls"]) >= 2:
+                on_partial(peer.peer_record(env_name, [run], seconds, snapshot_every, partial=True))
+        raise KeyboardInterrupt  # the job's time limit, before the peer's budget was spent
+
+    monkeypatch.setattr(peer, "sac_record", cut_off)
+    out = tmp_path / "learning.json"
+    with pytest.raises(KeyboardInterrupt):
+        main(["--learning", "hopper", "--peer", "sac", "--peer-seeds", "1", "--seconds", "240",
+              "--snapshot-every", "10", "--json", str(out), "--csv", str(tmp_path / "learning.csv")])
+    [record] = json.loads(out.read_text())
+    assert record["partial"] and record["job_s"] == 300.0
+    assert record["by_alpha"]["0"]["time_to"] == {"1000": 140.0, "2000": 150.0, "3000": None}
+    assert (tmp_path / "learning.csv").read_text().count("\n") == 1 + len(record["walls"])
