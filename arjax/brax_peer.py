@@ -173,6 +173,6 @@ def peer_record(env_name: str, runs: Sequence[dict], seconds: float, snapshot_ev
             "epochs": None,
             "train_s": float(train_s), "eval_s": None, "env_steps_per_s": float(env_rate),
             "updates_per_s": float(env_rate * upe), "by_alpha": {"0": entry},
-            # What the peer cost the job, its evaluations included: brax's are about as long as its training.
+            # What the peer cost the job, its evaluations included: what a time-limited job must plan for.
             "job_s": float(sum(r["job_walls"][-1] for r in runs)),
             "seed_runs": list(runs), "device": jax.devices()[0].device_kind}
