@@ -85,6 +85,16 @@ def common_grid(runs: Sequence[dict], every: float):
     return grid, seed_curves, steps
 
 
+def new_run(seed: int, settings: dict) -> dict:
+    """One seed's run as ``sac_seed`` fills it: its evaluations' clock, env steps, return and job wall time."""
+    return {"walls": [], "env_steps": [], "returns": [], "job_walls": [], "seed": seed, "settings": settings}
+
+
+def add_evaluation(run: dict, clock: float, env_steps: int, ret: float, job_wall: float) -> None:
+    for key, value in zip(("walls", "env_steps", "returns", "job_walls"), (clock, env_steps, ret, job_wall)):
+        run[key].append(value)
+
+
 def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings: Optional[dict] = None,
              progress: Callable = print, env=None, on_eval: Optional[Callable[[dict], None]] = None) -> dict:
     """One seed of brax's SAC for ``seconds`` of its clock: its evaluations (clock, env steps, return, and the
@@ -100,14 +110,12 @@ def sac_seed(env_name: str, seed: int, seconds: float, eval_every: int, settings
     s["num_evals"] = max(2, s["num_timesteps"] // eval_every + 1)
     t0 = time.time()
     env = make_brax_env(env_name) if env is None else env
-    run = {"walls": [], "env_steps": [], "returns": [], "job_walls": [], "seed": seed, "settings": s}
+    run = new_run(seed, s)
 
     def on_progress(step, metrics):
         job = time.time() - t0
         clock = job - float(metrics["eval/walltime"])
-        for key, value in zip(("walls", "env_steps", "returns", "job_walls"),
-                              (clock, int(step), float(metrics["eval/episode_reward"]), job)):
-            run[key].append(value)
+        add_evaluation(run, clock, int(step), float(metrics["eval/episode_reward"]), job)
         progress(f"  t {clock:6.1f} s | {int(step):>11,d} env steps | return {run['returns'][-1]:8.1f}"
                  f" | job {job:6.1f} s")
         if on_eval is not None:

@@ -110,11 +110,9 @@ def test_the_benchmark_keeps_the_peers_evaluations_when_its_job_is_cut_off(tmp_p
     from arjax.bench import main
 
     def cut_off(env_name, seeds, seconds, snapshot_every, eval_every, on_partial=None, **kw):
-        run = {"walls": [], "env_steps": [], "returns": [], "job_walls": [], "seed": 0,
-               "settings": dict(peer.PUBLISHED_SAC[env_name])}
+        run = peer.new_run(0, dict(peer.PUBLISHED_SAC[env_name]))
         for wall, step, ret in [(90.0, 0, 80.0), (140.0, 50_000, 1000.0), (150.0, 100_000, 2100.0)]:
-            for key, value in zip(("walls", "env_steps", "returns", "job_walls"), (wall, step, ret, 2 * wall)):
-                run[key].append(value)
+            peer.add_evaluation(run, wall, step, ret, 2 * wall)
             if len(run["walls"]) >= 2:
                 on_partial(peer.peer_record(env_name, [run], seconds, snapshot_every, partial=True))
         raise KeyboardInterrupt  # the job's time limit, before the peer's budget was spent
