@@ -143,9 +143,21 @@ class Config:
         adversary, so N + 1 per round for AR-DDPG, 1 for DDPG. Printed before training because it, more than
         the env steps, says whether a budget can learn (1M steps of the fast preset are 8,000 DDPG updates).
         The td3 backbone makes ``policy_delay`` critic updates per policy update; a simultaneous round makes one."""
+        return self.epochs * self.steps_per_epoch * self.critic_updates_per_step
+
+    @property
+    def critic_updates_per_step(self) -> int:
+        """Critic updates per vectorised env step once the prefill is over."""
         per_round = (1 if self.method == "baseline" or self.update_order == "simultaneous" else self.ratio + 1
                      ) * self.critic_updates_per_policy_update
-        return self.epochs * self.steps_per_epoch * self.rounds_per_step * per_round
+        return self.rounds_per_step * per_round
+
+    def critic_updates_at(self, env_steps: int) -> int:
+        """Critic updates made by the time the training envs have taken ``env_steps`` env steps: none in the
+        prefill, then ``critic_updates_per_step`` per vectorised step. An inline evaluation's row is written
+        a window after its snapshot, so its ``grad_steps`` are not its policy's; this count at its
+        ``eval/env_steps`` is."""
+        return max(0, env_steps // self.num_envs - self.prefill_steps) * self.critic_updates_per_step
 
     @property
     def prefill_steps(self) -> int:

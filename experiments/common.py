@@ -290,20 +290,28 @@ def arm_entry(a: Arm, alpha: float, runs: Sequence[str], metrics: Sequence[list]
               label: str) -> dict:
     """One arm's summary.json entry: its config changes, runs, training metrics (``metrics``, the rows of
     each run's metrics.jsonl) and grid statistics."""
+    from arjax.run_io import read_config
     finals, updates, curves = [], [], []
-    for rows in metrics:
+    for folder, rows in zip(runs, metrics):
         evals = [r for r in rows if "eval/return" in r]
         finals.append(evals[-1]["eval/return"] if evals else float("nan"))
         updates.append(rows[-1].get("grad_steps") if rows else None)
+        config = read_config(folder) if any("eval/env_steps" in r for r in evals) else None
         # the learning curve travels in the summary, so results/ needs no per-member files to plot it
-        curves.append([[r.get("eval/env_steps", r["env_steps"]), r.get("grad_steps"), r["wall_time"], r["eval/return"]]
-                       for r in evals])
+        curves.append([[r.get("eval/env_steps", r["env_steps"]), evaluated_updates(r, config), r["wall_time"],
+                        r["eval/return"]] for r in evals])
     # Critic updates per run: env steps alone do not compare budgets across presets (the `fast`
     # preset's 1024 envs x 8 rounds make 64x fewer update rounds per env step than 8 envs x 4 rounds).
     entry = {"changes": dict(a.changes), "alpha": alpha, "runs": list(runs), "final_train_eval": finals,
              "critic_updates": updates, "curves": curves}
     entry.update(grid_statistics(results, label))
     return entry
+
+
+def evaluated_updates(row: dict, config) -> Optional[int]:
+    """The critic updates of the policy a metrics row's evaluation scored. An inline evaluation scores the
+    snapshot taken at its eval/env_steps, a window before the row: the updates made by then, not the row's."""
+    return config.critic_updates_at(row["eval/env_steps"]) if "eval/env_steps" in row else row.get("grad_steps")
 
 
 def grid_statistics(results: Dict[str, dict], label: str) -> dict:

@@ -345,18 +345,40 @@ def fair_overview(summaries: list) -> list:
                          "|---|---|---|---:|---:|---:|---:|---:|---:|", row)
 
 
+def schedule_labels(summary: dict) -> list:
+    """The searched schedules in the report's order: parameter noise (the paper's baseline) first, then
+    each other scheme, each by rounds per step."""
+    def order(label):
+        changes = summary["arms"][label]["changes"]
+        exploration = changes.get("exploration", "param")
+        return exploration != "param", exploration, changes["rounds_per_step"]
+    return sorted(summary["arms"], key=order)
+
+
 def schedule_lines(summary: dict) -> list:
     """experiments.ddpg_schedule's search: one row per schedule, and the choice."""
     lines = ["| schedule | critic updates | end return (mean of each seed's last evaluations) |", "|---|---:|---:|"]
-    def order(kv):  # parameter noise (the paper's baseline) first, then each other scheme, by rounds
-        exploration = kv[1]["changes"].get("exploration", "param")
-        return exploration != "param", exploration, kv[1]["changes"]["rounds_per_step"]
-    for label, e in sorted(summary["arms"].items(), key=order):
+    for label in schedule_labels(summary):
+        e = summary["arms"][label]
         lines.append(f"| {label} | {e['critic_updates'][0]:,} | {cell(e['end_return'])} |")
     chosen = summary.get("chosen")
     lines += ["", f"Chosen: **{chosen['label']}**, by the rule: {chosen['rule']}." if chosen else
               "The search has not finished: no schedule is chosen yet."]
     return lines
+
+
+def schedule_figure(summary: dict, folder: str) -> bool:
+    """Draws the schedules' learning curves (against env steps and against critic updates, where they
+    differ most) into ``folder``; False where no schedule has a curve."""
+    from arjax.plots import plot_learning_curves
+    curves = seed_mean_curves(summary, [(label, label) for label in schedule_labels(summary)])
+    if not curves:
+        return False
+    plot_learning_curves(curves, os.path.join(folder, "learning_schedule.png"),
+                         f"{summary['env']}: DDPG's deterministic nominal return per schedule, mean and 95% CI over "
+                         f"{len(summary['seeds'])} seeds", x_axes=(("env_steps", "env steps"),
+                                                                   ("critic_updates", "critic updates")))
+    return True
 
 
 def seed_mean_curves(summary: dict, labels) -> dict:
@@ -398,10 +420,13 @@ def section(path: str, root: str) -> str:
     source = os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or ".")
     if s["experiment"] == "ddpg_schedule":
         lines = [f"## ddpg_schedule ({s['env']}), {s['total_steps']:,} env steps, {s.get('device', 'unknown')}", "",
-                 f"`{'; '.join(s['commands'])}`: DDPG's update schedule for the fair comparison, {len(s['seeds'])} "
+                 f"{' and '.join(f'`{c}`' for c in s['commands'])}: DDPG's update schedule for the fair comparison, {len(s['seeds'])} "
                  f"seeds per schedule, {s['total_steps']:,} env steps per run, {s['preset_num_envs']} envs, device "
                  f"{s.get('device', 'unknown')}; no grid, the training's own evaluations. Source: `{source}`.", ""]
-        return "\n".join(lines + schedule_lines(s)) + "\n"
+        lines += schedule_lines(s)
+        if schedule_figure(s, folder):
+            lines += ["", f"![learning_schedule.png]({rel}/learning_schedule.png)"]
+        return "\n".join(lines) + "\n"
     # The budget and the card are in the heading: one domain can have a CPU section and a GPU one.
     lines = [f"## {s['experiment']} ({s['env']}), {s['total_steps']:,} env steps, {s.get('device', 'unknown')}", "",
              f"`{s['command']}`: {len(s['seeds'])} seeds, {s['total_steps']:,} env steps per run{updates_note(s)}, "

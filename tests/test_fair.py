@@ -297,7 +297,8 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
         folder.mkdir(parents=True)
         (folder / "summary.json").write_text(json.dumps(synthetic_fair(env)))
     entry = lambda r, end, **changes: {"changes": {"rounds_per_step": r, **changes}, "critic_updates": [r * 1000],
-                                       "end_return": {"mean": end, "ci_low": end - 1, "ci_high": end + 1}}
+                                       "end_return": {"mean": end, "ci_low": end - 1, "ci_high": end + 1},
+                                       "curves": [curve([0, end / 2, end])] * 3}
     # stored out of order: the report lists parameter noise first, then each other scheme, by rounds
     schedule = {"experiment": "ddpg_schedule", "commands": ["python -m experiments.ddpg_schedule"], "env": "hopper",
                 "seeds": [0, 1, 2], "total_steps": 5_000_000, "preset_num_envs": 1024, "device": "NVIDIA H100 80GB HBM3",
@@ -320,6 +321,8 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
     assert schedule_rows == ["| DDPG rounds=8 | 8,000 | 8 [7, 9] |", "| DDPG rounds=32 | 32,000 | 32 [31, 33] |",
                              "| DDPG rounds=8 exploration=ou | 8,000 | 9 [8, 10] |"]
     assert "Chosen: **DDPG rounds=32**, by the rule: the rule." in text
+    assert "![learning_schedule.png](results/ddpg_schedule/learning_schedule.png)" in text
+    assert (results / "ddpg_schedule" / "learning_schedule.png").stat().st_size > 10_000
 
 
 def test_plan_prints_the_programs_and_trains_nothing(capsys, tmp_path):
@@ -358,3 +361,23 @@ def test_assemble_takes_the_ddpg_schedule_for_fair_only(capsys, tmp_path):
     assert "--ddpg-rounds is an option of experiments.fair" in capsys.readouterr().err
     assert main(["--experiment", "fair"] + common) == 2  # the schedule is taken; the empty folder is refused
     assert "no eval_<grid>.json" in capsys.readouterr().err
+
+
+def test_an_inline_evaluation_is_plotted_at_its_snapshots_critic_updates(tmp_path):
+    """An inline evaluation's row comes a window after the snapshot it scored: the summary's curve puts it
+    at the snapshot's env steps and at the critic updates made by then, counted by hand here."""
+    from experiments.common import Arm, arm_entry
+    config = TINY.replace(method="pr", ratio=2, rounds_per_step=3, eval_inline=True)
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps({"config": config.to_dict()}))
+    n, prefill, per_step = config.num_envs, config.prefill_steps, 3 * (2 + 1)  # rounds x (N + 1)
+    rows = [{"env_steps": (prefill + 40) * n, "grad_steps": 40 * per_step, "wall_time": 1.0,
+             "eval/env_steps": 0, "eval/return": 5.0},
+            {"env_steps": (prefill + 80) * n, "grad_steps": 80 * per_step, "wall_time": 2.0,
+             "eval/env_steps": (prefill + 40) * n, "eval/return": 6.0},
+            {"env_steps": (prefill + 90) * n, "grad_steps": 90 * per_step, "wall_time": 3.0, "eval/return": 7.0}]
+    entry = arm_entry(Arm("PR", (("method", "pr"),), (0.1,)), 0.1, [str(folder)], [rows], {}, "PR")
+    assert entry["curves"][0] == [[0, 0, 1.0, 5.0], [(prefill + 40) * n, 40 * per_step, 2.0, 6.0],
+                                  [(prefill + 90) * n, 90 * per_step, 3.0, 7.0]]  # the last: a separate evaluation
+    assert entry["critic_updates"] == [90 * per_step]

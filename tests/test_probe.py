@@ -58,8 +58,11 @@ def test_probe_windows_return_the_snapshot_policys_episodes():
     n = PROBED.num_envs
     probe_first = [jax.tree.map(lambda x: x[n + i], ts.env.first_state) for i in range(PROBED.eval_envs)]
     snapshot, snapshot_steps, windows, checked = (ts.probe.actor, ts.probe.obs_stats), int(ts.probe.started_at), 0, 0
+    assert PROBED.critic_updates_at(int(ts.env_steps)) == int(ts.grad_steps) == 0  # after the prefill
     for _ in range(6):
         ts, m = epoch(ts)
+        # the count a summary gives an inline evaluation's snapshot: the one the trainer made at those steps
+        assert PROBED.critic_updates_at(int(ts.env_steps)) == int(ts.grad_steps) > 0
         if int(m["probe/windows"]) > windows:
             windows = int(m["probe/windows"])
             expected = [reference_return(PROBED, snapshot, s) for s in probe_first]
