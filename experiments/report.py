@@ -345,6 +345,15 @@ def fair_overview(summaries: list) -> list:
                          "|---|---|---|---:|---:|---:|---:|---:|---:|", row)
 
 
+def calls_text(commands: list) -> str:
+    """The calls that wrote a search summary, in words: the one call, or '`a`, `b` and `c`' and that they
+    share the summary."""
+    quoted = [f"`{c}`" for c in commands]
+    if len(quoted) == 1:
+        return quoted[0]
+    return f"{', '.join(quoted[:-1])} and {quoted[-1]} (calls that each added their schedules to one summary)"
+
+
 def schedule_labels(summary: dict) -> list:
     """The searched schedules in the report's order: parameter noise (the paper's baseline) first, then
     each other scheme, each by rounds per step."""
@@ -420,7 +429,7 @@ def section(path: str, root: str) -> str:
     source = os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or ".")
     if s["experiment"] == "ddpg_schedule":
         lines = [f"## ddpg_schedule ({s['env']}), {s['total_steps']:,} env steps, {s.get('device', 'unknown')}", "",
-                 f"{' and '.join(f'`{c}`' for c in s['commands'])}: DDPG's update schedule for the fair comparison, {len(s['seeds'])} "
+                 f"{calls_text(s['commands'])}: DDPG's update schedule for the fair comparison, {len(s['seeds'])} "
                  f"seeds per schedule, {s['total_steps']:,} env steps per run, {s['preset_num_envs']} envs, device "
                  f"{s.get('device', 'unknown')}; no grid, the training's own evaluations. Source: `{source}`.", ""]
         lines += schedule_lines(s)

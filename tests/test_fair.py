@@ -300,7 +300,8 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
                                        "end_return": {"mean": end, "ci_low": end - 1, "ci_high": end + 1},
                                        "curves": [curve([0, end / 2, end])] * 3}
     # stored out of order: the report lists parameter noise first, then each other scheme, by rounds
-    schedule = {"experiment": "ddpg_schedule", "commands": ["python -m experiments.ddpg_schedule"], "env": "hopper",
+    schedule = {"experiment": "ddpg_schedule", "commands": ["ddpg_schedule --arms a", "ddpg_schedule --arms b"],
+                "env": "hopper",
                 "seeds": [0, 1, 2], "total_steps": 5_000_000, "preset_num_envs": 1024, "device": "NVIDIA H100 80GB HBM3",
                 "arms": {"DDPG rounds=8 exploration=ou": entry(8, 9, exploration="ou"), "DDPG rounds=32": entry(32, 32),
                          "DDPG rounds=8": entry(8, 8)},
@@ -321,6 +322,7 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
     assert schedule_rows == ["| DDPG rounds=8 | 8,000 | 8 [7, 9] |", "| DDPG rounds=32 | 32,000 | 32 [31, 33] |",
                              "| DDPG rounds=8 exploration=ou | 8,000 | 9 [8, 10] |"]
     assert "Chosen: **DDPG rounds=32**, by the rule: the rule." in text
+    assert "`ddpg_schedule --arms a` and `ddpg_schedule --arms b` (calls that each added their schedules" in text
     assert "![learning_schedule.png](results/ddpg_schedule/learning_schedule.png)" in text
     assert (results / "ddpg_schedule" / "learning_schedule.png").stat().st_size > 10_000
 
