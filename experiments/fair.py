@@ -22,8 +22,8 @@ import os
 import sys
 from typing import List, Optional, Tuple
 
-from arjax.config import DOMAIN_RANDOMISATION, ENVS, EXPLORATIONS, ConfigError
-from experiments.common import Arm, arm, common_parser, main_guard, run_per_env
+from arjax.config import DOMAIN_RANDOMISATION, ENVS, EXPLORATIONS, Config, ConfigError
+from experiments.common import Arm, arm, base_config, common_parser, main_guard, parse_envs, run_per_env
 
 # Runs over --envs (run_per_env): its summaries are named per env (experiments.common.summary_name).
 PER_ENV = True
@@ -46,6 +46,23 @@ def arms_for(ddpg_rounds: int, ddpg_exploration: str = "param") -> List[Arm]:
 def tuned_schedule(path: str = DDPG_SCHEDULE) -> Tuple[int, str]:
     """The update rounds per step and the exploration that experiments.ddpg_schedule chose, from its summary
     (a search of rounds alone chose parameter noise)."""
+    summary = finished_search(path)
+    return int(summary["chosen"]["rounds_per_step"]), summary["chosen"].get("exploration", "param")
+
+
+def check_searched_setting(path: str, base: Config) -> None:
+    """Refuses to train where the envs per member or the solver's iterations differ from the search's: rounds
+    per step tuned at one batch and one physics say nothing about another."""
+    summary = finished_search(path)
+    searched = {"num_envs": summary.get("preset_num_envs"), "ls_iterations": summary.get("ls_iterations")}
+    here = {"num_envs": base.num_envs, "ls_iterations": base.ls_iterations}
+    if searched != here:
+        raise ConfigError(f"the DDPG schedule in {path} was searched at {searched}, this call trains at {here}: "
+                          "give the same --preset, --num-envs and --ls-iterations, or pass --ddpg-rounds")
+
+
+def finished_search(path: str) -> dict:
+    """experiments.ddpg_schedule's summary at ``path``, once it has chosen a schedule."""
     if not os.path.isfile(path):
         raise ConfigError(f"no tuned DDPG schedule at {path}: run python -m experiments.ddpg_schedule first, "
                           "or pass --ddpg-rounds")
@@ -54,7 +71,7 @@ def tuned_schedule(path: str = DDPG_SCHEDULE) -> Tuple[int, str]:
     if not summary.get("chosen"):
         raise ConfigError(f"the DDPG schedule search in {path} has not finished: run python -m "
                           "experiments.ddpg_schedule for its remaining arms, or pass --ddpg-rounds")
-    return int(summary["chosen"]["rounds_per_step"]), summary["chosen"].get("exploration", "param")
+    return summary
 
 
 def experiment_arms(ddpg_rounds: Optional[int] = None, schedule: str = DDPG_SCHEDULE,
@@ -81,6 +98,9 @@ def main(argv=None) -> int:
             raise ConfigError(f"ddpg_rounds={args.ddpg_rounds!r}: must be >= 1")
         if args.ddpg_exploration is not None and args.ddpg_exploration not in EXPLORATIONS:
             raise ConfigError(f"ddpg_exploration={args.ddpg_exploration!r}: must be one of {', '.join(EXPLORATIONS)}")
+        if args.ddpg_rounds is None:
+            for env in parse_envs(args.envs):
+                check_searched_setting(args.ddpg_schedule, base_config(args, env))
         return run_per_env("fair", args, experiment_arms(args.ddpg_rounds, args.ddpg_schedule,
                                                          args.ddpg_exploration), argv)
     return main_guard(run)

@@ -63,6 +63,16 @@ def test_fair_command_refuses_bad_input_in_one_line(capsys, tmp_path):
     assert len(err) == 4 and all(line.startswith("error: ") for line in err), err
     assert "ddpg_schedule first" in err[0] and "ddpg_rounds=0" in err[1] and "hoper" in err[2]
     assert "ddpg_exploration='gauss'" in err[3]
+    # The tuned rounds hold for the batch and physics they were searched at, not for another preset's.
+    schedule = tmp_path / "schedule.json"
+    schedule.write_text(json.dumps({"chosen": {"rounds_per_step": 88}, "preset_num_envs": 1024, "ls_iterations": 6}))
+    plan = ["--envs", "hopper", "--ddpg-schedule", str(schedule), "--preset", "fast", "--plan", "--out",
+            str(tmp_path / "o"), "--runs", str(tmp_path / "r")]
+    assert fair.main(plan) == 2
+    assert ("searched at {'num_envs': 1024, 'ls_iterations': 6}, this call trains at {'num_envs': 1024, "
+            "'ls_iterations': None}") in capsys.readouterr().err
+    assert fair.main(plan + ["--ls-iterations", "6"]) == 0
+    assert "431,200 critic updates" in capsys.readouterr().out.splitlines()[0]  # DDPG at the tuned 88 rounds
 
 
 def curve(returns, updates_per_eval=10):
@@ -362,7 +372,12 @@ def test_assemble_takes_the_ddpg_schedule_for_fair_only(capsys, tmp_path):
     assert main(["--experiment", "domains"] + common) == 2
     assert "--ddpg-rounds is an option of experiments.fair" in capsys.readouterr().err
     assert main(["--experiment", "fair"] + common) == 2  # the schedule is taken; the empty folder is refused
-    assert "no eval_<grid>.json" in capsys.readouterr().err
+    assert f"no eval_<grid>.json in {tmp_path}\n" in capsys.readouterr().err
+    # An experiment's --out given where its env folder was meant: the error names the env folder.
+    (tmp_path / "hopper").mkdir()
+    (tmp_path / "hopper" / "eval_mass.json").write_text("{}")
+    assert main(["--experiment", "fair"] + common) == 2
+    assert f"no eval_<grid>.json in {tmp_path}; the env folders in it are {tmp_path / 'hopper'}" in capsys.readouterr().err
 
 
 def test_an_inline_evaluation_is_plotted_at_its_snapshots_critic_updates(tmp_path):
