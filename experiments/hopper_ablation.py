@@ -2,8 +2,10 @@
 
     python -m experiments.hopper_ablation [--full] [--seeds 3] [--steps 5e6]
 
-Default (reduced) grid: alpha in {0.01, 0.05, 0.1, 0.15, 0.2} x N = 10 x parameter noise, PR and NR.
-``--full``: alpha x N in {2, 5, 10, 20} x exploration in {none, ou, param}, PR and NR, 5 seeds.
+Default (reduced) grid: alpha in {0, 0.01, 0.05, 0.1, 0.15, 0.2} x N = 10 x parameter noise, PR and NR.
+``--full``: alpha x N in {1, 2, 5, 10, 20} x exploration in {none, ou, param}, PR and NR, 5 seeds. The
+paper's grid is alpha in {0.01, ..., 0.2} and N in {2, 5, 10, 20}; alpha 0 adds each arm's non-robust twin
+on the same schedule, and N 1 the ratio of NR's main runs.
 Each (method, exploration) trains its N x alphas x seeds as one vmapped program. Writes
 ``results/hopper_ablation/``: summary.json, ``alpha_ablation.png`` (nominal return vs alpha, one line
 per method/N/exploration, 95% CI over seeds) and the evaluation grids (see experiments/common.py).
@@ -17,11 +19,11 @@ import sys
 from experiments.common import (arm, base_config, command_line, common_parser, main_guard, print_plan,
                                 run_experiment, runs_folder, select_arms)
 
-ALPHAS = (0.01, 0.05, 0.1, 0.15, 0.2)
+ALPHAS = (0.0, 0.01, 0.05, 0.1, 0.15, 0.2)
 
 
 def arms(full: bool, methods=("pr", "nr")):
-    ratios = (2, 5, 10, 20) if full else (10,)
+    ratios = (1, 2, 5, 10, 20) if full else (10,)
     explorations = ("none", "ou", "param") if full else ("param",)
     return [arm(f"{m.upper()} N={n} {x}", alphas=ALPHAS, method=m, ratio=n, exploration=x)
             for m in methods for n in ratios for x in explorations]

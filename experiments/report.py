@@ -177,12 +177,13 @@ PAPER_PR_BEST_ALPHAS = (0.1, 0.15)
 
 def ablation_checks(summary: dict) -> list:
     """One line per PR arm group of the alpha ablation (e.g. "PR N=10 param"): the alpha with the best
-    mass-grid mean (nominal where there is no grid), and whether it sits where the paper's optimum does."""
+    mass-grid mean (nominal where there is no grid), and whether it sits where the paper's optimum does.
+    The paper's grid has no alpha 0, so its claim is checked among the alphas above 0."""
     if summary.get("experiment") != "hopper_ablation":
         return []
     groups = {}
     for label, a in summary["arms"].items():
-        if label.startswith("PR") and " a=" in label:
+        if label.startswith("PR") and " a=" in label and a["alpha"] > 0:
             groups.setdefault(label.rsplit(" a=", 1)[0], []).append(a)
     lines = []
     lo, hi = PAPER_PR_BEST_ALPHAS

@@ -219,8 +219,9 @@ def test_experiment_base_config_takes_the_overrides():
 
 def test_ablation_arms_and_table():
     from experiments.hopper_ablation import ALPHAS, ablation_table, arms
-    assert len(arms(False)) == 2 and len(arms(True)) == 2 * 4 * 3
-    assert all(a.alphas == ALPHAS for a in arms(True))
+    assert len(arms(False)) == 2 and len(arms(True)) == 2 * 5 * 3
+    assert all(a.alphas == ALPHAS == (0.0, 0.01, 0.05, 0.1, 0.15, 0.2) for a in arms(True))
+    assert sorted({dict(a.changes)["ratio"] for a in arms(True)}) == [1, 2, 5, 10, 20]
     stat = lambda v: {"mean": v, "ci_low": v - 1, "ci_high": v + 1}
     summary = {"arms": {f"PR N=10 param a={a:g}": {"alpha": a, "nominal": stat(10 * a)} for a in (0.1, 0.2)}}
     table = ablation_table(summary)
@@ -234,7 +235,7 @@ def test_arms_that_differ_only_in_n_are_one_program(tmp_path):
     from experiments.common import arm, programs, run_experiment
     from experiments.hopper_ablation import arms
     groups = programs(arms(True), tiny())
-    assert [[c.ratio for _, c in g] for g in groups] == [[2, 5, 10, 20]] * 6
+    assert [[c.ratio for _, c in g] for g in groups] == [[1, 2, 5, 10, 20]] * 6
     assert len({(c.method, c.exploration) for g in groups for _, c in g}) == 6
     with pytest.raises(ConfigError, match="same config"):
         programs([arm("a", method="pr"), arm("b", method="pr")], tiny())
@@ -299,6 +300,8 @@ def test_ablation_checks_place_prs_best_alpha_against_the_paper():
     assert "is inconclusive against" in check({0.01: 100, 0.1: 300, 0.2: 295}, half=250)  # all overlap
     assert "**disagrees**" in check({0.01: 100, 0.1: 150, 0.15: 160, 0.2: 400})  # apart from both inside
     assert "is inconclusive against" in check({0.05: 400, 0.1: 150, 0.15: 395})  # apart from 0.1 only
+    # alpha 0 (the twin) is not in the paper's grid: it neither wins the check nor counts as a rival.
+    assert check({0.0: 900, 0.01: 100, 0.1: 300, 0.15: 250, 0.2: 295}) == line
     assert ablation_checks({**summary({0.1: 1}), "experiment": "deeper"}) == []
 
 
