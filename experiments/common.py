@@ -83,6 +83,10 @@ def common_parser(prog: str, doc: str, default_out: str) -> argparse.ArgumentPar
     p.add_argument("--eval-inline", action="store_true",
                    help="evaluate during training with probe envs in the training batch (Config.eval_inline), not "
                         "with a separate evaluation after every epoch: on a GPU the separate one costs seconds each")
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="epochs between the separate evaluations (default: the preset's); the tuned DDPG's budget "
+                        "rule needs 10 or more points, which --eval-inline's one per 1000-step window gives only "
+                        "past 10M env steps")
     p.add_argument("--ls-iterations", type=int, default=None,
                    help="cap MJX's line-search iterations (opt-in: changes the physics; docs/training.md)")
     p.add_argument("--checkpoint-every", type=int, default=None,
@@ -135,10 +139,12 @@ def base_config(args, env: str) -> Config:
     if args.num_envs is not None:
         base = base.replace(num_envs=args.num_envs, param_groups=min(base.param_groups, args.num_envs),
                             replay_capacity=max(base.replay_capacity, args.num_envs))
-    for field in ("rounds_per_step", "replay_capacity", "ls_iterations", "checkpoint_every"):
+    for field in ("rounds_per_step", "replay_capacity", "ls_iterations", "checkpoint_every", "eval_every"):
         if getattr(args, field, None) is not None:
             base = base.replace(**{field: getattr(args, field)})
     if getattr(args, "eval_inline", False):
+        if getattr(args, "eval_every", None) is not None:
+            raise ConfigError("--eval-every sets the separate evaluations, which --eval-inline replaces: give one")
         base = base.replace(eval_inline=True)
     return validate(base)
 

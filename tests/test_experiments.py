@@ -215,6 +215,12 @@ def test_experiment_base_config_takes_the_overrides():
     assert (job.eval_inline, job.ls_iterations, job.checkpoint_every) == (True, 6, 0)
     with pytest.raises(ConfigError, match="ls_iterations"):
         base_config(common_parser("x", "x", "/tmp/x").parse_args(["--ls-iterations", "0"]), "hopper")
+    dense = base_config(common_parser("x", "x", "/tmp/x").parse_args(["--preset", "fast", "--eval-every", "5"]), "hopper")
+    assert (default.eval_every, dense.eval_every, dense.eval_inline) == (10, 5, False)
+    with pytest.raises(ConfigError, match="give one"):  # inline probes leave eval_every unused
+        base_config(common_parser("x", "x", "/tmp/x").parse_args(["--eval-every", "5", "--eval-inline"]), "hopper")
+    with pytest.raises(ConfigError, match="eval_every"):
+        base_config(common_parser("x", "x", "/tmp/x").parse_args(["--eval-every", "-1"]), "hopper")
 
 
 def test_ablation_arms_and_table():
