@@ -35,6 +35,12 @@ PAPER_PR_ABOVE_BASELINE = {"inverted_pendulum": False}
 BASELINE_LEARNED = {"hopper": 1000.0, "walker2d": 1000.0, "ant": 1000.0, "humanoid": 5000.0,
                     "halfcheetah": 1000.0, "swimmer": 100.0, "inverted_pendulum": 900.0}
 NOT_LEARNED = "no verdict: the baseline has not learned at this budget"
+# Said once under any section where a check disagrees with the paper: the simulator is a cause the budget
+# alone does not rule out.
+PHYSICS_NOTE = ("Where a check disagrees with the paper, the physics may be why as much as the budget: the paper "
+                "ran gym's MuJoCo -v2 tasks, and these are brax's MJX versions of them (MuJoCo's solver in JAX, "
+                "brax's model files and solver settings, the line search capped where `--ls-iterations` is given), "
+                "so their dynamics at a given mass need not match; nothing here tells the two causes apart.")
 
 
 def cell(stat) -> str:
@@ -461,6 +467,8 @@ def section(path: str, root: str) -> str:
             final = f"{sum(finals) / len(finals):.0f}" if finals else ""
             lines.append(f"| {label} | {final} | " + " | ".join(cell(a.get(k)) for k, _ in present) + " |")
         checks = [c for c in [paper_check(s)] + deeper_checks(s) + ablation_checks(s) if c]
+    if any("**disagrees**" in c for c in checks):
+        checks.append(PHYSICS_NOTE)
     if checks:
         lines += [""] + [f"- {c}" if len(checks) > 1 else c for c in checks]
     figures = [f for f in FIGURES if os.path.exists(os.path.join(folder, f))] + drawn

@@ -281,6 +281,15 @@ def test_fair_tables_against_loops_and_the_verdict_rules(tmp_path):
     assert report.fair_verdict(unlearned).endswith(report.NOT_LEARNED + ".")
     tied = synthetic_fair(pr_gain=0.0)  # PR at the tuned DDPG's level: the interval holds 0.5
     assert "not told apart" in report.fair_verdict(tied) and "inconclusive" in report.fair_verdict(tied)
+    # A section whose check disagrees with the paper says once that the simulator may be why; one that
+    # agrees does not.
+    for name, s in (("pendulum", pendulum), ("hopper", summary)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps(s))
+    text = report.section(str(tmp_path / "pendulum" / "summary.json"), str(tmp_path / "RESULTS.md"))
+    assert text.count(report.PHYSICS_NOTE) == 1 and "gym's MuJoCo -v2 tasks" in text
+    assert report.PHYSICS_NOTE not in report.section(str(tmp_path / "hopper" / "summary.json"),
+                                                     str(tmp_path / "RESULTS.md"))
 
 
 def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
