@@ -103,14 +103,14 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     missing = [d for d in list(evals) + list(training) if not os.path.isdir(d)]
     if missing:
         raise ConfigError(f"folders {missing} do not exist")
-    for d in evals:
-        if not glob.glob(os.path.join(d, "eval_*.json")):
+    found = {d: glob.glob(os.path.join(d, "eval_*.json")) for d in evals}
+    for d, files in found.items():
+        if not files:
             # an experiment's --out holds one folder per env: the likeliest slip is to name the --out itself
             inner = sorted({os.path.dirname(p) for p in glob.glob(os.path.join(d, "*", "eval_*.json"))})
             raise ConfigError(f"no eval_<grid>.json in {d}" + (f"; the env folders in it are {', '.join(inner)}"
                                                                if inner else ""))
-    grids = sorted({os.path.basename(p)[len("eval_"):-len(".json")] for d in evals
-                    for p in glob.glob(os.path.join(d, "eval_*.json"))})
+    grids = sorted({os.path.basename(p)[len("eval_"):-len(".json")] for files in found.values() for p in files})
     # Everything is read and checked before anything is written: a refused call leaves --out as it was.
     results: Dict[str, dict] = {}
     arrays: Dict[str, dict] = {}

@@ -50,15 +50,16 @@ def tuned_schedule(path: str = DDPG_SCHEDULE) -> Tuple[int, str]:
     return int(summary["chosen"]["rounds_per_step"]), summary["chosen"].get("exploration", "param")
 
 
-def check_searched_setting(path: str, base: Config) -> None:
+def check_searched_setting(path: str, bases: List[Config]) -> None:
     """Refuses to train where the envs per member or the solver's iterations differ from the search's: rounds
     per step tuned at one batch and one physics say nothing about another."""
     summary = finished_search(path)
     searched = {"num_envs": summary.get("preset_num_envs"), "ls_iterations": summary.get("ls_iterations")}
-    here = {"num_envs": base.num_envs, "ls_iterations": base.ls_iterations}
-    if searched != here:
-        raise ConfigError(f"the DDPG schedule in {path} was searched at {searched}, this call trains at {here}: "
-                          "give the same --preset, --num-envs and --ls-iterations, or pass --ddpg-rounds")
+    for base in bases:
+        here = {"num_envs": base.num_envs, "ls_iterations": base.ls_iterations}
+        if searched != here:
+            raise ConfigError(f"the DDPG schedule in {path} was searched at {searched}, this call trains at {here}: "
+                              "give the same --preset, --num-envs and --ls-iterations, or pass --ddpg-rounds")
 
 
 def finished_search(path: str) -> dict:
@@ -99,8 +100,7 @@ def main(argv=None) -> int:
         if args.ddpg_exploration is not None and args.ddpg_exploration not in EXPLORATIONS:
             raise ConfigError(f"ddpg_exploration={args.ddpg_exploration!r}: must be one of {', '.join(EXPLORATIONS)}")
         if args.ddpg_rounds is None:
-            for env in parse_envs(args.envs):
-                check_searched_setting(args.ddpg_schedule, base_config(args, env))
+            check_searched_setting(args.ddpg_schedule, [base_config(args, env) for env in parse_envs(args.envs)])
         return run_per_env("fair", args, experiment_arms(args.ddpg_rounds, args.ddpg_schedule,
                                                          args.ddpg_exploration), argv)
     return main_guard(run)

@@ -385,20 +385,6 @@ def schedule_lines(summary: dict) -> list:
     return lines
 
 
-def schedule_figure(summary: dict, folder: str) -> bool:
-    """Draws the schedules' learning curves (against env steps and against critic updates, where they
-    differ most) into ``folder``; False where no schedule has a curve."""
-    from arjax.plots import plot_learning_curves
-    curves = seed_mean_curves(summary, [(label, label) for label in schedule_labels(summary)])
-    if not curves:
-        return False
-    plot_learning_curves(curves, os.path.join(folder, "learning_schedule.png"),
-                         f"{summary['env']}: DDPG's deterministic nominal return per schedule, mean and 95% CI over "
-                         f"{len(summary['seeds'])} seeds", x_axes=(("env_steps", "env steps"),
-                                                                   ("critic_updates", "critic updates")))
-    return True
-
-
 def seed_mean_curves(summary: dict, labels) -> dict:
     """{name: {env_steps, critic_updates, mean, ci_low, ci_high}} of the arms' per-seed learning curves,
     cut to the evaluations every seed has (one config: the same evaluation points), for the figure."""
@@ -416,18 +402,17 @@ def seed_mean_curves(summary: dict, labels) -> dict:
     return out
 
 
-def fair_figures(summary: dict, folder: str) -> list:
-    """Draws the fair section's learning curves (against env steps and against critic updates) into its
-    folder; returns the file names drawn."""
+def learning_figure(summary: dict, labels, folder: str, name: str, what: str) -> list:
+    """Draws the labelled arms' learning curves (against env steps and against critic updates, mean and 95%
+    CI over seeds) into ``folder``/``name``; returns the file names drawn (none where no arm has a curve)."""
     from arjax.plots import plot_learning_curves
-    curves = seed_mean_curves(summary, FAIR_BASELINES + FAIR_ROBUST)
+    curves = seed_mean_curves(summary, labels)
     if not curves:
         return []
-    plot_learning_curves(curves, os.path.join(folder, "learning_fair.png"),
-                         f"{summary['env']}: deterministic nominal return over training, mean and 95% CI over "
-                         f"{len(summary['seeds'])} seeds", x_axes=(("env_steps", "env steps"),
-                                                                   ("critic_updates", "critic updates")))
-    return ["learning_fair.png"]
+    plot_learning_curves(curves, os.path.join(folder, name),
+                         f"{summary['env']}: {what}, mean and 95% CI over {len(summary['seeds'])} seeds",
+                         x_axes=(("env_steps", "env steps"), ("critic_updates", "critic updates")))
+    return [name]
 
 
 def section(path: str, root: str) -> str:
@@ -442,8 +427,9 @@ def section(path: str, root: str) -> str:
                  f"seeds per schedule, {s['total_steps']:,} env steps per run, {s['preset_num_envs']} envs, device "
                  f"{s.get('device', 'unknown')}; no grid, the training's own evaluations. Source: `{source}`.", ""]
         lines += schedule_lines(s)
-        if schedule_figure(s, folder):
-            lines += ["", f"![learning_schedule.png]({rel}/learning_schedule.png)"]
+        for f in learning_figure(s, [(label, label) for label in schedule_labels(s)], folder,
+                                 "learning_schedule.png", "DDPG's deterministic nominal return per schedule"):
+            lines += ["", f"![{f}]({rel}/{f})"]
         return "\n".join(lines) + "\n"
     # The budget and the card are in the heading: one domain can have a CPU section and a GPU one.
     lines = [f"## {s['experiment']} ({s['env']}), {s['total_steps']:,} env steps, {s.get('device', 'unknown')}", "",
@@ -457,7 +443,8 @@ def section(path: str, root: str) -> str:
     if s["experiment"].startswith("fair/"):
         lines += fair_table(s)
         checks = [c for c in (fair_verdict(s), budget_note(s)) if c]
-        drawn = fair_figures(s, folder)
+        drawn = learning_figure(s, FAIR_BASELINES + FAIR_ROBUST, folder, "learning_fair.png",
+                                "deterministic nominal return over training")
     else:
         present = [(k, name) for k, name in COLUMNS if any(k in a for a in s["arms"].values())]
         lines.append("| arm | final training eval | " + " | ".join(name for _, name in present) + " |")
