@@ -427,9 +427,9 @@ def section(path: str, root: str) -> str:
                  f"seeds per schedule, {s['total_steps']:,} env steps per run, {s['preset_num_envs']} envs, device "
                  f"{s.get('device', 'unknown')}; no grid, the training's own evaluations. Source: `{source}`.", ""]
         lines += schedule_lines(s)
-        for f in learning_figure(s, [(label, label) for label in schedule_labels(s)], folder,
-                                 "learning_schedule.png", "DDPG's deterministic nominal return per schedule"):
-            lines += ["", f"![{f}]({rel}/{f})"]
+        lines += figure_lines(learning_figure(s, [(label, label) for label in schedule_labels(s)], folder,
+                                              "learning_schedule.png", "DDPG's deterministic nominal return per "
+                                              "schedule"), rel)
         return "\n".join(lines) + "\n"
     # The budget and the card are in the heading: one domain can have a CPU section and a GPU one.
     lines = [f"## {s['experiment']} ({s['env']}), {s['total_steps']:,} env steps, {s.get('device', 'unknown')}", "",
@@ -458,11 +458,13 @@ def section(path: str, root: str) -> str:
         checks.append(PHYSICS_NOTE)
     if checks:
         lines += [""] + [f"- {c}" if len(checks) > 1 else c for c in checks]
-    figures = [f for f in FIGURES if os.path.exists(os.path.join(folder, f))] + drawn
-    if figures:
-        lines.append("")
-        lines += [f"![{f}]({rel}/{f})" for f in figures]
+    lines += figure_lines([f for f in FIGURES if os.path.exists(os.path.join(folder, f))] + drawn, rel)
     return "\n".join(lines) + "\n"
+
+
+def figure_lines(figures: list, rel: str) -> list:
+    """A section's closing lines that show its figures (files in the folder ``rel``): none without any."""
+    return [""] + [f"![{f}]({rel}/{f})" for f in figures] if figures else []
 
 
 def mass_panels(summaries: list, folder: str, root: str) -> list:
