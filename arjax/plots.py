@@ -148,7 +148,8 @@ def plot_mass_panels(panels: dict, path: str, title: str = "") -> None:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.04 + 0.035 * ((len(handles) - 1) // 3) * (2 / rows), 1, 1))
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path + ".tmp.png", dpi=110)
+    # a tight box, since with one or two panels the title and legend are wider than the panels
+    fig.savefig(path + ".tmp.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     os.replace(path + ".tmp.png", path)
 
