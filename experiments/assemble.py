@@ -39,7 +39,7 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import arm_entry, description, main_guard, summary_name
+from experiments.common import Arm, arm_entry, description, main_guard, summary_name
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
 
@@ -85,16 +85,19 @@ def training_members(folders: Sequence[str]) -> tuple:
 
 
 def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out: str, device: str,
-             command: str, note: str = "", progress=print, ddpg_rounds: Optional[int] = None) -> dict:
+             command: str, note: str = "", progress=print, ddpg_rounds: Optional[int] = None,
+             arms: Optional[Sequence[Arm]] = None) -> dict:
+    """``arms``: the arms the parts were trained as (default: the experiment's own)."""
     from arjax.config import CPU
     from arjax.run_io import method_label, write_grid, write_json_atomic
     try:
         module = importlib.import_module(f"experiments.{experiment}")
         # An experiment whose arms depend on an earlier result (fair's tuned DDPG) builds them in a function.
-        arms = {a.label: a for a in (module.experiment_arms(ddpg_rounds) if hasattr(module, "experiment_arms")
-                                     else module.ARMS)}
+        if arms is None:
+            arms = module.experiment_arms(ddpg_rounds) if hasattr(module, "experiment_arms") else module.ARMS
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"experiment={experiment!r}: not an experiments module with ARMS") from exc
+    arms = {a.label: a for a in arms}
     # The evaluate calls named their methods from the configs; the arms must carry those names.
     renamed = [label for label, a in arms.items() if method_label(a.config(CPU.replace(alpha=a.alphas[0]))) != label]
     if renamed:

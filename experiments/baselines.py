@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 
 from arjax.config import DOMAIN_RANDOMISATION
-from experiments.common import arm, common_parser, main_guard, run_per_env
+from experiments.common import arm, main_guard, per_env_parser, run_per_env
 
 # Runs over --envs (run_per_env): its summaries are named per env (experiments.common.summary_name).
 PER_ENV = True
@@ -28,8 +28,7 @@ ARMS = (
 
 
 def main(argv=None) -> int:
-    p = common_parser("python -m experiments.baselines", __doc__, "results/baselines")
-    p.add_argument("--envs", default="hopper")
+    p = per_env_parser("python -m experiments.baselines", __doc__, "results/baselines", "hopper")
     args = p.parse_args(argv)
     return main_guard(lambda: run_per_env("baselines", args, ARMS, argv))
 

@@ -104,6 +104,16 @@ def common_parser(prog: str, doc: str, default_out: str) -> argparse.ArgumentPar
     return p
 
 
+def per_env_parser(prog: str, doc: str, default_out: str, default_envs: str) -> argparse.ArgumentParser:
+    """``common_parser`` with the options of an experiment that runs over envs (``run_per_env``)."""
+    p = common_parser(prog, doc, default_out)
+    p.add_argument("--envs", default=default_envs, help="comma-separated (default: %(default)s)")
+    p.add_argument("--concurrent", action="store_true",
+                   help="train each env's vmapped programs at once, one process each on the same device, then "
+                        "assemble their parts into one summary (experiments/concurrent.py)")
+    return p
+
+
 def select_arms(arms: Sequence[Arm], text: Optional[str]) -> List[Arm]:
     """``--arms``: the listed arms in the experiment's order, so that arms can run in calls of their own
     (a call that trains every arm before evaluating any loses all the grids when it is cut short)."""
@@ -171,6 +181,10 @@ def summary_name(experiment: str, env: str, per_env: bool) -> str:
 def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str] = ("mass", "noise")) -> int:
     """``run_experiment`` for every env of ``--envs``, into ``<out>/<env>/``; every env's arm configs are
     validated before the first compile."""
+    if getattr(args, "concurrent", False):
+        # This process only waits on its programs (experiments/concurrent.py), but ``--preset auto`` asks JAX
+        # for its backend: it must not take most of the card's memory from them.
+        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     bases = {env: base_config(args, env) for env in parse_envs(args.envs)}
     arms = select_arms(arms, args.arms)
     for a in arms:
@@ -178,6 +192,9 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
             a.config(base)
     if print_plan(args, name, bases, arms):
         return 0
+    if getattr(args, "concurrent", False):
+        from experiments.concurrent import run_concurrently
+        return run_concurrently(name, args, argv, bases, arms)
     for env, base in bases.items():
         run_experiment(summary_name(name, env, per_env=True), base, arms, list(range(args.seeds)),
                        os.path.join(runs_folder(args), env), os.path.join(args.out, env), grids, args.eval_episodes,

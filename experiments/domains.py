@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 
 from arjax.config import ENVS
-from experiments.common import arm, common_parser, main_guard, run_per_env
+from experiments.common import arm, main_guard, per_env_parser, run_per_env
 
 # Runs over --envs (run_per_env): its summaries are named per env (experiments.common.summary_name).
 PER_ENV = True
@@ -25,8 +25,7 @@ ARMS = (
 
 
 def main(argv=None) -> int:
-    p = common_parser("python -m experiments.domains", __doc__, "results/domains")
-    p.add_argument("--envs", default=",".join(ENVS), help="comma-separated, default all seven")
+    p = per_env_parser("python -m experiments.domains", __doc__, "results/domains", ",".join(ENVS))
     args = p.parse_args(argv)
     return main_guard(lambda: run_per_env("domains", args, ARMS, argv))
 

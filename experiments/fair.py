@@ -23,17 +23,24 @@ import sys
 from typing import List, Optional, Tuple
 
 from arjax.config import DOMAIN_RANDOMISATION, ENVS, EXPLORATIONS, Config, ConfigError
-from experiments.common import Arm, arm, base_config, common_parser, main_guard, parse_envs, run_per_env
+from experiments.common import Arm, arm, base_config, main_guard, parse_envs, per_env_parser, run_per_env
 
 # Runs over --envs (run_per_env): its summaries are named per env (experiments.common.summary_name).
 PER_ENV = True
 DDPG_SCHEDULE = os.path.join("results", "ddpg_schedule", "summary.json")
 
 
+# The budget rule reads the tuned DDPG's curve and needs 10 or more evaluations (experiments/report.py), which
+# the inline probes (one a 1000-step window) give only past 10M env steps of 1024 envs; so that arm always
+# evaluates separately, every 5 epochs: 10 evaluations at 5M env steps of the `fast` preset.
+DDPG_EVALUATION = {"eval_inline": False, "eval_every": 5}
+
+
 def arms_for(ddpg_rounds: int, ddpg_exploration: str = "param") -> List[Arm]:
     """The six arms, named as arjax.evaluate names their configs (experiments.assemble relies on it)."""
     return [
-        arm("DDPG", alphas=(0.0,), method="baseline", exploration=ddpg_exploration, rounds_per_step=ddpg_rounds),
+        arm("DDPG", alphas=(0.0,), method="baseline", exploration=ddpg_exploration, rounds_per_step=ddpg_rounds,
+            **DDPG_EVALUATION),
         arm("DDPG domain-randomised", alphas=(0.0,), method="baseline", exploration=ddpg_exploration,
             rounds_per_step=ddpg_rounds, mass_range=DOMAIN_RANDOMISATION),
         arm("NR a=0.0 N=1", alphas=(0.0,), method="nr", exploration="ou", ratio=1),
@@ -84,9 +91,8 @@ def experiment_arms(ddpg_rounds: Optional[int] = None, schedule: str = DDPG_SCHE
 
 
 def main(argv=None) -> int:
-    p = common_parser("python -m experiments.fair", __doc__, "results/fair")
+    p = per_env_parser("python -m experiments.fair", __doc__, "results/fair", ",".join(ENVS))
     p.set_defaults(seeds=5)
-    p.add_argument("--envs", default=",".join(ENVS), help="comma-separated, default all seven")
     p.add_argument("--ddpg-rounds", type=int, default=None,
                    help="DDPG's update rounds per vectorised step (default: the tuned one of --ddpg-schedule)")
     p.add_argument("--ddpg-exploration", default=None,

@@ -301,8 +301,8 @@ def budget_note(summary: dict) -> str:
     stopped, last, before = stopped_rising(ddpg.get("curves", []))
     if stopped is None:
         return ("Budget rule: too few evaluations (fewer than 10) to tell whether the tuned DDPG had stopped rising; "
-                "its program needs separate evaluations (`--eval-every 5` at 49 epochs) instead of "
-                "`--eval-inline`." + short)
+                "its arm evaluates every 5 epochs (`experiments.fair`), 10 times in 49 epochs (5M env steps of the "
+                "`fast` preset)." + short)
     return (f"Budget rule (at least {MIN_STEPS / 1e6:g}M env steps, and until the tuned DDPG's nominal return stops "
             f"rising: the seed mean of its last fifth of evaluations below {1 + PLATEAU_GAIN:g}x the fifth before): "
             f"{last:.0f} against {before:.0f}, so it " + ("had stopped rising." if stopped else

@@ -306,13 +306,16 @@ def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
     assert "below the rule's" not in budget_note({"total_steps": 5_000_000, "arms": {"DDPG": {"curves": flat}}})
     assert "**1,000,000 env steps are below the rule's 5,000,000.**" in budget_note(
         {"total_steps": 1_000_000, "arms": {"DDPG": {"curves": flat}}})
-    # 5M env steps evaluated inline give 5 points (one per 1000-step window of 1024 envs): too few, and the
-    # note names the cure, which gives the 49-epoch program 10 evaluations.
-    assert "`--eval-every 5` at 49 epochs" in budget_note({"arms": {"DDPG": {"curves": [curve(range(5))]}}})
+    # 5M env steps evaluated inline give 5 points (one per 1000-step window of 1024 envs): too few. So fair's
+    # tuned DDPG evaluates separately every 5 epochs, even in a command that asks the others for --eval-inline,
+    # which gives the 49-epoch program 10 evaluations.
+    assert "every 5 epochs" in budget_note({"arms": {"DDPG": {"curves": [curve(range(5))]}}})
     from arjax.config import PRESETS
     from arjax.loop import evaluation_due
-    dense = PRESETS["fast"].replace(env="hopper", total_steps=5_000_000, eval_every=5)
-    assert dense.epochs == 49
+    from experiments.fair import arms_for
+    inline = PRESETS["fast"].replace(env="hopper", total_steps=5_000_000, eval_inline=True)
+    dense = arms_for(88)[0].config(inline)
+    assert dense.epochs == 49 and not dense.eval_inline and arms_for(88)[1].config(inline).eval_inline
     due = [e for e in range(dense.epochs) if evaluation_due(dense, e, dense.epochs, {}, 0)[0] == "separate"]
     assert len(due) == 10 and stopped_rising([curve(np.linspace(0, 2000, len(due)))])[0] is False
 

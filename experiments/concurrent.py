@@ -1,0 +1,113 @@
+"""``--concurrent``: an experiment's vmapped programs of one env as processes of their own on one device at
+the same time, then one summary from their parts (experiments.assemble).
+
+A program whose steps are a long chain of small updates (the fair comparison's 88 critic updates a step)
+is bound by kernel launches and leaves the device idle between them, so a second program beside it costs
+the first little (docs/benchmarks-log.md, "The fair Hopper set in three calls on one H200"); a domain's
+programs then fit one short device job. Each program is the same command with ``--arms`` set to its arms
+and ``--out`` to its part under ``<runs>/<env>/parts/``; its lines are printed as they come, prefixed with
+its run-folder name. A SIGTERM reaches every program, each checkpoints its epoch, and the same command
+continues all of them; a program that failed leaves the others' parts in place, and the same command
+trains only what is unfinished.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+from typing import Callable, Dict, List, Optional, Sequence
+
+from experiments.common import Arm, command_line, programs, runs_folder, slug
+
+CONCURRENT_FLAG = "--concurrent"
+
+
+def child_argv(argv: Sequence[str], env: str, labels: Sequence[str], out: str, runs: str) -> List[str]:
+    """The command line of one program: the experiment's own, without ``--concurrent`` (or an abbreviation
+    of it), with ``--envs``, ``--arms``, ``--out`` and ``--runs`` given last, where argparse takes them."""
+    kept = [a for a in argv if not (len(a) > len("--con") and CONCURRENT_FLAG.startswith(a))]
+    return kept + ["--envs", env, "--arms", ",".join(labels), "--out", out, "--runs", runs]
+
+
+def child_environment(base: Optional[Dict[str, str]] = None) -> Dict[str, str]:
+    """The programs' environment: JAX takes GPU memory as it needs it (by default the first process would
+    take most of the card), and output is unbuffered so that lines arrive as they are printed."""
+    env = dict(os.environ if base is None else base)
+    env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def run_programs(commands: Dict[str, List[str]], progress: Callable = print,
+                 env: Optional[Dict[str, str]] = None) -> Dict[str, int]:
+    """Start every command at once and wait for all of them; their output goes to ``progress`` line by line,
+    prefixed ``[name]``. A SIGTERM to this process is passed on to each command still running. Returns each
+    command's exit status."""
+    lock = threading.Lock()
+    procs = {name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                    env=child_environment(env)) for name, cmd in commands.items()}
+
+    def relay(name, stream):
+        for line in stream:
+            with lock:
+                progress(f"[{name}] {line.rstrip()}")
+
+    threads = [threading.Thread(target=relay, args=(name, p.stdout), daemon=True) for name, p in procs.items()]
+    for t in threads:
+        t.start()
+
+    def forward(signum, frame):
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signum)
+
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, forward) if in_main else None
+    try:
+        codes = {name: p.wait() for name, p in procs.items()}
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
+    for t in threads:
+        t.join()
+    return codes
+
+
+def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict, arms: Sequence[Arm],
+                     progress: Callable = print, launcher: Sequence[str] = (sys.executable,)) -> int:
+    """Every env of ``bases`` in turn: its programs at once (``run_programs``, each ``launcher -m
+    experiments.<name> ...``), then ``<out>/<env>/summary.json`` assembled from their parts. Exit status 1
+    where a program failed, and 143 (arjax.stopping.Stopped) where SIGTERM stopped them."""
+    from arjax.stopping import STOPPED_EXIT_CODE, Stopped
+    from experiments.assemble import assemble
+    argv = list(sys.argv[1:] if argv is None else argv)
+    for env, base in bases.items():
+        groups = programs(arms, base)
+        parts = os.path.join(runs_folder(args), env, "parts")
+        commands = {}
+        for group in groups:
+            folder = "+".join(slug(a.label) for a, _ in group)
+            commands[folder] = list(launcher) + ["-m", f"experiments.{name}"] + child_argv(
+                argv, env, [a.label for a, _ in group], os.path.join(parts, folder), runs_folder(args))
+        progress(f"[{name} {env}] {len(commands)} programs at once: {', '.join(commands)}")
+        codes = run_programs(commands, progress)
+        stopped = [k for k, c in codes.items() if c == STOPPED_EXIT_CODE]
+        failed = [f"{k} (exit status {c})" for k, c in codes.items() if c not in (0, STOPPED_EXIT_CODE)]
+        if failed:
+            print(f"error: {env}: program{'s' if len(failed) > 1 else ''} {', '.join(failed)} failed (its lines above say why); the others' parts "
+                  "are kept and the same command trains only what is unfinished", file=sys.stderr)
+            return 1
+        if stopped:
+            raise Stopped(f"SIGTERM: {env}: programs {', '.join(stopped)} stopped after checkpointing")
+        with open(os.path.join(parts, next(iter(commands)), env, "summary.json")) as f:
+            device = json.load(f)["device"]
+        assemble(name, [os.path.join(parts, k, env) for k in commands],
+                 [os.path.join(runs_folder(args), env, k) for k in commands], os.path.join(args.out, env), device,
+                 command_line(f"experiments.{name}", argv),
+                 note=f"The {len(commands)} programs trained at once, each a process of its own on one device "
+                      "(--concurrent).", progress=progress, arms=arms)
+    return 0

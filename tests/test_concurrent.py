@@ -1,0 +1,93 @@
+"""``--concurrent``: an env's programs as processes at once, then one assembled summary that matches the
+programs trained one after the other in one process."""
+
+import json
+import os
+import signal
+import sys
+import threading
+
+import numpy as np
+
+from experiments.common import per_env_parser
+from experiments.concurrent import child_argv, run_programs
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def test_a_program_gets_the_command_without_concurrent_and_its_own_arms_out_and_runs():
+    argv = ["--envs", "hopper,walker2d", "--concurrent", "--seeds", "2", "--arms", "DDPG", "--out", "o", "--conc"]
+    child = child_argv(argv, "walker2d", ["PR a=0.0 N=10", "PR a=0.1 N=10"], "parts/x", "runs")
+    assert "--concurrent" not in child and "--conc" not in child
+    args = per_env_parser("p", "Doc.", "results/x", "hopper").parse_args(child)
+    assert (args.envs, args.arms, args.out, args.runs, args.seeds, args.concurrent) == (
+        "walker2d", "PR a=0.0 N=10,PR a=0.1 N=10", "parts/x", "runs", 2, False)
+    # --con alone could be another option's abbreviation one day; only the flag's own spellings go
+    assert "--con" in child_argv(["--con"], "hopper", ["DDPG"], "o", "r")
+
+
+def test_programs_run_at_once_their_lines_are_prefixed_and_a_sigterm_reaches_each(tmp_path):
+    # Each child says it is ready, then waits for the other's file: only children running at once finish.
+    script = ("import os, signal, sys, time\n"
+              "me, other = sys.argv[1], sys.argv[2]\n"
+              "signal.signal(signal.SIGTERM, lambda *a: (open(me + '.term', 'w').close(), sys.exit(143)))\n"
+              "open(me, 'w').close(); print('ready', flush=True)\n"
+              "end = time.time() + 60  # a child that nothing stops fails the test instead of hanging it\n"
+              "while not os.path.exists(other) or len(sys.argv) > 3:\n"
+              "    time.sleep(0.05)\n"
+              "    if time.time() > end: sys.exit(9)\n"
+              "print('done'); sys.exit(3 if me.endswith('b') else 0)\n")
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    lines = []
+    codes = run_programs({"A": [sys.executable, "-c", script, a, b], "B": [sys.executable, "-c", script, b, a]},
+                         lines.append)
+    assert codes == {"A": 0, "B": 3}
+    assert sorted(lines) == ["[A] done", "[A] ready", "[B] done", "[B] ready"]
+    # Children that never end on their own: a SIGTERM to this process reaches both, and each exits 143.
+    c, d = str(tmp_path / "c"), str(tmp_path / "d")
+    assert threading.current_thread() is threading.main_thread()  # else the SIGTERM would end this process
+    before = signal.getsignal(signal.SIGTERM)
+
+    def stop_when_both_ready():
+        while not (os.path.exists(c) and os.path.exists(d)):
+            threading.Event().wait(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=stop_when_both_ready, daemon=True).start()
+    codes = run_programs({"C": [sys.executable, "-c", script, c, d, "forever"],
+                          "D": [sys.executable, "-c", script, d, c, "forever"]}, lambda line: None)
+    assert codes == {"C": 143, "D": 143}
+    assert os.path.exists(c + ".term") and os.path.exists(d + ".term")
+    assert signal.getsignal(signal.SIGTERM) == before  # the previous handler is back
+
+
+def test_concurrent_domains_match_the_same_programs_trained_in_turn(tmp_path, capsys):
+    from experiments import domains
+    from experiments.common import run_experiment, select_arms
+    from experiments.concurrent import run_concurrently
+    from test_experiments import tiny
+    arms = select_arms(domains.ARMS, "DDPG,PR a=0.1 N=10")
+    reference = run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(tmp_path / "seq_runs"),
+                               str(tmp_path / "seq"), ("mass", "noise"), episodes=1, progress=lambda s: None)
+    argv = ["--envs", "inverted_pendulum", "--seeds", "2", "--steps", str(tiny().total_steps), "--eval-episodes", "1",
+            "--arms", "DDPG,PR a=0.1 N=10", "--out", str(tmp_path / "out"), "--runs", str(tmp_path / "runs"),
+            "--concurrent"]
+    args = per_env_parser("p", "Doc.", "results/x", "hopper").parse_args(argv)
+    lines = []
+    assert run_concurrently("domains", args, argv, {"inverted_pendulum": tiny()}, arms, lines.append,
+                            launcher=(sys.executable, os.path.join(HERE, "tiny_experiment.py"))) == 0
+    assert any(line.startswith("[DDPG] ") for line in lines) and any(line.startswith("[PR_a=0.1_N=10] ")
+                                                                      for line in lines)
+    with open(tmp_path / "out" / "inverted_pendulum" / "summary.json") as f:
+        summary = json.load(f)
+    assert summary["experiment"] == "domains/inverted_pendulum" and summary["device"] == reference["device"]
+    assert "--concurrent" in summary["command"] and "(--concurrent)" in summary["note"]
+    assert list(summary["arms"]) == list(reference["arms"])
+    for label, entry in reference["arms"].items():
+        got = summary["arms"][label]
+        assert got["critic_updates"] == entry["critic_updates"]
+        # the same programs from the same seeds; only float rounding may differ between processes
+        for key in ("nominal", "mass_mean", "noise_mean"):
+            np.testing.assert_allclose(got[key]["per_seed"], entry[key]["per_seed"], rtol=1e-4, atol=1e-3)
+    for name in ("eval_mass.json", "eval_noise.npz", "eval_mass.png"):
+        assert (tmp_path / "out" / "inverted_pendulum" / name).exists()
