@@ -93,6 +93,8 @@ def common_parser(prog: str, doc: str, default_out: str) -> argparse.ArgumentPar
                    help="epochs between checkpoints (default: the preset's; 0: only at the end)")
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="checkpoints leave the replay buffers out (a resume refills them); for jobs that never resume")
+    p.add_argument("--memory-fraction", type=float, default=0.6,
+                   help="share of device memory a program's chunks may plan on (arjax.sweep's option)")
     p.add_argument("--out", default=default_out, help="small outputs: summary.json, eval_*.json/npz/png")
     p.add_argument("--runs", default=None, help="run folders with checkpoints (default: runs/<out's name>)")
     p.add_argument("--plan", action="store_true",
@@ -139,6 +141,8 @@ def base_config(args, env: str) -> Config:
     """The preset for this platform with the experiment's budget. Validated, so bad input stops here."""
     if args.seeds < 1:
         raise ConfigError(f"seeds={args.seeds!r}: seeds must be >= 1")
+    if not 0 < getattr(args, "memory_fraction", 0.6) <= 1:
+        raise ConfigError(f"memory_fraction={args.memory_fraction!r}: must be in (0, 1]")
     if env not in ENVS:
         raise ConfigError(f"env={env!r} is out of range: env must be one of {', '.join(ENVS)}")
     preset = args.preset
@@ -198,7 +202,8 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
     for env, base in bases.items():
         run_experiment(summary_name(name, env, per_env=True), base, arms, list(range(args.seeds)),
                        os.path.join(runs_folder(args), env), os.path.join(args.out, env), grids, args.eval_episodes,
-                       command=command_line(f"experiments.{name}", argv), include_buffer=not args.no_buffer_checkpoint)
+                       command=command_line(f"experiments.{name}", argv), include_buffer=not args.no_buffer_checkpoint,
+                       memory_fraction=args.memory_fraction)
     return 0
 
 
@@ -260,10 +265,12 @@ def program_alphas(group: Sequence[Tuple[Arm, Config]]) -> List[float]:
 
 
 def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str,
-               progress: Callable = print, include_buffer: bool = True) -> Dict[str, tuple]:
+               progress: Callable = print, include_buffer: bool = True,
+               memory_fraction: float = 0.6) -> Dict[str, tuple]:
     """Train (or resume) every arm, one vmapped program per group of ``programs``. Returns {label: (arm,
-    alpha, [run folder per seed])}, one label per arm and alpha. ``include_buffer``: whether checkpoints
-    hold the replay buffers (``train_population``)."""
+    alpha, [run folder per seed])}, one label per arm and alpha. ``include_buffer`` (whether checkpoints hold
+    the replay buffers) and ``memory_fraction`` (the device share a program plans its chunks on) go to
+    ``train_population``."""
     from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
     members = {}
     for group in programs(arms, base):
@@ -276,7 +283,8 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
                  f"{config.total_steps:,} env steps and "
                  f"{'/'.join(f'{n:,}' for n in dict.fromkeys(c.critic_updates for _, c in group))} critic updates each")
         by_ratio = members_by_ratio(train_population(config, alphas, list(seeds), arm_dir, progress=progress,
-                                                     resume=True, ratios=ratios, include_buffer=include_buffer))
+                                                     resume=True, ratios=ratios, include_buffer=include_buffer,
+                                                     memory_fraction=memory_fraction))
         for a, c in group:
             for alpha in a.alphas:
                 label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
@@ -286,12 +294,13 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
 
 def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str, out: str,
                    grids: Sequence[str] = ("mass", "noise"), episodes: Optional[int] = None,
-                   progress: Callable = print, command: str = "", include_buffer: bool = True) -> dict:
+                   progress: Callable = print, command: str = "", include_buffer: bool = True,
+                   memory_fraction: float = 0.6) -> dict:
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
     from arjax.run_io import read_metrics, write_json_atomic
 
-    members = train_arms(name, base, arms, seeds, runs_dir, progress, include_buffer)
+    members = train_arms(name, base, arms, seeds, runs_dir, progress, include_buffer, memory_fraction)
     labels = {f: label for label, (_, _, runs) in members.items() for f in runs}
     results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
                             progress=progress, labels=labels)

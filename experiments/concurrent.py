@@ -21,16 +21,19 @@ import sys
 import threading
 from typing import Callable, Dict, List, Optional, Sequence
 
-from experiments.common import Arm, command_line, programs, runs_folder, slug
+from experiments.common import Arm, command_line, program_alphas, program_ratios, programs, runs_folder, slug
 
 CONCURRENT_FLAG = "--concurrent"
 
 
-def child_argv(argv: Sequence[str], env: str, labels: Sequence[str], out: str, runs: str) -> List[str]:
+def child_argv(argv: Sequence[str], env: str, labels: Sequence[str], out: str, runs: str,
+               memory_fraction: float) -> List[str]:
     """The command line of one program: the experiment's own, without ``--concurrent`` (or an abbreviation
-    of it), with ``--envs``, ``--arms``, ``--out`` and ``--runs`` given last, where argparse takes them."""
+    of it), with ``--envs``, ``--arms``, ``--out``, ``--runs`` and ``--memory-fraction`` given last, where
+    argparse takes them."""
     kept = [a for a in argv if not (len(a) > len("--con") and CONCURRENT_FLAG.startswith(a))]
-    return kept + ["--envs", env, "--arms", ",".join(labels), "--out", out, "--runs", runs]
+    return kept + ["--envs", env, "--arms", ",".join(labels), "--out", out, "--runs", runs,
+                   "--memory-fraction", f"{memory_fraction:.6g}"]
 
 
 def child_environment(base: Optional[Dict[str, str]] = None) -> Dict[str, str]:
@@ -88,11 +91,15 @@ def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict
     for env, base in bases.items():
         groups = programs(arms, base)
         parts = os.path.join(runs_folder(args), env, "parts")
+        # Every program plans its chunks on a share of --memory-fraction by its members (an env's members are
+        # about the same size whatever the arm), so that together they plan on no more than the whole.
+        members = [len(program_ratios(g)) * len(program_alphas(g)) * args.seeds for g in groups]
         commands = {}
-        for group in groups:
+        for group, n in zip(groups, members):
             folder = "+".join(slug(a.label) for a, _ in group)
             commands[folder] = list(launcher) + ["-m", f"experiments.{name}"] + child_argv(
-                argv, env, [a.label for a, _ in group], os.path.join(parts, folder), runs_folder(args))
+                argv, env, [a.label for a, _ in group], os.path.join(parts, folder), runs_folder(args),
+                args.memory_fraction * n / sum(members))
         progress(f"[{name} {env}] {len(commands)} programs at once: {', '.join(commands)}")
         codes = run_programs(commands, progress)
         stopped = [k for k, c in codes.items() if c == STOPPED_EXIT_CODE]

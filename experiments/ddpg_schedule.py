@@ -121,7 +121,8 @@ def search(args, argv, progress=print) -> dict:
     command = command_line("experiments.ddpg_schedule", argv)
     kept_summary(path, plan, device)  # a mismatch fails here, before anything trains
     members = train_arms("ddpg_schedule", base, arms, seeds, runs_folder(args), progress,
-                         include_buffer=not args.no_buffer_checkpoint)
+                         include_buffer=not args.no_buffer_checkpoint,
+                         memory_fraction=args.memory_fraction)
     trained = {}
     for label, (a, alpha, runs) in members.items():
         entry = arm_entry(a, alpha, runs, [read_metrics(os.path.join(f, "metrics.jsonl")) for f in runs], {}, label)

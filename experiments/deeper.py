@@ -51,7 +51,8 @@ def main(argv=None) -> int:
             return 0
         run_experiment("deeper", base, chosen, list(range(args.seeds)), runs, args.out, ("mass", "noise"),
                        args.eval_episodes, command=command_line("experiments.deeper", argv),
-                       include_buffer=not args.no_buffer_checkpoint)
+                       include_buffer=not args.no_buffer_checkpoint,
+                       memory_fraction=args.memory_fraction)
         return 0
 
     return main_guard(go)

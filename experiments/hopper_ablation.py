@@ -59,7 +59,8 @@ def main(argv=None) -> int:
         summary = run_experiment("hopper_ablation", base, chosen, list(range(args.seeds)), runs, args.out,
                                  ("mass",), args.eval_episodes,
                                  command=command_line("experiments.hopper_ablation", argv),
-                                 include_buffer=not args.no_buffer_checkpoint)
+                                 include_buffer=not args.no_buffer_checkpoint,
+                                 memory_fraction=args.memory_fraction)
         plot_alpha_ablation(ablation_table(summary), os.path.join(args.out, "alpha_ablation.png"))
         return 0
 

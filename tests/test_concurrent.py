@@ -17,13 +17,14 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 def test_a_program_gets_the_command_without_concurrent_and_its_own_arms_out_and_runs():
     argv = ["--envs", "hopper,walker2d", "--concurrent", "--seeds", "2", "--arms", "DDPG", "--out", "o", "--conc"]
-    child = child_argv(argv, "walker2d", ["PR a=0.0 N=10", "PR a=0.1 N=10"], "parts/x", "runs")
+    child = child_argv(argv + ["--memory-fraction", "0.5"], "walker2d", ["PR a=0.0 N=10", "PR a=0.1 N=10"],
+                       "parts/x", "runs", 0.2)
     assert "--concurrent" not in child and "--conc" not in child
     args = per_env_parser("p", "Doc.", "results/x", "hopper").parse_args(child)
-    assert (args.envs, args.arms, args.out, args.runs, args.seeds, args.concurrent) == (
-        "walker2d", "PR a=0.0 N=10,PR a=0.1 N=10", "parts/x", "runs", 2, False)
+    assert (args.envs, args.arms, args.out, args.runs, args.seeds, args.concurrent, args.memory_fraction) == (
+        "walker2d", "PR a=0.0 N=10,PR a=0.1 N=10", "parts/x", "runs", 2, False, 0.2)
     # --con alone could be another option's abbreviation one day; only the flag's own spellings go
-    assert "--con" in child_argv(["--con"], "hopper", ["DDPG"], "o", "r")
+    assert "--con" in child_argv(["--con"], "hopper", ["DDPG"], "o", "r", 0.6)
 
 
 def test_programs_run_at_once_their_lines_are_prefixed_and_a_sigterm_reaches_each(tmp_path):
@@ -78,6 +79,10 @@ def test_concurrent_domains_match_the_same_programs_trained_in_turn(tmp_path, ca
                             launcher=(sys.executable, os.path.join(HERE, "tiny_experiment.py"))) == 0
     assert any(line.startswith("[DDPG] ") for line in lines) and any(line.startswith("[PR_a=0.1_N=10] ")
                                                                       for line in lines)
+    # each program plans on its members' share of --memory-fraction: 2 of the 4 members each here
+    for folder in ("DDPG", "PR_a=0.1_N=10"):
+        with open(tmp_path / "runs" / "inverted_pendulum" / "parts" / folder / "inverted_pendulum" / "summary.json") as f:
+            assert "--memory-fraction 0.3" in json.load(f)["command"]
     with open(tmp_path / "out" / "inverted_pendulum" / "summary.json") as f:
         summary = json.load(f)
     assert summary["experiment"] == "domains/inverted_pendulum" and summary["device"] == reference["device"]

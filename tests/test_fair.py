@@ -82,7 +82,7 @@ def curve(returns, updates_per_eval=10):
 def fake_training(scores, calls):
     """A stand-in for experiments.common.train_arms: each member's metrics.jsonl holds evaluations whose
     last three average to its arm's score, so the search's choice is known in advance."""
-    def train(name, base, arms, seeds, runs_dir, progress, include_buffer):
+    def train(name, base, arms, seeds, runs_dir, progress, include_buffer, memory_fraction):
         calls.append((base, include_buffer))
         members = {}
         for a in arms:
