@@ -24,7 +24,8 @@ JSON schema (``SCHEMA_VERSION`` 1)::
                          "aggregate": {"iqm": [v, lo, hi], "mean": [v, lo, hi],       # over the whole grid
                                        "relative_iqm": [v, lo, hi] or null}}},
      "probability_of_improvement": {label: {other: [v, lo, hi]}},
-     "env_steps_per_s": float, "seconds": float}   # of the whole call: grids evaluated together share them
+     "env_steps_per_s": float, "seconds": float,   # of the whole call: grids evaluated together share them
+     "device": str}   # the card or CPU that ran the episodes (absent from older files)
 
 Aggregation is per seed first (mean over that seed's episodes), then across seeds: the mean of the
 per-seed means with a 95% bootstrap interval over seeds. Episodes are never pooled across seeds.
@@ -117,7 +118,8 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
         results = {"schema": SCHEMA_VERSION, "grid": name, "env": env_name, "masses": list(g_masses),
                    "noise_probs": list(g_probs), "episodes": g_episodes, "bodies": list(bodies) if bodies else "all",
                    "seed": seed,
-                   "methods": {}, "seconds": seconds, "env_steps_per_s": steps_all / seconds}
+                   "methods": {}, "seconds": seconds, "env_steps_per_s": steps_all / seconds,
+                   "device": jax.devices()[0].device_kind}
         for label, runs in methods.items():
             per_seed = returns[label][i].mean(axis=-1)  # seeds x M x N
             mean, lo, hi = bootstrap_ci(per_seed)

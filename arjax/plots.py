@@ -87,7 +87,9 @@ def plot_grid(results: dict, path: str) -> None:
         ax.set_ylabel("return")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.suptitle(f"{results.get('env', '')}: {results['grid']} ({results['episodes']} episodes per point)", fontsize=9)
+    device = f", {results['device']}" if results.get("device") else ""
+    fig.suptitle(f"{results.get('env', '')}: {results['grid']} ({results['episodes']} episodes per point{device})",
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(path + ".tmp.png", dpi=110)
     plt.close(fig)

@@ -128,6 +128,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
                 parts.append(json.load(f))
                 npzs.append(dict(z))
         results[grid], arrays[grid] = merge_grid(parts, npzs)
+        results[grid]["device"] = device  # the figure names the card, which parts from older files lack
     members, metrics = training_members(training)
     evaluated = results[grids[0]]["methods"]
     unknown = sorted(set(evaluated) - set(arms))

@@ -410,7 +410,8 @@ def learning_figure(summary: dict, labels, folder: str, name: str, what: str) ->
     if not curves:
         return []
     plot_learning_curves(curves, os.path.join(folder, name),
-                         f"{summary['env']}: {what}, mean and 95% CI over {len(summary['seeds'])} seeds",
+                         f"{summary['env']}: {what}, mean and 95% CI over {len(summary['seeds'])} seeds, "
+                         f"{summary.get('device', 'unknown')}",
                          x_axes=(("env_steps", "env steps"), ("critic_updates", "critic updates")))
     return [name]
 
@@ -473,7 +474,7 @@ def mass_panels(summaries: list, folder: str, root: str) -> list:
     from arjax.plots import plot_mass_panels
     from arjax.stats import bootstrap_ci
     from arjax.config import ENVS
-    panels = {}
+    panels, devices = {}, {}
     # in the paper's order of domains; the longest budget of a domain is the one drawn
     for s in sorted(summaries, key=lambda s: (ENVS.index(s["env"]) if s["env"] in ENVS else len(ENVS), s["total_steps"])):
         for label, name in FAIR_BASELINES + FAIR_ROBUST:
@@ -481,8 +482,10 @@ def mass_panels(summaries: list, folder: str, root: str) -> list:
             if grid:
                 mean, lo, hi = bootstrap_ci(np.asarray(grid["per_seed"], np.float64))
                 panels.setdefault(s["env"], {})[name] = (grid["masses"], mean, lo, hi)
+                devices[s["env"]] = s.get("device", "unknown")
     if not panels:
         return []
+    panels = {f"{env}, {devices[env]}": arms for env, arms in panels.items()}  # each panel names its card
     path = os.path.join(folder, "fair_mass_panels.png")
     plot_mass_panels(panels, path, "Return against relative mass, mean and 95% CI over seeds")
     return [f"![fair_mass_panels.png]({os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or '.')})", ""]

@@ -26,6 +26,7 @@ def test_domains_arms_summary_and_report(tmp_path):
                              ("mass", "noise"), episodes=1, progress=lambda s: None, command="test")
     assert set(summary["arms"]) == {"DDPG", "PR a=0.1 N=10"}
     mass = json.loads((out / "eval_mass.json").read_text())
+    assert mass["device"] == summary["device"]  # the card (here the CPU) that ran the episodes, for the figure
     for label, entry in summary["arms"].items():
         per_seed = np.asarray(mass["methods"][label]["per_seed_mean"])[:, :, 0]  # seeds x masses
         np.testing.assert_allclose(entry["mass_worst"]["per_seed"], per_seed.min(axis=1), rtol=1e-6)
@@ -75,7 +76,8 @@ def test_domains_arms_summary_and_report(tmp_path):
                   progress=lambda s: None)
     arm_dirs = sorted({os.path.dirname(f) for e in summary["arms"].values() for f in e["runs"]})
     merged_out = tmp_path / "merged"
-    merged = assemble("domains", parts[::-1], arm_dirs, str(merged_out), "cpu", "test", note="two calls")
+    merged = assemble("domains", parts[::-1], arm_dirs, str(merged_out), "a card", "test", note="two calls")
+    assert json.loads((merged_out / "eval_mass.json").read_text())["device"] == "a card"  # the figures name it
     assert list(merged["arms"]) == list(summary["arms"]) and merged["note"] == "two calls"
     assert merged["experiment"] == summary["experiment"] == "domains/inverted_pendulum"
     for label, entry in summary["arms"].items():
