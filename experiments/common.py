@@ -110,10 +110,15 @@ def per_env_parser(prog: str, doc: str, default_out: str, default_envs: str) -> 
     """``common_parser`` with the options of an experiment that runs over envs (``run_per_env``)."""
     p = common_parser(prog, doc, default_out)
     p.add_argument("--envs", default=default_envs, help="comma-separated (default: %(default)s)")
-    p.add_argument("--concurrent", action="store_true",
-                   help="train each env's vmapped programs at once, one process each on the same device, then "
-                        "assemble their parts into one summary (experiments/concurrent.py)")
+    add_concurrent_option(p)
     return p
+
+
+def add_concurrent_option(p: argparse.ArgumentParser) -> None:
+    """``--concurrent``, for an experiment whose arms experiments.assemble can merge (one alpha each)."""
+    p.add_argument("--concurrent", action="store_true",
+                   help="train the vmapped programs (each env's) at once, one process each on the same device, "
+                        "then assemble their parts into one summary (experiments/concurrent.py)")
 
 
 def select_arms(arms: Sequence[Arm], text: Optional[str]) -> List[Arm]:
@@ -147,6 +152,10 @@ def base_config(args, env: str) -> Config:
         raise ConfigError(f"env={env!r} is out of range: env must be one of {', '.join(ENVS)}")
     preset = args.preset
     if preset == "auto":
+        if getattr(args, "concurrent", False):
+            # This process only waits on its programs (experiments/concurrent.py), and asking JAX for its
+            # backend must not take most of the card's memory from them.
+            os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
         import jax
         preset = "fast" if jax.default_backend() != "cpu" else "cpu"
     base = PRESETS[preset].replace(env=env, total_steps=int(args.steps))
@@ -185,10 +194,6 @@ def summary_name(experiment: str, env: str, per_env: bool) -> str:
 def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str] = ("mass", "noise")) -> int:
     """``run_experiment`` for every env of ``--envs``, into ``<out>/<env>/``; every env's arm configs are
     validated before the first compile."""
-    if getattr(args, "concurrent", False):
-        # This process only waits on its programs (experiments/concurrent.py), but ``--preset auto`` asks JAX
-        # for its backend: it must not take most of the card's memory from them.
-        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     bases = {env: base_config(args, env) for env in parse_envs(args.envs)}
     arms = select_arms(arms, args.arms)
     for a in arms:
@@ -198,7 +203,7 @@ def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str]
         return 0
     if getattr(args, "concurrent", False):
         from experiments.concurrent import run_concurrently
-        return run_concurrently(name, args, argv, bases, arms)
+        return run_concurrently(name, args, argv, bases, arms, per_env=True)
     for env, base in bases.items():
         run_experiment(summary_name(name, env, per_env=True), base, arms, list(range(args.seeds)),
                        os.path.join(runs_folder(args), env), os.path.join(args.out, env), grids, args.eval_episodes,

@@ -26,14 +26,14 @@ from experiments.common import Arm, command_line, program_alphas, program_ratios
 CONCURRENT_FLAG = "--concurrent"
 
 
-def child_argv(argv: Sequence[str], env: str, labels: Sequence[str], out: str, runs: str,
-               memory_fraction: float) -> List[str]:
+def child_argv(argv: Sequence[str], labels: Sequence[str], out: str, runs: str, memory_fraction: float,
+               env: Optional[str] = None) -> List[str]:
     """The command line of one program: the experiment's own, without ``--concurrent`` (or an abbreviation
-    of it), with ``--envs``, ``--arms``, ``--out``, ``--runs`` and ``--memory-fraction`` given last, where
-    argparse takes them."""
+    of it), with ``--arms``, ``--out``, ``--runs``, ``--memory-fraction`` and (``env``) ``--envs`` given
+    last, where argparse takes them."""
     kept = [a for a in argv if not (len(a) > len("--con") and CONCURRENT_FLAG.startswith(a))]
-    return kept + ["--envs", env, "--arms", ",".join(labels), "--out", out, "--runs", runs,
-                   "--memory-fraction", f"{memory_fraction:.6g}"]
+    return kept + ["--arms", ",".join(labels), "--out", out, "--runs", runs, "--memory-fraction",
+                   f"{memory_fraction:.6g}"] + (["--envs", env] if env else [])
 
 
 def child_environment(base: Optional[Dict[str, str]] = None) -> Dict[str, str]:
@@ -81,16 +81,23 @@ def run_programs(commands: Dict[str, List[str]], progress: Callable = print,
 
 
 def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict, arms: Sequence[Arm],
-                     progress: Callable = print, launcher: Sequence[str] = (sys.executable,)) -> int:
+                     per_env: bool, progress: Callable = print, launcher: Sequence[str] = (sys.executable,)) -> int:
     """Every env of ``bases`` in turn: its programs at once (``run_programs``, each ``launcher -m
-    experiments.<name> ...``), then ``<out>/<env>/summary.json`` assembled from their parts. Exit status 1
-    where a program failed, and 143 (arjax.stopping.Stopped) where SIGTERM stopped them."""
+    experiments.<name> ...``), then one summary assembled from their parts: ``<out>/<env>/summary.json``
+    for an experiment run over ``--envs`` (``per_env``), ``<out>/summary.json`` for one of one ``--env``.
+    Exit status 1 where a program failed, and 143 (arjax.stopping.Stopped) where SIGTERM stopped them."""
     from arjax.stopping import STOPPED_EXIT_CODE, Stopped
     from experiments.assemble import assemble
     argv = list(sys.argv[1:] if argv is None else argv)
     for env, base in bases.items():
         groups = programs(arms, base)
-        parts = os.path.join(runs_folder(args), env, "parts")
+        # where run_per_env or run_experiment puts the env's run folders and summary
+        runs, out = ((os.path.join(runs_folder(args), env), os.path.join(args.out, env)) if per_env
+                     else (runs_folder(args), args.out))
+        parts = os.path.join(runs, "parts")
+
+        def evals(folder):  # a program's --out, which holds its evaluations and summary in a folder per env
+            return os.path.join(parts, folder, env) if per_env else os.path.join(parts, folder)
         # Every program plans its chunks on a share of --memory-fraction by its members (an env's members are
         # about the same size whatever the arm), so that together they plan on no more than the whole.
         members = [len(program_ratios(g)) * len(program_alphas(g)) * args.seeds for g in groups]
@@ -98,22 +105,22 @@ def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict
         for group, n in zip(groups, members):
             folder = "+".join(slug(a.label) for a, _ in group)
             commands[folder] = list(launcher) + ["-m", f"experiments.{name}"] + child_argv(
-                argv, env, [a.label for a, _ in group], os.path.join(parts, folder), runs_folder(args),
-                args.memory_fraction * n / sum(members))
+                argv, [a.label for a, _ in group], os.path.join(parts, folder), runs_folder(args),
+                args.memory_fraction * n / sum(members), env if per_env else None)
         progress(f"[{name} {env}] {len(commands)} programs at once: {', '.join(commands)}")
         codes = run_programs(commands, progress)
         stopped = [k for k, c in codes.items() if c == STOPPED_EXIT_CODE]
         failed = [f"{k} (exit status {c})" for k, c in codes.items() if c not in (0, STOPPED_EXIT_CODE)]
         if failed:
-            print(f"error: {env}: program{'s' if len(failed) > 1 else ''} {', '.join(failed)} failed (its lines above say why); the others' parts "
-                  "are kept and the same command trains only what is unfinished", file=sys.stderr)
+            print(f"error: {env}: program{'s' if len(failed) > 1 else ''} {', '.join(failed)} failed (its lines "
+                  "above say why); the others' parts are kept and the same command trains only what is unfinished",
+                  file=sys.stderr)
             return 1
         if stopped:
             raise Stopped(f"SIGTERM: {env}: programs {', '.join(stopped)} stopped after checkpointing")
-        with open(os.path.join(parts, next(iter(commands)), env, "summary.json")) as f:
+        with open(os.path.join(evals(next(iter(commands))), "summary.json")) as f:
             device = json.load(f)["device"]
-        assemble(name, [os.path.join(parts, k, env) for k in commands],
-                 [os.path.join(runs_folder(args), env, k) for k in commands], os.path.join(args.out, env), device,
+        assemble(name, [evals(k) for k in commands], [os.path.join(runs, k) for k in commands], out, device,
                  command_line(f"experiments.{name}", argv),
                  note=f"The {len(commands)} programs trained at once, each a process of its own on one device "
                       "(--concurrent).", progress=progress, arms=arms)

@@ -14,8 +14,8 @@ from __future__ import annotations
 import sys
 
 from arjax.config import ConfigError
-from experiments.common import (arm, base_config, command_line, common_parser, main_guard, print_plan,
-                                run_experiment, runs_folder, select_arms)
+from experiments.common import (add_concurrent_option, arm, base_config, command_line, common_parser, main_guard,
+                                print_plan, run_experiment, runs_folder, select_arms)
 
 SETTINGS = {"pr": {"exploration": "param", "ratio": 10}, "nr": {"exploration": "ou", "ratio": 10}}
 
@@ -38,6 +38,7 @@ def main(argv=None) -> int:
     p = common_parser("python -m experiments.deeper", __doc__, "results/deeper")
     p.add_argument("--env", default="hopper")
     p.add_argument("--methods", default="pr,nr")
+    add_concurrent_option(p)
     args = p.parse_args(argv)
 
     def go():
@@ -49,6 +50,9 @@ def main(argv=None) -> int:
         chosen = select_arms(arms(methods), args.arms)
         if print_plan(args, "deeper", {args.env: base}, chosen):
             return 0
+        if args.concurrent:
+            from experiments.concurrent import run_concurrently
+            return run_concurrently("deeper", args, argv, {args.env: base}, chosen, per_env=False)
         run_experiment("deeper", base, chosen, list(range(args.seeds)), runs, args.out, ("mass", "noise"),
                        args.eval_episodes, command=command_line("experiments.deeper", argv),
                        include_buffer=not args.no_buffer_checkpoint,

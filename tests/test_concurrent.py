@@ -1,6 +1,7 @@
 """``--concurrent``: an env's programs as processes at once, then one assembled summary that matches the
 programs trained one after the other in one process."""
 
+import argparse
 import json
 import os
 import signal
@@ -8,8 +9,9 @@ import sys
 import threading
 
 import numpy as np
+import pytest
 
-from experiments.common import per_env_parser
+from experiments.common import per_env_parser, slug
 from experiments.concurrent import child_argv, run_programs
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -17,14 +19,15 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 def test_a_program_gets_the_command_without_concurrent_and_its_own_arms_out_and_runs():
     argv = ["--envs", "hopper,walker2d", "--concurrent", "--seeds", "2", "--arms", "DDPG", "--out", "o", "--conc"]
-    child = child_argv(argv + ["--memory-fraction", "0.5"], "walker2d", ["PR a=0.0 N=10", "PR a=0.1 N=10"],
-                       "parts/x", "runs", 0.2)
+    child = child_argv(argv + ["--memory-fraction", "0.5"], ["PR a=0.0 N=10", "PR a=0.1 N=10"], "parts/x", "runs",
+                       0.2, "walker2d")
     assert "--concurrent" not in child and "--conc" not in child
     args = per_env_parser("p", "Doc.", "results/x", "hopper").parse_args(child)
     assert (args.envs, args.arms, args.out, args.runs, args.seeds, args.concurrent, args.memory_fraction) == (
         "walker2d", "PR a=0.0 N=10,PR a=0.1 N=10", "parts/x", "runs", 2, False, 0.2)
     # --con alone could be another option's abbreviation one day; only the flag's own spellings go
-    assert "--con" in child_argv(["--con"], "hopper", ["DDPG"], "o", "r", 0.6)
+    assert "--con" in child_argv(["--con"], ["DDPG"], "o", "r", 0.6)
+    assert "--envs" not in child_argv(["--env", "walker2d"], ["DDPG"], "o", "r", 0.6)  # one --env: kept as given
 
 
 def test_programs_run_at_once_their_lines_are_prefixed_and_a_sigterm_reaches_each(tmp_path):
@@ -62,30 +65,39 @@ def test_programs_run_at_once_their_lines_are_prefixed_and_a_sigterm_reaches_eac
     assert signal.getsignal(signal.SIGTERM) == before  # the previous handler is back
 
 
-def test_concurrent_domains_match_the_same_programs_trained_in_turn(tmp_path, capsys):
-    from experiments import domains
+@pytest.mark.parametrize("name, arms_text, per_env", [("domains", "DDPG,PR a=0.1 N=10", True),
+                                                    ("deeper", "PR a=0.1 N=10,PR a=0.1 N=10 off-policy", False)])
+def test_concurrent_programs_match_the_same_programs_trained_in_turn(name, arms_text, per_env, tmp_path):
+    import importlib
     from experiments.common import run_experiment, select_arms
     from experiments.concurrent import run_concurrently
     from test_experiments import tiny
-    arms = select_arms(domains.ARMS, "DDPG,PR a=0.1 N=10")
-    reference = run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(tmp_path / "seq_runs"),
-                               str(tmp_path / "seq"), ("mass", "noise"), episodes=1, progress=lambda s: None)
-    argv = ["--envs", "inverted_pendulum", "--seeds", "2", "--steps", str(tiny().total_steps), "--eval-episodes", "1",
-            "--arms", "DDPG,PR a=0.1 N=10", "--out", str(tmp_path / "out"), "--runs", str(tmp_path / "runs"),
-            "--concurrent"]
-    args = per_env_parser("p", "Doc.", "results/x", "hopper").parse_args(argv)
+    module = importlib.import_module(f"experiments.{name}")
+    arms = select_arms(module.ARMS, arms_text)
+    summary_name = f"{name}/inverted_pendulum" if per_env else name
+    reference = run_experiment(summary_name, tiny(), arms, [0, 1], str(tmp_path / "seq_runs"), str(tmp_path / "seq"),
+                               ("mass", "noise"), episodes=1, progress=lambda s: None)
+    argv = ["--envs" if per_env else "--env", "inverted_pendulum", "--seeds", "2", "--steps", str(tiny().total_steps),
+            "--eval-episodes", "1", "--arms", arms_text, "--out", str(tmp_path / "out"), "--runs",
+            str(tmp_path / "runs"), "--concurrent"]
+    if name == "deeper":
+        argv += ["--methods", "pr"]
+    # what run_concurrently reads of the parsed command line; argv is what its programs get
+    args = argparse.Namespace(seeds=2, out=str(tmp_path / "out"), runs=str(tmp_path / "runs"), memory_fraction=0.6)
     lines = []
-    assert run_concurrently("domains", args, argv, {"inverted_pendulum": tiny()}, arms, lines.append,
+    assert run_concurrently(name, args, argv, {"inverted_pendulum": tiny()}, arms, per_env, lines.append,
                             launcher=(sys.executable, os.path.join(HERE, "tiny_experiment.py"))) == 0
-    assert any(line.startswith("[DDPG] ") for line in lines) and any(line.startswith("[PR_a=0.1_N=10] ")
-                                                                      for line in lines)
-    # each program plans on its members' share of --memory-fraction: 2 of the 4 members each here
-    for folder in ("DDPG", "PR_a=0.1_N=10"):
-        with open(tmp_path / "runs" / "inverted_pendulum" / "parts" / folder / "inverted_pendulum" / "summary.json") as f:
+    folders = [slug(a.label) for a in arms]
+    for folder in folders:
+        assert any(line.startswith(f"[{folder}] ") for line in lines), folder
+        # each program plans on its members' share of --memory-fraction: 2 of the 4 members each here
+        part = tmp_path / "runs" / ("inverted_pendulum" if per_env else "") / "parts" / folder
+        with open(part / ("inverted_pendulum" if per_env else "") / "summary.json") as f:
             assert "--memory-fraction 0.3" in json.load(f)["command"]
-    with open(tmp_path / "out" / "inverted_pendulum" / "summary.json") as f:
+    out = tmp_path / "out" / ("inverted_pendulum" if per_env else "")
+    with open(out / "summary.json") as f:
         summary = json.load(f)
-    assert summary["experiment"] == "domains/inverted_pendulum" and summary["device"] == reference["device"]
+    assert summary["experiment"] == summary_name and summary["device"] == reference["device"]
     assert "--concurrent" in summary["command"] and "(--concurrent)" in summary["note"]
     assert list(summary["arms"]) == list(reference["arms"])
     for label, entry in reference["arms"].items():
@@ -94,5 +106,6 @@ def test_concurrent_domains_match_the_same_programs_trained_in_turn(tmp_path, ca
         # the same programs from the same seeds; only float rounding may differ between processes
         for key in ("nominal", "mass_mean", "noise_mean"):
             np.testing.assert_allclose(got[key]["per_seed"], entry[key]["per_seed"], rtol=1e-4, atol=1e-3)
-    for name in ("eval_mass.json", "eval_noise.npz", "eval_mass.png"):
-        assert (tmp_path / "out" / "inverted_pendulum" / name).exists()
+    for file in ("eval_mass.json", "eval_noise.npz", "eval_mass.png"):
+        assert (out / file).exists()
+
