@@ -1,11 +1,14 @@
 """The Hopper ablation (the paper's Fig. 1 and appendix): PR and NR over alpha x N x exploration.
 
     python -m experiments.hopper_ablation [--full] [--seeds 3] [--steps 5e6]
+        [--methods pr,nr] [--ratios 1,2,5,10,20] [--explorations none,ou,param] [--alphas 0,0.1]
 
 Default (reduced) grid: alpha in {0, 0.01, 0.05, 0.1, 0.15, 0.2} x N = 10 x parameter noise, PR and NR.
 ``--full``: alpha x N in {1, 2, 5, 10, 20} x exploration in {none, ou, param}, PR and NR, 5 seeds. The
 paper's grid is alpha in {0.01, ..., 0.2} and N in {2, 5, 10, 20}; alpha 0 adds each arm's non-robust twin
-on the same schedule, and N 1 the ratio of NR's main runs.
+on the same schedule, and N 1 the ratio of NR's main runs. ``--methods``, ``--ratios``, ``--explorations``
+and ``--alphas`` replace one axis of the grid (e.g. N at alpha 0.1 alone: ``--ratios 1,2,5,10,20
+--alphas 0.1``); the alpha figure and the check of PR's best alpha need two alphas or more.
 Each (method, exploration) trains its N x alphas x seeds as one vmapped program. Writes
 ``results/hopper_ablation/``: summary.json, ``alpha_ablation.png`` (nominal return vs alpha, one line
 per method/N/exploration, 95% CI over seeds) and the evaluation grids (see experiments/common.py).
@@ -16,17 +19,39 @@ from __future__ import annotations
 import os
 import sys
 
+from arjax.config import EXPLORATIONS, ConfigError
 from experiments.common import (arm, base_config, command_line, common_parser, main_guard, print_plan,
                                 run_experiment, runs_folder, select_arms)
 
 ALPHAS = (0.0, 0.01, 0.05, 0.1, 0.15, 0.2)
+METHODS = ("pr", "nr")
 
 
-def arms(full: bool, methods=("pr", "nr")):
-    ratios = (1, 2, 5, 10, 20) if full else (10,)
-    explorations = ("none", "ou", "param") if full else ("param",)
-    return [arm(f"{m.upper()} N={n} {x}", alphas=ALPHAS, method=m, ratio=n, exploration=x)
+def arms(full: bool, methods=METHODS, ratios=None, explorations=None, alphas=ALPHAS):
+    """The grid's arms: ``full`` or the reduced one, with any axis given replacing its default."""
+    ratios = ratios or ((1, 2, 5, 10, 20) if full else (10,))
+    explorations = explorations or (("none", "ou", "param") if full else ("param",))
+    return [arm(f"{m.upper()} N={n} {x}", alphas=alphas, method=m, ratio=n, exploration=x)
             for m in methods for n in ratios for x in explorations]
+
+
+def parse_axis(text, name: str, cast, allowed=None, minimum=None, maximum=None) -> tuple:
+    """One ``--<axis>`` list, checked in one line before anything compiles; None where not given."""
+    if text is None:
+        return None
+    try:
+        values = tuple(cast(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        values = ()
+    bad = (not values or len(set(values)) != len(values)
+           or any(allowed is not None and v not in allowed for v in values)
+           or any(minimum is not None and v < minimum for v in values)
+           or any(maximum is not None and v > maximum for v in values))
+    if bad:
+        rule = (f"one or more of {', '.join(allowed)}" if allowed else
+                f"distinct numbers in [{minimum:g}, {maximum:g}]" if maximum is not None else f"distinct integers >= {minimum}")
+        raise ConfigError(f"{name}={text!r}: a comma-separated list of {rule}")
+    return values
 
 
 def ablation_table(summary: dict) -> dict:
@@ -45,6 +70,10 @@ def main(argv=None) -> int:
     p = common_parser("python -m experiments.hopper_ablation", __doc__, "results/hopper_ablation")
     p.add_argument("--full", action="store_true", help="N in {2,5,10,20} x exploration in {none,ou,param}, 5 seeds")
     p.add_argument("--env", default="hopper")
+    p.add_argument("--methods", default=None, help="comma-separated, of pr, nr (default both)")
+    p.add_argument("--ratios", default=None, help="the Ns, e.g. 1,2,5,10,20 (default 10, or --full's)")
+    p.add_argument("--explorations", default=None, help=f"of {', '.join(EXPLORATIONS)} (default param, or --full's)")
+    p.add_argument("--alphas", default=None, help="default " + ",".join(f"{a:g}" for a in ALPHAS))
     args = p.parse_args(argv)
     if args.full and args.seeds == p.get_default("seeds"):
         args.seeds = 5
@@ -52,7 +81,11 @@ def main(argv=None) -> int:
     def go():
         from arjax.plots import plot_alpha_ablation
         base = base_config(args, args.env)
-        chosen = select_arms(arms(args.full), args.arms)
+        grid = arms(args.full, parse_axis(args.methods, "methods", str, METHODS) or METHODS,
+                    parse_axis(args.ratios, "ratios", int, minimum=1),
+                    parse_axis(args.explorations, "explorations", str, EXPLORATIONS),
+                    parse_axis(args.alphas, "alphas", float, minimum=0.0, maximum=1.0) or ALPHAS)
+        chosen = select_arms(grid, args.arms)
         if print_plan(args, "hopper_ablation", {args.env: base}, chosen):
             return 0
         runs = runs_folder(args)
@@ -61,7 +94,9 @@ def main(argv=None) -> int:
                                  command=command_line("experiments.hopper_ablation", argv),
                                  include_buffer=not args.no_buffer_checkpoint,
                                  memory_fraction=args.memory_fraction)
-        plot_alpha_ablation(ablation_table(summary), os.path.join(args.out, "alpha_ablation.png"))
+        table = ablation_table(summary)
+        if any(len(row["alphas"]) > 1 for row in table.values()):  # a line needs two alphas
+            plot_alpha_ablation(table, os.path.join(args.out, "alpha_ablation.png"))
         return 0
 
     return main_guard(go)

@@ -195,6 +195,8 @@ def ablation_checks(summary: dict) -> list:
     lo, hi = PAPER_PR_BEST_ALPHAS
     inside = lambda a: lo - 1e-9 <= a["alpha"] <= hi + 1e-9
     for group, arms in groups.items():
+        if len(arms) < 2:  # one alpha (a study of N or exploration): nothing to place against the paper's range
+            continue
         key = "mass_mean" if all("mass_mean" in a for a in arms) else "nominal"
         best = max(arms, key=lambda a: a[key]["mean"])
         rivals = [a for a in arms if inside(a) != inside(best)]  # the alphas on the other side of the range

@@ -237,6 +237,18 @@ def test_ablation_arms_and_table():
                                        "ci_high": [2.0, 3.0]}}
     with pytest.raises(ConfigError):
         arms(False)[0].config(tiny().replace(num_envs=0))
+    # one axis replaced: the study of N at alpha 0.1 alone, for PR with parameter noise
+    study = arms(False, ("pr",), ratios=(1, 2, 5, 10, 20), alphas=(0.1,))
+    assert [a.label for a in study] == [f"PR N={n} param" for n in (1, 2, 5, 10, 20)]
+    assert all(a.alphas == (0.1,) for a in study)
+    assert [dict(a.changes)["exploration"] for a in arms(True, explorations=("ou",))] == ["ou"] * 10
+    from experiments.hopper_ablation import parse_axis
+    assert parse_axis(None, "ratios", int, minimum=1) is None and parse_axis("1,20", "ratios", int, minimum=1) == (1, 20)
+    for text, kind in (("0,2", dict(cast=int, minimum=1)), ("2,2", dict(cast=int, minimum=1)), ("x", dict(cast=int, minimum=1)),
+                       ("0.1,1.5", dict(cast=float, minimum=0.0, maximum=1.0)), ("gauss", dict(cast=str, allowed=("ou",))),
+                       ("", dict(cast=str, allowed=("ou",)))):
+        with pytest.raises(ConfigError, match="a comma-separated list of"):
+            parse_axis(text, "axis", **kind)
 
 
 def test_arms_that_differ_only_in_n_are_one_program(tmp_path):
@@ -311,6 +323,7 @@ def test_ablation_checks_place_prs_best_alpha_against_the_paper():
     # alpha 0 (the twin) is not in the paper's grid: it neither wins the check nor counts as a rival.
     assert check({0.0: 900, 0.01: 100, 0.1: 300, 0.15: 250, 0.2: 295}) == line
     assert ablation_checks({**summary({0.1: 1}), "experiment": "deeper"}) == []
+    assert ablation_checks(summary({0.1: 300})) == []  # one alpha (a study of N): no best alpha to place
 
 
 def test_paper_check_calls_overlapping_intervals_inconclusive():
