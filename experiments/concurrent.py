@@ -5,8 +5,8 @@ A program whose steps are a long chain of small updates (the fair comparison's 8
 is bound by kernel launches and leaves the device idle between them, so a second program beside it costs
 the first little (docs/benchmarks-log.md, "The fair Hopper set in three calls on one H200"); a domain's
 programs then fit one short device job. Each program is the same command with ``--arms`` set to its arms
-and ``--out`` to its part under ``<runs>/<env>/parts/``; its lines are printed as they come, prefixed with
-its run-folder name. A SIGTERM reaches every program, each checkpoints its epoch, and the same command
+and ``--out`` to its part in ``parts/`` of the env's runs folder; its lines are printed as they come,
+prefixed with its run-folder name. A SIGTERM reaches every program, each checkpoints its epoch, and the same command
 continues all of them; a program that failed leaves the others' parts in place, and the same command
 trains only what is unfinished.
 """
@@ -51,26 +51,28 @@ def run_programs(commands: Dict[str, List[str]], progress: Callable = print,
     prefixed ``[name]``. A SIGTERM to this process is passed on to each command still running. Returns each
     command's exit status."""
     lock = threading.Lock()
-    procs = {name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-                                    env=child_environment(env)) for name, cmd in commands.items()}
+    procs: Dict[str, subprocess.Popen] = {}
 
     def relay(name, stream):
         for line in stream:
             with lock:
                 progress(f"[{name}] {line.rstrip()}")
 
-    threads = [threading.Thread(target=relay, args=(name, p.stdout), daemon=True) for name, p in procs.items()]
-    for t in threads:
-        t.start()
-
     def forward(signum, frame):
         for p in procs.values():
             if p.poll() is None:
                 p.send_signal(signum)
 
+    # installed before the first start, so that no SIGTERM can end this process and leave a program running
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, forward) if in_main else None
+    threads = []
     try:
+        for name, cmd in commands.items():
+            procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                           bufsize=1, env=child_environment(env))
+            threads.append(threading.Thread(target=relay, args=(name, procs[name].stdout), daemon=True))
+            threads[-1].start()
         codes = {name: p.wait() for name, p in procs.items()}
     finally:
         if in_main:
