@@ -65,16 +65,24 @@ def plot_grid(results: dict, path: str) -> None:
     masses, probs = results["masses"], results["noise_probs"]
     methods = results["methods"]
     if len(masses) > 1 and len(probs) > 1:
-        fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.6), squeeze=False)
-        for ax, (label, m) in zip(axes[0], methods.items()):
-            im = ax.imshow(np.asarray(m["mean"]).T, origin="lower", aspect="auto", cmap="viridis",
+        # rows of at most three panels on one colour scale, so that a colour means one return in every panel
+        cols = min(3, len(methods))
+        rows = -(-len(methods) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(3.8 * cols + 0.8, 3.3 * rows), squeeze=False)
+        means = {label: np.asarray(m["mean"]).T for label, m in methods.items()}
+        vmin, vmax = min(v.min() for v in means.values()), max(v.max() for v in means.values())
+        for ax in axes.ravel()[len(methods):]:
+            ax.set_visible(False)
+        for ax, (label, mean) in zip(axes.ravel(), means.items()):
+            im = ax.imshow(mean, origin="lower", aspect="auto", cmap="viridis", vmin=vmin, vmax=vmax,
                            extent=(-0.5, len(masses) - 0.5, -0.5, len(probs) - 0.5))
             ax.set_xticks(range(len(masses)), [f"{x:g}" for x in masses], fontsize=6, rotation=90)
             ax.set_yticks(range(len(probs)), [f"{x:g}" for x in probs], fontsize=6)
-            ax.set_xlabel("relative mass")
-            ax.set_ylabel("noise probability")
-            ax.set_title(label, fontsize=9)
-            fig.colorbar(im, ax=ax)
+            ax.set_xlabel("relative mass", fontsize=8)
+            ax.set_ylabel("noise probability", fontsize=8)
+            ax.set_title(f"{label} ({len(methods[label]['seeds'])} seeds)", fontsize=9)
+        fig.subplots_adjust(wspace=0.35, hspace=0.55, top=1 - 0.6 / (3.3 * rows))  # room for both titles
+        fig.colorbar(im, ax=axes.ravel().tolist(), label="return", shrink=0.9)
     else:
         along_mass = len(masses) > 1
         xs = masses if along_mass else probs
@@ -90,8 +98,9 @@ def plot_grid(results: dict, path: str) -> None:
     device = f", {results['device']}" if results.get("device") else ""
     fig.suptitle(f"{results.get('env', '')}: {results['grid']} ({results['episodes']} episodes per point{device})",
                  fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path + ".tmp.png", dpi=110)
+    if not (len(masses) > 1 and len(probs) > 1):  # the heatmaps' shared colour bar spaces them itself
+        fig.tight_layout()
+    fig.savefig(path + ".tmp.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     os.replace(path + ".tmp.png", path)
 
