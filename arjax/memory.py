@@ -14,6 +14,8 @@ from typing import Dict, Optional
 
 import numpy as np
 
+# The share of a device's memory a sweep plans its chunks on by default: the rest is left to XLA's own scratch.
+MEMORY_FRACTION = 0.6
 ENV_STATE_COPIES = 3  # the running state, the stepped one, and the restart select's output
 # The flag that lowers each TrainState term the most.
 LOWERED_BY = {"buffer": "--replay-capacity", "env": "--num-envs", "actor": "--hidden", "critic": "--hidden",

@@ -64,7 +64,8 @@ def plot_grid(results: dict, path: str) -> None:
     import numpy as np
     masses, probs = results["masses"], results["noise_probs"]
     methods = results["methods"]
-    if len(masses) > 1 and len(probs) > 1:
+    heatmap = len(masses) > 1 and len(probs) > 1
+    if heatmap:
         # rows of at most three panels on one colour scale, so that a colour means one return in every panel
         cols = min(3, len(methods))
         rows = -(-len(methods) // cols)
@@ -98,7 +99,7 @@ def plot_grid(results: dict, path: str) -> None:
     device = f", {results['device']}" if results.get("device") else ""
     fig.suptitle(f"{results.get('env', '')}: {results['grid']} ({results['episodes']} episodes per point{device})",
                  fontsize=9)
-    if not (len(masses) > 1 and len(probs) > 1):  # the heatmaps' shared colour bar spaces them itself
+    if not heatmap:  # the heatmaps' shared colour bar spaces them itself
         fig.tight_layout()
     fig.savefig(path + ".tmp.png", dpi=110, bbox_inches="tight")
     plt.close(fig)

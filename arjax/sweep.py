@@ -38,6 +38,7 @@ from arjax.cli import (OneLineErrors, add_config_flags, add_distributed_flags, c
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.sweep_processes import die_with_parent
 from arjax.config import PRESETS, Config, ConfigError, validate
+from arjax.memory import MEMORY_FRACTION
 
 
 def parse_floats(text: str, name: str) -> List[float]:
@@ -111,7 +112,8 @@ def parse_args(argv):
                         "preset); a resume refills them with random-action steps and says so")
     p.add_argument("--eval-episodes", type=int, default=None, help="episodes per mass-grid point (default 100)")
     p.add_argument("--no-eval", action="store_true", help="skip the mass-robustness grid at the end")
-    p.add_argument("--memory-fraction", type=float, default=0.6, help="share of device memory a chunk may plan on")
+    p.add_argument("--memory-fraction", type=float, default=MEMORY_FRACTION,
+                   help="share of device memory a chunk may plan on")
     p.add_argument("--shard", default=None, metavar="I/N",
                    help="train only the I-th of N equal slices of the members (0-based), into the same --out: "
                         "one task of a job array; --merge then summarises the sweep")
@@ -254,7 +256,7 @@ def population_trainer(config, members_per_device: int, ratio_varies: bool = Fal
     return make_trainer(c, env, ratio_varies=ratio_varies)
 
 
-def train_population(config, alphas, seeds, out, progress=print, memory_fraction=0.6, trace_counter=None,
+def train_population(config, alphas, seeds, out, progress=print, memory_fraction=MEMORY_FRACTION, trace_counter=None,
                      resume=False, max_epochs=None, devices=None, include_buffer=True, learning_rates=None,
                      ratios=None, tracking=None, shard=None, plan_only=False):
     """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders with

@@ -41,6 +41,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from arjax.config import ENVS, PRESETS, Config, ConfigError, validate
+from arjax.memory import MEMORY_FRACTION
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +94,7 @@ def common_parser(prog: str, doc: str, default_out: str) -> argparse.ArgumentPar
                    help="epochs between checkpoints (default: the preset's; 0: only at the end)")
     p.add_argument("--no-buffer-checkpoint", action="store_true",
                    help="checkpoints leave the replay buffers out (a resume refills them); for jobs that never resume")
-    p.add_argument("--memory-fraction", type=float, default=0.6,
+    p.add_argument("--memory-fraction", type=float, default=MEMORY_FRACTION,
                    help="share of device memory a program's chunks may plan on (arjax.sweep's option)")
     p.add_argument("--out", default=default_out, help="small outputs: summary.json, eval_*.json/npz/png")
     p.add_argument("--runs", default=None, help="run folders with checkpoints (default: runs/<out's name>)")
@@ -146,7 +147,7 @@ def base_config(args, env: str) -> Config:
     """The preset for this platform with the experiment's budget. Validated, so bad input stops here."""
     if args.seeds < 1:
         raise ConfigError(f"seeds={args.seeds!r}: seeds must be >= 1")
-    if not 0 < getattr(args, "memory_fraction", 0.6) <= 1:
+    if not 0 < getattr(args, "memory_fraction", MEMORY_FRACTION) <= 1:
         raise ConfigError(f"memory_fraction={args.memory_fraction!r}: must be in (0, 1]")
     if env not in ENVS:
         raise ConfigError(f"env={env!r} is out of range: env must be one of {', '.join(ENVS)}")
@@ -271,7 +272,7 @@ def program_alphas(group: Sequence[Tuple[Arm, Config]]) -> List[float]:
 
 def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str,
                progress: Callable = print, include_buffer: bool = True,
-               memory_fraction: float = 0.6) -> Dict[str, tuple]:
+               memory_fraction: float = MEMORY_FRACTION) -> Dict[str, tuple]:
     """Train (or resume) every arm, one vmapped program per group of ``programs``. Returns {label: (arm,
     alpha, [run folder per seed])}, one label per arm and alpha. ``include_buffer`` (whether checkpoints hold
     the replay buffers) and ``memory_fraction`` (the device share a program plans its chunks on) go to
@@ -300,7 +301,7 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
 def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str, out: str,
                    grids: Sequence[str] = ("mass", "noise"), episodes: Optional[int] = None,
                    progress: Callable = print, command: str = "", include_buffer: bool = True,
-                   memory_fraction: float = 0.6) -> dict:
+                   memory_fraction: float = MEMORY_FRACTION) -> dict:
     """Train (or resume) every arm, evaluate all of them on ``grids`` and write ``out/summary.json``."""
     from arjax.evaluate import evaluate_runs
     from arjax.run_io import read_metrics, write_json_atomic
