@@ -15,7 +15,9 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0
 export JAX_COMPILATION_CACHE_MAX_SIZE ?= 8589934592
 export PYTHONUNBUFFERED := 1
 
-.PHONY: venv hopper-pr demo test bench clean
+ENV ?= hopper
+
+.PHONY: venv hopper-pr fair demo test bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,6 +38,12 @@ venv: $(STAMP)
 hopper-pr: venv
 	$(PY) -m arjax.train --env hopper --method pr --alpha 0.1 --ratio 10 --exploration param \
 		--preset auto --ls-iterations 6 --out runs/hopper-pr --resume $(ARGS)
+
+# The fair comparison on one domain (`make fair ENV=walker2d`): its four programs at once on one GPU, at the
+# preset and solver iterations that DDPG's schedule was searched at (elsewhere the command says so and stops).
+fair: venv
+	$(PY) -m experiments.fair --envs $(ENV) --preset auto --ls-iterations 6 --concurrent --eval-inline \
+		--out results/fair --runs runs/fair $(ARGS)
 
 # InvertedPendulum under PR (OU noise) on 2 CPU cores, about a minute.
 demo: venv
