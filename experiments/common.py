@@ -122,6 +122,26 @@ def add_concurrent_option(p: argparse.ArgumentParser) -> None:
                         "then assemble their parts into one summary (experiments/concurrent.py)")
 
 
+def parse_counts(text: str, name: str) -> tuple:
+    """A comma-separated list of distinct integers >= 1 (update rounds, ratios N), checked in one line."""
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        values = ()
+    if not values or min(values) < 1 or len(set(values)) != len(values):
+        raise ConfigError(f"{name}={text!r}: a comma-separated list of distinct integers >= 1")
+    return values
+
+
+def parse_choices(text: str, name: str, allowed: Sequence[str]) -> tuple:
+    """A comma-separated list of distinct names, each one of ``allowed``, checked in one line."""
+    values = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not values or len(set(values)) != len(values) or set(values) - set(allowed):
+        raise ConfigError(f"{name}={text!r}: a comma-separated list of distinct values, each one of "
+                          f"{', '.join(allowed)}")
+    return values
+
+
 def select_arms(arms: Sequence[Arm], text: Optional[str]) -> List[Arm]:
     """``--arms``: the listed arms in the experiment's order, so that arms can run in calls of their own
     (a call that trains every arm before evaluating any loses all the grids when it is cut short)."""
@@ -228,7 +248,7 @@ def plan_lines(name: str, bases: Dict[str, Config], arms: Sequence[Arm], seeds: 
     for env, base in bases.items():
         groups = programs(arms, base)
         for i, group in enumerate(groups):
-            members = len(program_ratios(group)) * len(program_alphas(group)) * seeds
+            members = program_members(group, seeds)
             updates = "/".join(f"{n:,}" for n in dict.fromkeys(c.critic_updates for _, c in group))
             lines.append(f"[{name} {env}] program {i + 1} of {len(groups)}: {', '.join(a.label for a, _ in group)}: "
                          f"{members} members, {group[0][1].total_steps:,} env steps and {updates} critic updates each")
@@ -268,6 +288,11 @@ def program_ratios(group: Sequence[Tuple[Arm, Config]]) -> List[int]:
 
 def program_alphas(group: Sequence[Tuple[Arm, Config]]) -> List[float]:
     return list(dict.fromkeys(alpha for a, _ in group for alpha in a.alphas))
+
+
+def program_members(group: Sequence[Tuple[Arm, Config]], seeds: int) -> int:
+    """How many members a program vmaps: each of its (N, alpha) pairs at every seed."""
+    return len(program_ratios(group)) * len(program_alphas(group)) * seeds
 
 
 def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str,

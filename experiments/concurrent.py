@@ -21,7 +21,7 @@ import sys
 import threading
 from typing import Callable, Dict, List, Optional, Sequence
 
-from experiments.common import Arm, command_line, program_alphas, program_ratios, programs, runs_folder, slug
+from experiments.common import Arm, command_line, program_members, programs, runs_folder, slug
 
 CONCURRENT_FLAG = "--concurrent"
 
@@ -102,7 +102,7 @@ def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict
             return os.path.join(parts, folder, env) if per_env else os.path.join(parts, folder)
         # Every program plans its chunks on a share of --memory-fraction by its members (an env's members are
         # about the same size whatever the arm), so that together they plan on no more than the whole.
-        members = [len(program_ratios(g)) * len(program_alphas(g)) * args.seeds for g in groups]
+        members = [program_members(g, args.seeds) for g in groups]
         commands = {}
         for group, n in zip(groups, members):
             folder = "+".join(slug(a.label) for a, _ in group)

@@ -30,8 +30,8 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import (arm, arm_entry, base_config, command_line, common_parser, main_guard, print_plan,
-                                runs_folder, select_arms, train_arms)
+from experiments.common import (arm, arm_entry, base_config, command_line, common_parser, main_guard, parse_choices,
+                                parse_counts, print_plan, runs_folder, select_arms, train_arms)
 
 # PR's N in the fair comparison: its round is N + 1 critic updates.
 PR_RATIO = 10
@@ -97,14 +97,9 @@ def search(args, argv, progress=print) -> dict:
     from arjax.run_io import read_metrics, write_json_atomic
     from arjax.stats import bootstrap_ci
     base = base_config(args, args.env)
-    rounds = [int(r) for r in args.rounds.split(",") if r] if args.rounds else list(default_rounds(base.rounds_per_step))
-    if not rounds or min(rounds) < 1 or len(set(rounds)) != len(rounds):
-        raise ConfigError(f"rounds={args.rounds!r}: a comma-separated list of distinct integers >= 1")
+    rounds = list(parse_counts(args.rounds, "rounds")) if args.rounds else list(default_rounds(base.rounds_per_step))
     from arjax.config import EXPLORATIONS
-    explorations = [e for e in args.explorations.split(",") if e]
-    if not explorations or len(set(explorations)) != len(explorations) or set(explorations) - set(EXPLORATIONS):
-        raise ConfigError(f"explorations={args.explorations!r}: a comma-separated list of distinct schemes, "
-                          f"each one of {', '.join(EXPLORATIONS)}")
+    explorations = list(parse_choices(args.explorations, "explorations", EXPLORATIONS))
     all_arms = arms_for(rounds, explorations)
     arms = select_arms(all_arms, args.arms)
     for a in arms:

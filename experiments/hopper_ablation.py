@@ -20,8 +20,8 @@ import os
 import sys
 
 from arjax.config import EXPLORATIONS, ConfigError
-from experiments.common import (arm, base_config, command_line, common_parser, main_guard, print_plan,
-                                run_experiment, runs_folder, select_arms)
+from experiments.common import (arm, base_config, command_line, common_parser, main_guard, parse_choices,
+                                parse_counts, print_plan, run_experiment, runs_folder, select_arms)
 
 ALPHAS = (0.0, 0.01, 0.05, 0.1, 0.15, 0.2)
 METHODS = ("pr", "nr")
@@ -35,23 +35,13 @@ def arms(full: bool, methods=METHODS, ratios=None, explorations=None, alphas=ALP
             for m in methods for n in ratios for x in explorations]
 
 
-def parse_axis(text, name: str, cast, allowed=None, minimum=None, maximum=None) -> tuple:
-    """One ``--<axis>`` list, checked in one line before anything compiles; None where not given."""
-    if text is None:
-        return None
-    try:
-        values = tuple(cast(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        values = ()
-    bad = (not values or len(set(values)) != len(values)
-           or any(allowed is not None and v not in allowed for v in values)
-           or any(minimum is not None and v < minimum for v in values)
-           or any(maximum is not None and v > maximum for v in values))
-    if bad:
-        rule = (f"one or more of {', '.join(allowed)}" if allowed else
-                f"distinct numbers in [{minimum:g}, {maximum:g}]" if maximum is not None else f"distinct integers >= {minimum}")
-        raise ConfigError(f"{name}={text!r}: a comma-separated list of {rule}")
-    return values
+def parse_alphas(text: str) -> tuple:
+    """``--alphas``: distinct numbers (arjax.sweep.parse_floats), each a probability or mixture weight in [0, 1]."""
+    from arjax.sweep import parse_floats
+    alphas = tuple(parse_floats(text, "alphas"))
+    if any(not 0 <= a <= 1 for a in alphas):
+        raise ConfigError(f"alphas={text!r}: a comma-separated list of distinct numbers in [0, 1]")
+    return alphas
 
 
 def ablation_table(summary: dict) -> dict:
@@ -81,10 +71,10 @@ def main(argv=None) -> int:
     def go():
         from arjax.plots import plot_alpha_ablation
         base = base_config(args, args.env)
-        grid = arms(args.full, parse_axis(args.methods, "methods", str, METHODS) or METHODS,
-                    parse_axis(args.ratios, "ratios", int, minimum=1),
-                    parse_axis(args.explorations, "explorations", str, EXPLORATIONS),
-                    parse_axis(args.alphas, "alphas", float, minimum=0.0, maximum=1.0) or ALPHAS)
+        grid = arms(args.full, parse_choices(args.methods, "methods", METHODS) if args.methods else METHODS,
+                    parse_counts(args.ratios, "ratios") if args.ratios else None,
+                    parse_choices(args.explorations, "explorations", EXPLORATIONS) if args.explorations else None,
+                    parse_alphas(args.alphas) if args.alphas else ALPHAS)
         chosen = select_arms(grid, args.arms)
         if print_plan(args, "hopper_ablation", {args.env: base}, chosen):
             return 0

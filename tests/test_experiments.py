@@ -242,13 +242,16 @@ def test_ablation_arms_and_table():
     assert [a.label for a in study] == [f"PR N={n} param" for n in (1, 2, 5, 10, 20)]
     assert all(a.alphas == (0.1,) for a in study)
     assert [dict(a.changes)["exploration"] for a in arms(True, explorations=("ou",))] == ["ou"] * 10
-    from experiments.hopper_ablation import parse_axis
-    assert parse_axis(None, "ratios", int, minimum=1) is None and parse_axis("1,20", "ratios", int, minimum=1) == (1, 20)
-    for text, kind in (("0,2", dict(cast=int, minimum=1)), ("2,2", dict(cast=int, minimum=1)), ("x", dict(cast=int, minimum=1)),
-                       ("0.1,1.5", dict(cast=float, minimum=0.0, maximum=1.0)), ("gauss", dict(cast=str, allowed=("ou",))),
-                       ("", dict(cast=str, allowed=("ou",)))):
+    from experiments.common import parse_choices, parse_counts
+    from experiments.hopper_ablation import parse_alphas
+    assert parse_counts("1,20", "ratios") == (1, 20) and parse_choices("ou, none", "x", ("none", "ou")) == ("ou", "none")
+    assert parse_alphas("0,0.1") == (0.0, 0.1)
+    for parse, text in ((lambda t: parse_counts(t, "ratios"), "0,2"), (lambda t: parse_counts(t, "ratios"), "2,2"),
+                        (lambda t: parse_counts(t, "ratios"), "x"), (parse_alphas, "0.1,1.5"),
+                        (lambda t: parse_choices(t, "x", ("ou",)), "gauss"), (lambda t: parse_choices(t, "x", ("ou",)), ""),
+                        (lambda t: parse_choices(t, "x", ("ou",)), "ou,ou")):
         with pytest.raises(ConfigError, match="a comma-separated list of"):
-            parse_axis(text, "axis", **kind)
+            parse(text)
 
 
 def test_arms_that_differ_only_in_n_are_one_program(tmp_path):
