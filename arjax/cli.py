@@ -215,10 +215,12 @@ def exit_status(exc: BaseException) -> Optional[int]:
 
 def run_command(body: typing.Callable[[], int], stop_hint: str = "") -> int:
     """``body()``'s exit status. An error of EXIT_STATUS ends as one line on stderr and its status; a SIGTERM
-    stop (arjax.stopping.Stopped) as its line, ``stop_hint`` where it can be resumed, and 143."""
-    from arjax.stopping import STOPPED_EXIT_CODE, Stopped
+    stop (arjax.stopping.Stopped) as its line, ``stop_hint`` where it can be resumed, and 143; a SIGTERM before
+    the training loop takes it over (arjax.stopping.sigterm_stops_setup) is such a stop too."""
+    from arjax.stopping import STOPPED_EXIT_CODE, Stopped, sigterm_stops_setup
     try:
-        return body()
+        with sigterm_stops_setup():
+            return body()
     except Stopped as exc:
         print(f"{exc}{stop_hint if exc.resumable else ''}", file=sys.stderr)
         return STOPPED_EXIT_CODE

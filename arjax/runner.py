@@ -315,24 +315,10 @@ def _progress_line(row: dict, epochs_left: int = 0, epoch_seconds: float = 0.0) 
             f"train {tr:8.1f}{ev} | critic {row['training/critic_loss']:.3g} | t {row['wall_time']:.0f}s{eta}")
 
 
-def _stopped_early(signum, frame):
-    raise Stopped(EARLY_STOP, resumable=False)
-
-
-EARLY_STOP = "SIGTERM before the first epoch: stopped, nothing to resume yet"
-
-
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    import signal
-    # Until the training loop takes SIGTERM over (a stop at the end of the epoch in flight), a SIGTERM during
-    # imports, set-up or the first compile ends the run with a line saying so instead of silently.
-    previous = signal.signal(signal.SIGTERM, _stopped_early)
-    try:
-        args = build_parser().parse_args(argv)
-        hint = "; run the same command again" if args.resume else "; continue with the same command plus --resume"
-        return run_command(lambda: _main(args), hint)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    args = build_parser().parse_args(argv)
+    hint = "; run the same command again" if args.resume else "; continue with the same command plus --resume"
+    return run_command(lambda: _main(args), hint)
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -23,6 +23,28 @@ class Stopped(Exception):
         self.resumable = resumable
 
 
+EARLY_STOP = "SIGTERM before the first epoch: stopped, nothing to resume yet"
+
+
+def _stopped_early(signum, frame):
+    raise Stopped(EARLY_STOP, resumable=False)
+
+
+@contextlib.contextmanager
+def sigterm_stops_setup():
+    """Until a training loop takes SIGTERM over (``sigterm_requests_stop``), a SIGTERM during imports, set-up or
+    the first compile raises ``Stopped`` (not resumable) instead of ending the process silently; the previous
+    handler comes back on exit. Only in the main thread, where Python installs signal handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _stopped_early)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 @contextlib.contextmanager
 def sigterm_requests_stop():
     """Yield a function saying whether SIGTERM arrived since entry; the previous handler comes back on

@@ -119,7 +119,7 @@ def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict
                   file=sys.stderr)
             return 1
         if stopped:
-            raise Stopped(f"SIGTERM: {env}: programs {', '.join(stopped)} stopped after checkpointing")
+            raise Stopped(f"SIGTERM: {env}: programs {', '.join(stopped)} stopped, each at its last checkpoint")
         with open(os.path.join(evals(next(iter(commands))), "summary.json")) as f:
             device = json.load(f)["device"]
         assemble(name, [evals(k) for k in commands], [os.path.join(runs, k) for k in commands], out, device,

@@ -484,6 +484,7 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(tmp_pat
 
 def test_sigterm_before_the_first_epoch_is_one_line_and_exit_143(tmp_path, capsys, monkeypatch):
     from arjax import runner
+    from arjax.stopping import EARLY_STOP
 
     def terminated_during_setup(*args, **kwargs):
         os.kill(os.getpid(), signal.SIGTERM)
@@ -494,7 +495,24 @@ def test_sigterm_before_the_first_epoch_is_one_line_and_exit_143(tmp_path, capsy
     handler = signal.getsignal(signal.SIGTERM)
     assert runner.main(cli_flags(TINY) + ["--out", str(tmp_path / "r")]) == 143
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln]
-    assert lines == [runner.EARLY_STOP]
+    assert lines == [EARLY_STOP]
+    assert signal.getsignal(signal.SIGTERM) == handler
+
+
+def test_an_experiment_stopped_during_setup_ends_143_not_killed(capsys):
+    # experiments.concurrent tells a stopped program (143) from a failed one: a SIGTERM that arrives while a
+    # program still compiles must not end it by the default action (exit status -15)
+    from experiments.common import main_guard
+    from arjax.stopping import EARLY_STOP
+
+    def set_up_then_terminated():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)  # the handler interrupts this
+        raise AssertionError("SIGTERM did not stop the set-up")
+
+    handler = signal.getsignal(signal.SIGTERM)
+    assert main_guard(set_up_then_terminated) == 143
+    assert [ln for ln in capsys.readouterr().err.splitlines() if ln] == [EARLY_STOP]
     assert signal.getsignal(signal.SIGTERM) == handler
 
 
