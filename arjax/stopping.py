@@ -23,7 +23,8 @@ class Stopped(Exception):
         self.resumable = resumable
 
 
-EARLY_STOP = "SIGTERM before the first epoch: stopped, nothing to resume yet"
+# Said where a SIGTERM arrives with no training epoch in flight: during set-up, a compile or an evaluation.
+EARLY_STOP = "SIGTERM outside a training epoch: stopped; what was checkpointed before it is kept"
 
 
 def _stopped_early(signum, frame):
@@ -32,8 +33,8 @@ def _stopped_early(signum, frame):
 
 @contextlib.contextmanager
 def sigterm_stops_setup():
-    """Until a training loop takes SIGTERM over (``sigterm_requests_stop``), a SIGTERM during imports, set-up or
-    the first compile raises ``Stopped`` (not resumable) instead of ending the process silently; the previous
+    """Outside a training loop, which takes SIGTERM over (``sigterm_requests_stop``), a SIGTERM during imports,
+    set-up, a compile or an evaluation raises ``Stopped`` (not resumable) instead of ending the process silently; the previous
     handler comes back on exit. Only in the main thread, where Python installs signal handlers."""
     if threading.current_thread() is not threading.main_thread():
         yield

@@ -21,6 +21,7 @@ import sys
 import threading
 from typing import Callable, Dict, List, Optional, Sequence
 
+from arjax.stopping import STOPPED_EXIT_CODE
 from experiments.common import Arm, command_line, program_members, programs, runs_folder, slug
 
 CONCURRENT_FLAG = "--concurrent"
@@ -48,8 +49,8 @@ def child_environment(base: Optional[Dict[str, str]] = None) -> Dict[str, str]:
 def run_programs(commands: Dict[str, List[str]], progress: Callable = print,
                  env: Optional[Dict[str, str]] = None) -> Dict[str, int]:
     """Start every command at once and wait for all of them; their output goes to ``progress`` line by line,
-    prefixed ``[name]``. A SIGTERM to this process is passed on to each command still running. Returns each
-    command's exit status."""
+    prefixed ``[name]``. A SIGTERM to this process is passed on to each command still running, and after one
+    every command that did not end with 0 counts as stopped (143). Returns each command's exit status."""
     lock = threading.Lock()
     procs: Dict[str, subprocess.Popen] = {}
 
@@ -58,7 +59,10 @@ def run_programs(commands: Dict[str, List[str]], progress: Callable = print,
             with lock:
                 progress(f"[{name}] {line.rstrip()}")
 
+    relayed = []
+
     def forward(signum, frame):
+        relayed.append(signum)
         for p in procs.values():
             if p.poll() is None:
                 p.send_signal(signum)
@@ -79,6 +83,13 @@ def run_programs(commands: Dict[str, List[str]], progress: Callable = print,
             signal.signal(signal.SIGTERM, previous)
     for t in threads:
         t.join()
+    if relayed:
+        # A program that a SIGTERM reached while it was not in a training epoch can end by the signal itself, or
+        # crash as it shuts down (seen: exit status -11); either way it was stopped, and its checkpoints stand.
+        for name, code in codes.items():
+            if code not in (0, STOPPED_EXIT_CODE):
+                progress(f"[{name}] exit status {code} after the SIGTERM: counted as stopped")
+                codes[name] = STOPPED_EXIT_CODE
     return codes
 
 
@@ -88,7 +99,7 @@ def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict
     experiments.<name> ...``), then one summary assembled from their parts: ``<out>/<env>/summary.json``
     for an experiment run over ``--envs`` (``per_env``), ``<out>/summary.json`` for one of one ``--env``.
     Exit status 1 where a program failed, and 143 (arjax.stopping.Stopped) where SIGTERM stopped them."""
-    from arjax.stopping import STOPPED_EXIT_CODE, Stopped
+    from arjax.stopping import Stopped
     from experiments.assemble import assemble
     argv = list(sys.argv[1:] if argv is None else argv)
     for env, base in bases.items():

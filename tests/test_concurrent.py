@@ -34,7 +34,8 @@ def test_programs_run_at_once_their_lines_are_prefixed_and_a_sigterm_reaches_eac
     # Each child says it is ready, then waits for the other's file: only children running at once finish.
     script = ("import os, signal, sys, time\n"
               "me, other = sys.argv[1], sys.argv[2]\n"
-              "signal.signal(signal.SIGTERM, lambda *a: (open(me + '.term', 'w').close(), sys.exit(143)))\n"
+              "if 'unhandled' not in sys.argv:\n"
+              "    signal.signal(signal.SIGTERM, lambda *a: (open(me + '.term', 'w').close(), sys.exit(143)))\n"
               "open(me, 'w').close(); print('ready', flush=True)\n"
               "end = time.time() + 60  # a child that nothing stops fails the test instead of hanging it\n"
               "while not os.path.exists(other) or len(sys.argv) > 3:\n"
@@ -47,21 +48,26 @@ def test_programs_run_at_once_their_lines_are_prefixed_and_a_sigterm_reaches_eac
                          lines.append)
     assert codes == {"A": 0, "B": 3}
     assert sorted(lines) == ["[A] done", "[A] ready", "[B] done", "[B] ready"]
-    # Children that never end on their own: a SIGTERM to this process reaches both, and each exits 143.
-    c, d = str(tmp_path / "c"), str(tmp_path / "d")
+    # Children that never end on their own: a SIGTERM to this process reaches each. C and D exit 143; E takes no
+    # SIGTERM itself, as a program still compiling may not, so the signal ends it (exit status -15), and that
+    # counts as stopped, not failed.
+    c, d, e = str(tmp_path / "c"), str(tmp_path / "d"), str(tmp_path / "e")
     assert threading.current_thread() is threading.main_thread()  # else the SIGTERM would end this process
     before = signal.getsignal(signal.SIGTERM)
 
-    def stop_when_both_ready():
-        while not (os.path.exists(c) and os.path.exists(d)):
+    def stop_when_all_ready():
+        while not (os.path.exists(c) and os.path.exists(d) and os.path.exists(e)):
             threading.Event().wait(0.05)
         os.kill(os.getpid(), signal.SIGTERM)
 
-    threading.Thread(target=stop_when_both_ready, daemon=True).start()
+    threading.Thread(target=stop_when_all_ready, daemon=True).start()
+    said = []
     codes = run_programs({"C": [sys.executable, "-c", script, c, d, "forever"],
-                          "D": [sys.executable, "-c", script, d, c, "forever"]}, lambda line: None)
-    assert codes == {"C": 143, "D": 143}
-    assert os.path.exists(c + ".term") and os.path.exists(d + ".term")
+                          "D": [sys.executable, "-c", script, d, c, "forever"],
+                          "E": [sys.executable, "-c", script, e, c, "forever", "unhandled"]}, said.append)
+    assert codes == {"C": 143, "D": 143, "E": 143}
+    assert os.path.exists(c + ".term") and os.path.exists(d + ".term") and not os.path.exists(e + ".term")
+    assert f"[E] exit status {-signal.SIGTERM} after the SIGTERM: counted as stopped" in said
     assert signal.getsignal(signal.SIGTERM) == before  # the previous handler is back
 
 
