@@ -128,7 +128,10 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
                 parts.append(json.load(f))
                 npzs.append(dict(z))
         results[grid], arrays[grid] = merge_grid(parts, npzs)
-        results[grid]["device"] = device  # the figure names the card, which parts from older files lack
+        # The figure names what ran the episodes: the devices the parts recorded (a grid can be evaluated on
+        # another device than the one that trained), or --device where a part from an older file lacks it.
+        recorded = [p.get("device") for p in parts]
+        results[grid]["device"] = " + ".join(sorted(set(recorded))) if all(recorded) else device
     members, metrics = training_members(training)
     evaluated = results[grids[0]]["methods"]
     unknown = sorted(set(evaluated) - set(arms))
@@ -177,7 +180,9 @@ def main(argv=None) -> int:
     p.add_argument("--evals", required=True, help="comma-separated arjax.evaluate output folders")
     p.add_argument("--training", required=True, help="comma-separated sweep folders holding the members")
     p.add_argument("--out", required=True)
-    p.add_argument("--device", required=True, help="the card the parts ran on, as summary.json records it")
+    p.add_argument("--device", required=True,
+                   help="the card the parts trained on, as summary.json records it (also a grid's device where "
+                        "its evaluation files do not record one)")
     p.add_argument("--command", required=True, help="the training and evaluation commands, as run")
     p.add_argument("--note", default="")
     p.add_argument("--ddpg-rounds", type=int, default=None,

@@ -77,7 +77,18 @@ def test_domains_arms_summary_and_report(tmp_path):
     arm_dirs = sorted({os.path.dirname(f) for e in summary["arms"].values() for f in e["runs"]})
     merged_out = tmp_path / "merged"
     merged = assemble("domains", parts[::-1], arm_dirs, str(merged_out), "a card", "test", note="two calls")
-    assert json.loads((merged_out / "eval_mass.json").read_text())["device"] == "a card"  # the figures name it
+    # the figures name what evaluated the grid: the parts' own record, else --device
+    import jax
+    import shutil
+    assert json.loads((merged_out / "eval_mass.json").read_text())["device"] == jax.devices()[0].device_kind
+    assert merged["device"] == "a card"
+    unrecorded = tmp_path / "unrecorded"
+    shutil.copytree(parts[1], unrecorded)
+    grid_file = unrecorded / "eval_mass.json"
+    grid_file.write_text(json.dumps({k: v for k, v in json.loads(grid_file.read_text()).items() if k != "device"}))
+    assemble("domains", [parts[0], str(unrecorded)], arm_dirs, str(tmp_path / "fallback"), "a card", "test")
+    assert json.loads((tmp_path / "fallback" / "eval_mass.json").read_text())["device"] == "a card"
+    assert json.loads((tmp_path / "fallback" / "eval_noise.json").read_text())["device"] == jax.devices()[0].device_kind
     assert list(merged["arms"]) == list(summary["arms"]) and merged["note"] == "two calls"
     assert merged["experiment"] == summary["experiment"] == "domains/inverted_pendulum"
     for label, entry in summary["arms"].items():
@@ -92,7 +103,6 @@ def test_domains_arms_summary_and_report(tmp_path):
         np.testing.assert_allclose(split[f"returns_{j}"], joint[f"returns_{i}"], rtol=1e-5)
     assert (merged_out / "eval_noise.png").exists()
     # Members gathered into one members.json per sweep (as results/ keeps them) assemble the same summary.
-    import shutil
     copies = []
     for d in arm_dirs:
         copy = tmp_path / "gathered" / os.path.basename(d)
