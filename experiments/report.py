@@ -17,6 +17,7 @@ import glob
 import json
 import os
 import sys
+from typing import Optional
 
 import numpy as np
 
@@ -246,16 +247,25 @@ def fair_statistics(entry: dict) -> dict:
             "relative": stats.ratio_interval(entry["mass_mean"]["per_seed"], entry["nominal"]["per_seed"])}
 
 
-def fair_improvements(summary: dict) -> dict:
-    """{robust label: {baseline label: Estimate of P(robust > baseline) on the mass grid}}."""
+def fair_improvements(summary: dict, grids: Optional[dict] = None) -> dict:
+    """{robust label: {baseline label: Estimate of P(robust > baseline)}} over ``grids`` ({label: seeds x
+    points returns}; default: the summary's mass grids)."""
     from arjax import stats
-    arms, out = summary["arms"], {}
-    for label, _ in FAIR_ROBUST:
-        if "mass_grid" not in arms.get(label, {}):
-            continue
-        out[label] = {b: stats.poi_interval(arms[label]["mass_grid"]["per_seed"], arms[b]["mass_grid"]["per_seed"])
-                      for b, _ in FAIR_BASELINES if "mass_grid" in arms.get(b, {})}
-    return out
+    if grids is None:
+        grids = {label: a["mass_grid"]["per_seed"] for label, a in summary["arms"].items() if "mass_grid" in a}
+    return {label: {b: stats.poi_interval(grids[label], grids[b]) for b, _ in FAIR_BASELINES if b in grids}
+            for label, _ in FAIR_ROBUST if label in grids}
+
+
+def heatmap_grids(folder: str) -> dict:
+    """{label: seeds x (masses x noise probabilities) mean returns} from the folder's eval_mass_noise.npz, or {}
+    where it has none."""
+    path = os.path.join(folder, "eval_mass_noise.npz")
+    if not os.path.exists(path):
+        return {}
+    with np.load(path) as z:
+        return {str(label): z[f"returns_{j}"].mean(axis=-1).reshape(z[f"returns_{j}"].shape[0], -1)
+                for j, label in enumerate(z["labels"])}
 
 
 def poi_side(e) -> str:
@@ -312,7 +322,20 @@ def budget_note(summary: dict) -> str:
             + short)
 
 
-def fair_table(summary: dict) -> list:
+def improvement_table(poi: dict, what: str) -> list:
+    """The probability-of-improvement table, a robust arm a row and a baseline a column, under its caption."""
+    names = dict(FAIR_BASELINES)
+    columns = [b for b, _ in FAIR_BASELINES if any(b in row for row in poi.values())]
+    lines = ["", f"Probability of improvement on {what}; 95% stratified bootstrap interval):", "",
+             "| | " + " | ".join(names[b] for b in columns) + " |", "|---|" + "---:|" * len(columns)]
+    for label, name in FAIR_ROBUST:
+        if label in poi:
+            lines.append(f"| {name} | " + " | ".join(
+                estimate_cell(poi[label][b], 2) if b in poi[label] else "" for b in columns) + " |")
+    return lines
+
+
+def fair_table(summary: dict, folder: str = "") -> list:
     arms = summary["arms"]
     rounds = arms.get("DDPG", {}).get("changes", {}).get("rounds_per_step")
     exploration = arms.get("DDPG", {}).get("changes", {}).get("exploration", "param")
@@ -331,15 +354,12 @@ def fair_table(summary: dict) -> list:
         lines.append(f"| {name} | {f'{updates[0]:,}' if updates[0] is not None else ''} | " + " | ".join(cols) + " |")
     poi = fair_improvements(summary)
     if poi:
-        names = dict(FAIR_BASELINES)
-        columns = [b for b, _ in FAIR_BASELINES if any(b in row for row in poi.values())]
-        lines += ["", "Probability of improvement on the mass grid (a run of the row beats a run of the column at "
-                  "the same mass, averaged over the masses; 95% stratified bootstrap interval):", "",
-                  "| | " + " | ".join(names[b] for b in columns) + " |", "|---|" + "---:|" * len(columns)]
-        for label, name in FAIR_ROBUST:
-            if label in poi:
-                lines.append(f"| {name} | " + " | ".join(
-                    estimate_cell(poi[label][b], 2) if b in poi[label] else "" for b in columns) + " |")
+        lines += improvement_table(poi, "the mass grid (a run of the row beats a run of the column at the same "
+                                        "mass, averaged over the masses")
+    heat = fair_improvements(summary, heatmap_grids(folder)) if folder else {}
+    if heat:
+        lines += improvement_table(heat, "the mass x noise grid of the heatmaps (at the same mass and noise "
+                                         "probability, averaged over the grid's points")
     return lines
 
 
@@ -444,7 +464,7 @@ def section(path: str, root: str) -> str:
         lines += [s["note"], ""]
     drawn = []
     if s["experiment"].startswith("fair/"):
-        lines += fair_table(s)
+        lines += fair_table(s, folder)
         checks = [c for c in (fair_verdict(s), budget_note(s)) if c]
         drawn = learning_figure(s, FAIR_BASELINES + FAIR_ROBUST, folder, "learning_fair.png",
                                 "deterministic nominal return over training")

@@ -292,6 +292,28 @@ def test_fair_tables_against_loops_and_the_verdict_rules(tmp_path):
                                                      str(tmp_path / "RESULTS.md"))
 
 
+def test_the_heatmaps_probability_of_improvement_against_loops(tmp_path):
+    # eval_mass_noise.npz as arjax.evaluate writes it: seeds x masses x noise probabilities x episodes per method
+    from experiments import report
+    summary = synthetic_fair()
+    labels = [label for label, _ in report.FAIR_BASELINES + report.FAIR_ROBUST]
+    rng = np.random.default_rng(1)
+    returns = {label: rng.normal(100.0 * i, 150.0, size=(5, 3, 4, 2)) for i, label in enumerate(labels)}
+    np.savez(tmp_path / "eval_mass_noise.npz", labels=np.asarray(labels),
+             **{f"returns_{j}": returns[label] for j, label in enumerate(labels)})
+    assert "mass x noise" not in "\n".join(report.fair_table(summary, str(tmp_path / "elsewhere")))
+    table = "\n".join(report.fair_table(summary, str(tmp_path)))
+    heat = report.fair_improvements(summary, report.heatmap_grids(str(tmp_path)))
+    for robust, name in report.FAIR_ROBUST:
+        for base, _ in report.FAIR_BASELINES:
+            # each seed's mean over its episodes, compared point by point over the 12 (mass, noise) points
+            want = poi_by_loops(returns[robust].mean(-1).reshape(5, 12).tolist(),
+                                returns[base].mean(-1).reshape(5, 12).tolist())
+            assert heat[robust][base].value == pytest.approx(want, abs=1e-12)
+        row = " | ".join(report.estimate_cell(heat[robust][b], 2) for b, _ in report.FAIR_BASELINES)
+        assert f"| {name} | {row} |" in table.split("mass x noise grid")[1]
+
+
 def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
     from experiments.report import budget_note, stopped_rising
     rising = [curve(np.linspace(0, 2000, 20)) for _ in range(3)]
