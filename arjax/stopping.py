@@ -34,8 +34,9 @@ def _stopped_early(signum, frame):
 @contextlib.contextmanager
 def sigterm_stops_setup():
     """Outside a training loop, which takes SIGTERM over (``sigterm_requests_stop``), a SIGTERM during imports,
-    set-up, a compile or an evaluation raises ``Stopped`` (not resumable) instead of ending the process silently; the previous
-    handler comes back on exit. Only in the main thread, where Python installs signal handlers."""
+    set-up, a compile or an evaluation raises ``Stopped`` (not resumable) instead of ending the process
+    silently; the previous handler comes back on exit. Only in the main thread, where Python installs signal
+    handlers."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
