@@ -67,6 +67,9 @@ def merge_grid(parts: Sequence[dict], npzs: Sequence[dict]) -> tuple:
     merged["env_steps_per_s"] = float(sum(p["seconds"] * p["env_steps_per_s"] for p in parts) / merged["seconds"])
     arrays.update(masses=np.asarray(first["masses"]), noise_probs=np.asarray(first["noise_probs"]),
                   labels=np.asarray(labels))
+    # Each part compared only its own methods: the pairwise probabilities are recomputed over all of them.
+    from arjax.evaluate import grid_aggregates
+    merged.update(grid_aggregates(merged))
     return merged, arrays
 
 

@@ -97,6 +97,13 @@ def test_domains_arms_summary_and_report(tmp_path):
             np.testing.assert_allclose(merged["arms"][label][key]["per_seed"], entry[key]["per_seed"], rtol=1e-5)
         for key in ("final_train_eval", "critic_updates", "curves", "runs", "alpha", "changes"):
             assert merged["arms"][label][key] == entry[key], key
+    # every pair of methods is compared in the merged file, as in the joint call's, not only each part's own
+    joint_poi = json.loads((out / "eval_mass.json").read_text())["probability_of_improvement"]
+    merged_poi = json.loads((merged_out / "eval_mass.json").read_text())["probability_of_improvement"]
+    assert {a: set(row) for a, row in merged_poi.items()} == {a: set(row) for a, row in joint_poi.items()}
+    for a, row in joint_poi.items():
+        for b, estimate in row.items():
+            np.testing.assert_allclose(merged_poi[a][b], estimate, atol=1e-6)
     joint, split = np.load(out / "eval_mass.npz"), np.load(merged_out / "eval_mass.npz")
     for j, label in enumerate(str(x) for x in split["labels"]):
         i = [str(x) for x in joint["labels"]].index(label)
