@@ -39,7 +39,7 @@ hopper-pr: venv
 	$(PY) -m arjax.train --env hopper --method pr --alpha 0.1 --ratio 10 --exploration param \
 		--preset auto --ls-iterations 6 --out runs/hopper-pr --resume $(ARGS)
 
-# The fair comparison on one domain (`make fair ENV=walker2d`): its four programs at once on one GPU, at the
+# The fair comparison on one domain (`make fair ENV=walker2d`): its four programs two at once on one GPU, at the
 # preset and solver iterations that DDPG's schedule was searched at (elsewhere the command says so and stops).
 fair: venv
 	$(PY) -m experiments.fair --envs $(ENV) --preset auto --ls-iterations 6 --concurrent --eval-inline \

@@ -68,8 +68,14 @@ def description(doc: str) -> str:
     return " ".join(doc.strip().split("\n\n")[0].split())
 
 
+def experiment_parser(prog: str, doc: str) -> argparse.ArgumentParser:
+    """An experiment's parser, described by its module docstring; a bad flag prints one line, as in arjax."""
+    from arjax.cli import OneLineErrors
+    return OneLineErrors(prog=prog, description=description(doc))
+
+
 def common_parser(prog: str, doc: str, default_out: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description=description(doc))
+    p = experiment_parser(prog, doc)
     p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. n-1 per arm (vmapped with the alphas)")
     p.add_argument("--steps", type=float, default=5e6, help="env steps per member")
     p.add_argument("--preset", default="auto", choices=["auto"] + sorted(PRESETS),
@@ -115,11 +121,27 @@ def per_env_parser(prog: str, doc: str, default_out: str, default_envs: str) -> 
     return p
 
 
+# Two programs shared one H200 at no visible cost to either; four slowed each 3-4x (docs/benchmarks-log.md).
+CONCURRENT_PROGRAMS = 2
+
+
 def add_concurrent_option(p: argparse.ArgumentParser) -> None:
-    """``--concurrent``, for an experiment whose arms experiments.assemble can merge (one alpha each)."""
-    p.add_argument("--concurrent", action="store_true",
-                   help="train the vmapped programs (each env's) at once, one process each on the same device, "
-                        "then assemble their parts into one summary (experiments/concurrent.py)")
+    """``--concurrent [K]``, for an experiment whose arms experiments.assemble can merge (one alpha each)."""
+    p.add_argument("--concurrent", type=at_least_one, nargs="?", const=CONCURRENT_PROGRAMS, default=0, metavar="K",
+                   help="train the vmapped programs (each env's) as processes of their own on the same device, at "
+                        "most K at once (default %(const)s), the largest first, then assemble their parts into one "
+                        "summary (experiments/concurrent.py)")
+
+
+def at_least_one(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer >= 1")
+    return value
 
 
 def parse_counts(text: str, name: str) -> tuple:

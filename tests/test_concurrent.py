@@ -28,6 +28,64 @@ def test_a_program_gets_the_command_without_concurrent_and_its_own_arms_out_and_
     # --con alone could be another option's abbreviation one day; only the flag's own spellings go
     assert "--con" in child_argv(["--con"], ["DDPG"], "o", "r", 0.6)
     assert "--envs" not in child_argv(["--env", "walker2d"], ["DDPG"], "o", "r", 0.6)  # one --env: kept as given
+    # --concurrent K: the flag goes with its K, in either spelling; the numbers of other options stay
+    for given in (["--concurrent", "3"], ["--concurrent=3"], ["--conc", "3"], ["--concurrent"]):
+        child = child_argv(["--seeds", "2"] + given + ["--steps", "5"], ["DDPG"], "o", "r", 0.6)
+        assert child[:4] == ["--seeds", "2", "--steps", "5"], given
+        assert per_env_parser("p", "Doc.", "results/x", "hopper").parse_args(child).concurrent == 0
+
+
+def test_concurrent_takes_a_number_of_programs_at_once():
+    parser = per_env_parser("p", "Doc.", "results/x", "hopper")
+    assert parser.parse_args([]).concurrent == 0
+    assert parser.parse_args(["--concurrent"]).concurrent == 2
+    assert parser.parse_args(["--concurrent", "3", "--seeds", "1"]).concurrent == 3
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--concurrent", "0"])
+
+
+def test_at_most_k_programs_run_at_once_in_their_order_and_a_sigterm_starts_no_other(tmp_path):
+    # Each child appends its start and end to one log (O_APPEND: whole lines), holding its slot for a while.
+    log = tmp_path / "log"
+    script = ("import signal, sys, time\n"
+              "signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))\n"
+              "def say(what):\n"
+              "    with open(sys.argv[1], 'a') as f: f.write(f'{what} {sys.argv[2]}\\n')\n"
+              "say('start'); time.sleep(float(sys.argv[3])); say('end')\n")
+
+    def child(name, seconds=0.4):
+        return [sys.executable, "-c", script, str(log), name, str(seconds)]
+
+    def most_at_once():
+        running, most, starts = set(), 0, []
+        for event, name in (line.split() for line in log.read_text().splitlines()):
+            if event == "start":
+                running.add(name)
+                starts.append(name)
+            else:
+                running.discard(name)
+            most = max(most, len(running))
+        return most, starts
+
+    assert run_programs({n: child(n) for n in "ABC"}, lambda s: None, at_once=1) == {"A": 0, "B": 0, "C": 0}
+    assert most_at_once() == (1, ["A", "B", "C"])
+    log.unlink()
+    assert run_programs({n: child(n) for n in "ABCD"}, lambda s: None, at_once=2) == dict.fromkeys("ABCD", 0)
+    most, starts = most_at_once()  # two started together may write their lines in either order
+    assert most == 2 and set(starts[:2]) == {"A", "B"} and set(starts[2:]) == {"C", "D"}
+    log.unlink()
+    # A SIGTERM while the first holds the only slot: it stops, and the second never starts.
+    assert threading.current_thread() is threading.main_thread()
+
+    def stop_when_started():
+        while not (log.exists() and "start F" in log.read_text()):
+            threading.Event().wait(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=stop_when_started, daemon=True).start()
+    said = []
+    assert run_programs({"F": child("F", 30), "G": child("G")}, said.append, at_once=1) == {"F": 143, "G": 143}
+    assert "start G" not in log.read_text() and "[G] not started before the SIGTERM: counted as stopped" in said
 
 
 def test_programs_run_at_once_their_lines_are_prefixed_and_a_sigterm_reaches_each(tmp_path):
@@ -89,11 +147,15 @@ def test_concurrent_programs_match_the_same_programs_trained_in_turn(name, arms_
     if name == "deeper":
         argv += ["--methods", "pr"]
     # what run_concurrently reads of the parsed command line; argv is what its programs get
-    args = argparse.Namespace(seeds=2, out=str(tmp_path / "out"), runs=str(tmp_path / "runs"), memory_fraction=0.6)
+    args = argparse.Namespace(seeds=2, out=str(tmp_path / "out"), runs=str(tmp_path / "runs"), memory_fraction=0.6,
+                              concurrent=2)
     lines = []
     assert run_concurrently(name, args, argv, {"inverted_pendulum": tiny()}, arms, per_env, lines.append,
                             launcher=(sys.executable, os.path.join(HERE, "tiny_experiment.py"))) == 0
     folders = [slug(a.label) for a in arms]
+    # PR's N 10 makes more critic updates than DDPG's schedule at the same members, so it starts first
+    largest_first = list(reversed(folders)) if name == "domains" else folders
+    assert f"[{name} inverted_pendulum] 2 programs, 2 at once, the largest first: {', '.join(largest_first)}" in lines
     for folder in folders:
         assert any(line.startswith(f"[{folder}] ") for line in lines), folder
         # each program plans on its members' share of --memory-fraction: 2 of the 4 members each here
