@@ -27,7 +27,6 @@ methods: ``domains``'s, ``baselines``'s, ``deeper``'s and ``fair``'s are, and te
 
 from __future__ import annotations
 
-import argparse
 import glob
 import importlib
 import json
@@ -39,7 +38,7 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import Arm, arm_entry, description, main_guard, summary_name
+from experiments.common import Arm, arm_entry, experiment_parser, main_guard, summary_name
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
 
@@ -178,7 +177,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.assemble", description=description(__doc__))
+    p = experiment_parser("python -m experiments.assemble", __doc__)
     p.add_argument("--experiment", required=True, help="the experiments module whose ARMS name the methods")
     p.add_argument("--evals", required=True, help="comma-separated arjax.evaluate output folders")
     p.add_argument("--training", required=True, help="comma-separated sweep folders holding the members")

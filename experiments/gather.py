@@ -10,16 +10,15 @@ the members from either layout. Folders with checkpoints or exported policies ar
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
 from arjax.config import ConfigError
-from experiments.common import description, main_guard
+from experiments.common import experiment_parser, main_guard
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.gather", description=description(__doc__))
+    p = experiment_parser("python -m experiments.gather", __doc__)
     p.add_argument("sweeps", nargs="+", help="sweep folders whose member folders are gathered")
     args = p.parse_args(argv)
 

@@ -12,7 +12,6 @@ agree. Nothing in the file is typed by hand.
 
 from __future__ import annotations
 
-import argparse
 import glob
 import json
 import os
@@ -21,7 +20,7 @@ from typing import Optional
 
 import numpy as np
 
-from experiments.common import description
+from experiments.common import experiment_parser
 
 COLUMNS = (("nominal", "nominal (m=1)"), ("mass_mean", "mass-grid mean"), ("mass_worst", "mass-grid worst"),
            ("noise_mean", "noise-grid mean"), ("noise_worst", "noise-grid worst"))
@@ -566,7 +565,7 @@ def build(results: str, out: str, smoke: bool = False) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.report", description=description(__doc__))
+    p = experiment_parser("python -m experiments.report", __doc__)
     p.add_argument("--results", default="results")
     p.add_argument("--out", default="RESULTS.md")
     p.add_argument("--smoke", action="store_true", help="also report the summaries trained on a CPU")

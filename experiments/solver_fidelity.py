@@ -31,20 +31,19 @@ Writes ``summary.json`` (every number above), ``one_step_errors.npz`` (the per-s
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
 
 from arjax.config import ENVS
-from experiments.common import description
+from experiments.common import experiment_parser
 
 REFERENCE = {"iterations": 100, "ls_iterations": 100}
 DEPARTURE = 0.01  # qpos units: metres for slide joints, radians for hinges
 
 
 def _parse(argv):
-    p = argparse.ArgumentParser(prog="python -m experiments.solver_fidelity", description=description(__doc__))
+    p = experiment_parser("python -m experiments.solver_fidelity", __doc__)
     p.add_argument("--env", default="hopper", help=f"one of {', '.join(ENVS)} (not swimmer: it has no MJX model)")
     p.add_argument("--ls", default="1,2,4,6,10", help="comma-separated line-search iteration caps K to compare")
     p.add_argument("--envs", type=int, default=64, help="parallel envs that visit the one-step states")

@@ -13,7 +13,6 @@ proportional to its components' magnitudes (the zero vector stays put).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 
@@ -21,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from arjax import tabular
-from experiments.common import description
+from experiments.common import experiment_parser
 
 ALPHAS = (0.0, 0.05, 0.1, 0.2, 0.3)
 HEIGHT, WIDTH, GAMMA = 4, 8, 0.95
@@ -65,7 +64,7 @@ def greedy_path(P, agent, start, goal, steps=40):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=description(__doc__))
+    p = experiment_parser("python -m experiments.tabular_cliff", __doc__)
     p.add_argument("--out", default="results/tabular_cliff")
     p.add_argument("--slip", type=float, default=0.0)
     args = p.parse_args(argv)

@@ -208,6 +208,18 @@ def test_every_command_describes_itself_in_whole_sentences(capsys):
         assert first_paragraph.endswith(".") and first_paragraph in text, module.__name__
 
 
+def test_every_command_answers_a_bad_flag_in_one_line(capsys):
+    from experiments import (assemble, baselines, ddpg_schedule, deeper, domains, fair, gather, hopper_ablation,
+                             report, solver_fidelity, tabular_cliff)
+    for module in (assemble, baselines, ddpg_schedule, deeper, domains, fair, gather, hopper_ablation, report,
+                   solver_fidelity, tabular_cliff):
+        with pytest.raises(SystemExit) as stop:
+            module.main(["--no-such-flag"])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and len(err.strip().splitlines()) == 1, (module.__name__, err)
+        assert err.startswith("error: ") and f"python -m {module.__name__} --help" in err, err
+
+
 def test_arms_are_chosen_by_label_or_folder_name_in_the_experiment_order():
     from experiments import domains
     from experiments.common import select_arms
