@@ -3,7 +3,7 @@ at most K at the same time, then one summary from their parts (experiments.assem
 
 A program whose steps are a long chain of small updates (the fair comparison's 88 critic updates a step)
 is bound by kernel launches and leaves the device idle between them, so a second program beside it costs
-the first little; four at once slowed each 3-4x (docs/benchmarks-log.md), hence two by default. The
+the first little; four at once slowed each 2-4x (docs/benchmarks-log.md), hence two by default. The
 largest programs start first and each next one as soon as one ends. Each program is the same command with
 ``--arms`` set to its arms and ``--out`` to its part in ``parts/`` of the env's runs folder; its lines are
 printed as they come, prefixed with its run-folder name. A SIGTERM reaches every program, each checkpoints
@@ -29,8 +29,8 @@ CONCURRENT_FLAG = "--concurrent"
 def child_argv(argv: Sequence[str], labels: Sequence[str], out: str, runs: str, memory_fraction: float,
                env: Optional[str] = None) -> List[str]:
     """The command line of one program: the experiment's own, without ``--concurrent`` (or an abbreviation
-    of it) and its K, with ``--arms``, ``--out``, ``--runs``, ``--memory-fraction`` and (``env``) ``--envs`` given
-    last, where argparse takes them."""
+    of it) and its K, with ``--arms``, ``--out``, ``--runs``, ``--memory-fraction`` and (``env``) ``--envs``
+    given last, where argparse takes them."""
     kept, skip_value = [], False
     for a in argv:
         flag, _, _ = a.partition("=")
@@ -93,6 +93,8 @@ def run_programs(commands: Dict[str, List[str]], progress: Callable = print,
                 break
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                            bufsize=1, env=child_environment(env))
+            if relayed:  # the SIGTERM came between the check and the start, and forward did not see this one
+                procs[name].send_signal(relayed[-1])
             threads.append(threading.Thread(target=relay, args=(name, procs[name]), daemon=True))
             threads[-1].start()
         for t in threads:
@@ -117,9 +119,10 @@ def run_programs(commands: Dict[str, List[str]], progress: Callable = print,
 def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict, arms: Sequence[Arm],
                      per_env: bool, progress: Callable = print, launcher: Sequence[str] = (sys.executable,)) -> int:
     """Every env of ``bases`` in turn: its programs, ``args.concurrent`` at once (``run_programs``, each
-    ``launcher -m experiments.<name> ...``), then one summary assembled from their parts: ``<out>/<env>/summary.json``
-    for an experiment run over ``--envs`` (``per_env``), ``<out>/summary.json`` for one of one ``--env``.
-    Exit status 1 where a program failed, and 143 (arjax.stopping.Stopped) where SIGTERM stopped them."""
+    ``launcher -m experiments.<name> ...``), then one summary assembled from their parts:
+    ``<out>/<env>/summary.json`` for an experiment run over ``--envs`` (``per_env``), ``<out>/summary.json``
+    for one of one ``--env``. Exit status 1 where a program failed, and 143 (arjax.stopping.Stopped) where
+    SIGTERM stopped them."""
     from arjax.stopping import Stopped
     from experiments.assemble import assemble
     argv = list(sys.argv[1:] if argv is None else argv)

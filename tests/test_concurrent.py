@@ -88,6 +88,23 @@ def test_at_most_k_programs_run_at_once_in_their_order_and_a_sigterm_starts_no_o
     assert "start G" not in log.read_text() and "[G] not started before the SIGTERM: counted as stopped" in said
 
 
+def test_a_sigterm_while_a_program_starts_reaches_it(tmp_path, monkeypatch):
+    # The signal lands after the check for one and before the new process is in the table that it reaches.
+    import subprocess
+    from experiments import concurrent
+    real_popen = subprocess.Popen
+
+    def popen_then_sigterm(*args, **kwargs):
+        proc = real_popen(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return proc
+
+    monkeypatch.setattr(concurrent.subprocess, "Popen", popen_then_sigterm)
+    script = "import signal, sys, time; signal.signal(signal.SIGTERM, lambda *a: sys.exit(143)); time.sleep(30)"
+    assert threading.current_thread() is threading.main_thread()
+    assert run_programs({"H": [sys.executable, "-c", script]}, lambda s: None) == {"H": 143}
+
+
 def test_programs_run_at_once_their_lines_are_prefixed_and_a_sigterm_reaches_each(tmp_path):
     # Each child says it is ready, then waits for the other's file: only children running at once finish.
     script = ("import os, signal, sys, time\n"
