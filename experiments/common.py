@@ -259,13 +259,14 @@ def print_plan(args, name: str, bases: Dict[str, Config], arms: Sequence[Arm]) -
     """Under ``--plan``, print ``plan_lines`` and return True: the command then exits before it compiles."""
     if not args.plan:
         return False
-    for line in plan_lines(name, bases, arms, args.seeds):
+    for line in plan_lines(name, bases, arms, args.seeds, getattr(args, "concurrent", 0)):
         print(line)
     return True
 
 
-def plan_lines(name: str, bases: Dict[str, Config], arms: Sequence[Arm], seeds: int) -> List[str]:
-    """One line per vmapped program of every env: its arms, members, env steps and critic updates."""
+def plan_lines(name: str, bases: Dict[str, Config], arms: Sequence[Arm], seeds: int, at_once: int = 0) -> List[str]:
+    """One line per vmapped program of every env: its arms, members, env steps and critic updates; and with
+    ``at_once`` (``--concurrent K``) the order in which the programs would start."""
     lines = []
     for env, base in bases.items():
         groups = programs(arms, base)
@@ -274,7 +275,18 @@ def plan_lines(name: str, bases: Dict[str, Config], arms: Sequence[Arm], seeds: 
             updates = "/".join(f"{n:,}" for n in dict.fromkeys(c.critic_updates for _, c in group))
             lines.append(f"[{name} {env}] program {i + 1} of {len(groups)}: {', '.join(a.label for a, _ in group)}: "
                          f"{members} members, {group[0][1].total_steps:,} env steps and {updates} critic updates each")
+        if at_once:
+            order = ", ".join(str(i + 1) for i in largest_first(groups, seeds))
+            lines.append(f"[{name} {env}] --concurrent {at_once}: {min(at_once, len(groups))} at once, the largest "
+                         f"first: programs {order}")
     return lines
+
+
+def largest_first(groups: Sequence[Sequence[Tuple[Arm, Config]]], seeds: int) -> List[int]:
+    """The programs' indices in the order ``--concurrent`` starts them: the most members first, then the most
+    critic updates, so that the last to start are short and no long one runs alone at the end."""
+    size = lambda i: (program_members(groups[i], seeds), max(c.critic_updates for _, c in groups[i]))
+    return sorted(range(len(groups)), key=size, reverse=True)
 
 
 def programs(arms: Sequence[Arm], base: Config) -> List[List[Tuple[Arm, Config]]]:

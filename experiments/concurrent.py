@@ -21,7 +21,7 @@ import threading
 from typing import Callable, Dict, List, Optional, Sequence
 
 from arjax.stopping import STOPPED_EXIT_CODE
-from experiments.common import Arm, command_line, program_members, programs, runs_folder, slug
+from experiments.common import Arm, command_line, largest_first, program_members, programs, runs_folder, slug
 
 CONCURRENT_FLAG = "--concurrent"
 
@@ -140,15 +140,13 @@ def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict
         at_once = min(args.concurrent, len(groups))
         members = [program_members(g, args.seeds) for g in groups]
         largest = sum(sorted(members, reverse=True)[:at_once])
-        commands, sizes = {}, {}
+        commands = {}
         for group, n in zip(groups, members):
             folder = "+".join(slug(a.label) for a, _ in group)
             commands[folder] = list(launcher) + ["-m", f"experiments.{name}"] + child_argv(
                 argv, [a.label for a, _ in group], os.path.join(parts, folder), runs_folder(args),
                 args.memory_fraction * n / largest, env if per_env else None)
-            sizes[folder] = (n, max(c.critic_updates for _, c in group))
-        # The largest first, so that the last to start are the short ones and no long one runs alone at the end.
-        order = sorted(commands, key=lambda k: sizes[k], reverse=True)
+        order = [list(commands)[i] for i in largest_first(groups, args.seeds)]
         progress(f"[{name} {env}] {len(commands)} programs, {at_once} at once, the largest first: {', '.join(order)}")
         codes = run_programs({k: commands[k] for k in order}, progress, at_once=at_once)
         stopped = [k for k, c in codes.items() if c == STOPPED_EXIT_CODE]

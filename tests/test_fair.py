@@ -393,6 +393,11 @@ def test_plan_prints_the_programs_and_trains_nothing(capsys, tmp_path):
     assert lines[3] == ("[fair hopper] program 4 of 4: PR a=0.0 N=10, PR a=0.1 N=10: 10 members, 5,000,000 env "
                         "steps and 431,200 critic updates each")
     assert lines[4].startswith("[fair walker2d] program 1 of 4: DDPG:")
+    # --concurrent K adds the order its programs would start in: the most members, then the most updates, first
+    assert fair.main(["--envs", "hopper", "--ddpg-rounds", "8", "--preset", "fast", "--steps", "5e6", "--plan",
+                      "--concurrent", "3", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[4:] == ["[fair hopper] --concurrent 3: 3 at once, the largest first: programs 4, 3, 1, 2"]
 
 
 @pytest.mark.parametrize("module, argv, first", [
