@@ -95,12 +95,11 @@ def plot_grid(results: dict, path: str) -> None:
         ax.set_xlabel("relative mass" if along_mass else "noise probability")
         ax.set_ylabel("return")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
     device = f", {results['device']}" if results.get("device") else ""
     fig.suptitle(f"{results.get('env', '')}: {results['grid']} ({results['episodes']} episodes per point{device})",
                  fontsize=9)
     if not heatmap:  # the heatmaps' shared colour bar spaces them itself
-        fig.tight_layout()
+        _legend_below(fig, [ax])
     fig.savefig(path + ".tmp.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     os.replace(path + ".tmp.png", path)

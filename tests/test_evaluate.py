@@ -248,3 +248,23 @@ def test_adversarial_policy_is_the_joint_policy(method, alpha):
     want = {("pr", 0.0): a, ("pr", 1.0): abar, ("nr", 0.5): 0.5 * a + 0.5 * abar}[(method, alpha)]
     np.testing.assert_allclose(joint, want, rtol=1e-6)
     assert not np.allclose(a, abar)
+
+
+def test_a_grid_figures_legend_lies_below_its_axes_not_over_the_curves(tmp_path, monkeypatch):
+    # Robust arms' upper bands reach the corner where matplotlib's "best" legend lands (results/fair/hopper).
+    import matplotlib.pyplot as plt
+    from arjax import plots
+    drawn = []
+    monkeypatch.setattr(plots.plt, "close", lambda fig: drawn.append(fig))
+    methods = {f"arm {i}": {"mean": [[100.0 * i + m] for m in range(5)], "ci_low": [[0.0]] * 5,
+                            "ci_high": [[1000.0]] * 5, "seeds": [0, 1]} for i in range(6)}
+    plots.plot_grid({"env": "hopper", "grid": "mass", "episodes": 3, "masses": [0.5, 1.0, 1.2, 1.5, 2.0],
+                     "noise_probs": [0.0], "methods": methods}, str(tmp_path / "eval_mass.png"))
+    (fig,) = drawn
+    (ax,) = fig.axes
+    assert ax.get_legend() is None and len(fig.legends) == 1
+    fig.canvas.draw()
+    legend_box = fig.legends[0].get_window_extent()
+    assert legend_box.y1 <= ax.get_window_extent().y0  # wholly under the axes (the x label's side)
+    assert len(fig.legends[0].get_texts()) == 6
+    plt.close(fig)
