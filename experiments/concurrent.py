@@ -146,7 +146,8 @@ def run_concurrently(name: str, args, argv: Optional[Sequence[str]], bases: dict
             commands[folder] = list(launcher) + ["-m", f"experiments.{name}"] + child_argv(
                 argv, [a.label for a, _ in group], os.path.join(parts, folder), runs_folder(args),
                 args.memory_fraction * n / largest, env if per_env else None)
-        order = [list(commands)[i] for i in largest_first(groups, args.seeds)]
+        folders = list(commands)
+        order = [folders[i] for i in largest_first(groups, args.seeds)]
         progress(f"[{name} {env}] {len(commands)} programs, {at_once} at once, the largest first: {', '.join(order)}")
         codes = run_programs({k: commands[k] for k in order}, progress, at_once=at_once)
         stopped = [k for k, c in codes.items() if c == STOPPED_EXIT_CODE]
