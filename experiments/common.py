@@ -121,7 +121,7 @@ def per_env_parser(prog: str, doc: str, default_out: str, default_envs: str) -> 
     return p
 
 
-# Two programs shared one H200 at no visible cost to either; four slowed each 2-4x (docs/benchmarks-log.md).
+# Two programs shared one H200 at a small cost to each; four slowed each 2-4x (docs/benchmarks-log.md).
 CONCURRENT_PROGRAMS = 2
 
 
