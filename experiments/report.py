@@ -246,12 +246,17 @@ def fair_statistics(entry: dict) -> dict:
             "relative": stats.ratio_interval(entry["mass_mean"]["per_seed"], entry["nominal"]["per_seed"])}
 
 
+def summary_grids(summary: dict, grid: str) -> dict:
+    """{label: seeds x points returns} of every arm whose summary holds ``grid`` ("mass_grid", "noise_grid")."""
+    return {label: a[grid]["per_seed"] for label, a in summary["arms"].items() if grid in a}
+
+
 def fair_improvements(summary: dict, grids: Optional[dict] = None) -> dict:
     """{robust label: {baseline label: Estimate of P(robust > baseline)}} over ``grids`` ({label: seeds x
     points returns}; default: the summary's mass grids)."""
     from arjax import stats
     if grids is None:
-        grids = {label: a["mass_grid"]["per_seed"] for label, a in summary["arms"].items() if "mass_grid" in a}
+        grids = summary_grids(summary, "mass_grid")
     return {label: {b: stats.poi_interval(grids[label], grids[b]) for b, _ in FAIR_BASELINES if b in grids}
             for label, _ in FAIR_ROBUST if label in grids}
 
@@ -355,6 +360,10 @@ def fair_table(summary: dict, folder: str = "") -> list:
     if poi:
         lines += improvement_table(poi, "the mass grid (a run of the row beats a run of the column at the same "
                                         "mass, averaged over the masses")
+    noise = summary_grids(summary, "noise_grid")
+    if noise:
+        lines += improvement_table(fair_improvements(summary, noise), "the noise grid (at the same probability of "
+                                   "a random action, averaged over the probabilities")
     heat = fair_improvements(summary, heatmap_grids(folder)) if folder else {}
     if heat:
         lines += improvement_table(heat, "the mass x noise grid of the heatmaps (at the same mass and noise "

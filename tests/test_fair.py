@@ -242,8 +242,11 @@ def synthetic_fair(env="hopper", ddpg_nominal=1500.0, pr_gain=400.0, seed=0):
                  "critic_updates": [1000 * (i + 1)] * 5, "final_train_eval": [level] * 5,
                  "curves": [curve(np.linspace(0, level, 20)) for _ in range(5)],
                  "mass_grid": {"masses": masses, "per_seed": grid.tolist()}}
+        probs = [0.0, 0.1, 0.3, 0.5]
+        noise = np.array([[level * (1 - p) + rng.normal(0, 30) for p in probs] for _ in range(5)])
+        entry["noise_grid"] = {"probs": probs, "per_seed": noise.tolist()}
         for key, values in (("nominal", grid[:, 2]), ("mass_mean", grid.mean(1)), ("mass_worst", grid.min(1)),
-                            ("noise_mean", grid.mean(1) - 10)):
+                            ("noise_mean", noise.mean(1))):
             mean, lo, hi = bootstrap_ci(values[:, None])
             entry[key] = {"per_seed": values.tolist(), "mean": float(mean[0]), "ci_low": float(lo[0]),
                           "ci_high": float(hi[0])}
@@ -264,6 +267,14 @@ def test_fair_tables_against_loops_and_the_verdict_rules(tmp_path):
             assert poi[robust][base].value == pytest.approx(want, abs=1e-12)
             assert poi[robust][base].lo <= poi[robust][base].value <= poi[robust][base].hi
     assert poi["PR a=0.1 N=10"]["DDPG"].value == 1.0  # 400 above, noise of 30: every pair
+    noise = report.fair_improvements(summary, report.summary_grids(summary, "noise_grid"))
+    noise_table = "\n".join(report.fair_table(summary)).split("the noise grid")[1]
+    for robust, name in report.FAIR_ROBUST:
+        for base, _ in report.FAIR_BASELINES:
+            want = poi_by_loops(arms[robust]["noise_grid"]["per_seed"], arms[base]["noise_grid"]["per_seed"])
+            assert noise[robust][base].value == pytest.approx(want, abs=1e-12)
+        row = " | ".join(report.estimate_cell(noise[robust][b], 2) for b, _ in report.FAIR_BASELINES)
+        assert f"| {name} | {row} |" in noise_table
     st = report.fair_statistics(arms["DDPG"])
     grid = np.asarray(arms["DDPG"]["mass_grid"]["per_seed"])
     flat = np.sort(grid.ravel())
