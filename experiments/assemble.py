@@ -19,7 +19,9 @@ seed, and no label may appear twice.
 ``arjax.sweep`` lays them out, or gathered into one ``members.json`` by ``experiments.gather``); their configs name the arm, as ``arjax.evaluate`` names its methods,
 and each must be one of the experiment's arms, trained with the seeds that were evaluated and with the
 arm's settings. So the experiment's arms must be one alpha each, named as ``arjax.evaluate`` names
-methods: ``domains``'s, ``baselines``'s, ``deeper``'s and ``fair``'s are, and tests hold them to it.
+methods: ``domains``'s, ``baselines``'s, ``deeper``'s and ``fair``'s are, and tests hold them to it. The
+exception is an alpha sweep (``hopper_ablation``), whose calls may split its alphas or its arms: its
+members are "<arm> a=<alpha>" in the experiment's own evaluations, and are found by their settings.
 ``fair``'s DDPG arms take the tuned schedule of ``results/ddpg_schedule/summary.json``, or
 ``--ddpg-rounds`` where the parts were trained with that option. The summary's
 ``command`` is ``--command`` followed by this call (without its ``--command`` and ``--note`` texts).
@@ -86,6 +88,30 @@ def training_members(folders: Sequence[str]) -> tuple:
         raise ConfigError(str(exc)) from exc
 
 
+def arm_and_alpha(label: str, arms: Dict[str, Arm]) -> Optional[tuple]:
+    """(arm, alpha) that an evaluated method's label names: an arm of one alpha by its label, an alpha
+    sweep's arm as "<label> a=<alpha>" (Arm.member_label); None for neither."""
+    if label in arms and not arms[label].alpha_axis:
+        return arms[label], arms[label].alphas[0]
+    name, _, alpha = label.rpartition(" a=")
+    try:
+        return (arms[name], float(alpha)) if name in arms and arms[name].alpha_axis else None
+    except ValueError:
+        return None
+
+
+def alpha_axis_members(resolved: Dict[str, tuple], members: Dict[str, list]) -> Dict[str, list]:
+    """{label: [(folder, config)]} of the alpha sweeps' labels, found by their arm's settings and alpha:
+    arjax.evaluate's own grouping names methods from configs, which do not name the exploration."""
+    everyone = [fc for runs in members.values() for fc in runs]
+    found = {}
+    for label, (a, alpha) in resolved.items():
+        if a.alpha_axis:
+            found[label] = [(f, c) for f, c in everyone if abs(c.alpha - alpha) < 1e-9
+                            and all(getattr(c, k) == v for k, v in a.changes)]
+    return {label: runs for label, runs in found.items() if runs}
+
+
 def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out: str, device: str,
              command: str, note: str = "", progress=print, ddpg_rounds: Optional[int] = None,
              arms: Optional[Sequence[Arm]] = None) -> dict:
@@ -100,8 +126,10 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"experiment={experiment!r}: not an experiments module with ARMS") from exc
     arms = {a.label: a for a in arms}
-    # The evaluate calls named their methods from the configs; the arms must carry those names.
-    renamed = [label for label, a in arms.items() if method_label(a.config(CPU.replace(alpha=a.alphas[0]))) != label]
+    # The evaluate calls named their methods from the configs; the arms must carry those names. An alpha
+    # sweep's arms name their members themselves, so only the experiment's own evaluations can hold them.
+    renamed = [label for label, a in arms.items()
+               if not a.alpha_axis and method_label(a.config(CPU.replace(alpha=a.alphas[0]))) != label]
     if renamed:
         raise ConfigError(f"experiments.{experiment}'s arms {renamed} are not named as arjax.evaluate names "
                           "methods from their configs, so their evaluations cannot be told apart")
@@ -136,19 +164,22 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         results[grid]["device"] = " + ".join(sorted(set(recorded))) if all(recorded) else device
     members, metrics = training_members(training)
     evaluated = results[grids[0]]["methods"]
-    unknown = sorted(set(evaluated) - set(arms))
+    resolved = {label: arm_and_alpha(label, arms) for label in evaluated}
+    unknown = sorted(label for label, found in resolved.items() if found is None)
     if unknown:
         raise ConfigError(f"methods {unknown} are not arms of experiments.{experiment} ({', '.join(arms)})")
+    members.update(alpha_axis_members(resolved, members))
     untrained = sorted(set(evaluated) - set(members))
     if untrained:
         raise ConfigError(f"no training folders for {untrained} under {', '.join(training)}")
     # Labels name the method, not every setting: each member must also carry its arm's changes.
     for label in evaluated:
         for folder, c in members[label]:
-            wrong = {k: getattr(c, k) for k, v in arms[label].changes if getattr(c, k) != v}
+            a = resolved[label][0]
+            wrong = {k: getattr(c, k) for k, v in a.changes if getattr(c, k) != v}
             if wrong:
-                raise ConfigError(f"{folder} was trained with {wrong}, but experiments.{experiment}'s arm {label!r} "
-                                  f"sets {dict(arms[label].changes)}")
+                raise ConfigError(f"{folder} was trained with {wrong}, but experiments.{experiment}'s arm {a.label!r} "
+                                  f"sets {dict(a.changes)}")
     configs = [c for label in evaluated for _, c in members[label]]
     steps, num_envs = {c.total_steps for c in configs}, {c.num_envs for c in configs}
     if len(steps) > 1 or len(num_envs) > 1:
@@ -160,18 +191,22 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
     if note:
         summary["note"] = note
-    for label in [a for a in arms if a in evaluated]:  # in the experiment's order, as run_experiment writes
+    # in the experiment's order, each arm's alphas ascending, as run_experiment writes them
+    position = {label: i for i, label in enumerate(arms)}
+    for label in sorted(evaluated, key=lambda m: (position[resolved[m][0].label], resolved[m][1])):
         entry = evaluated[label]
         runs = sorted(members[label], key=lambda fc: fc[1].seed)
         if [c.seed for _, c in runs] != sorted(entry["seeds"]) or entry["seeds"] != sorted(entry["seeds"]):
             raise ConfigError(f"{label}: trained seeds {[c.seed for _, c in runs]}, evaluated {entry['seeds']}")
-        a = arms[label]
+        a, alpha = resolved[label]
         folders = [f for f, _ in runs]
-        summary["arms"][label] = arm_entry(a, a.alphas[0], folders, [metrics[f] for f in folders], results, label)
+        summary["arms"][label] = arm_entry(a, alpha, folders, [metrics[f] for f in folders], results, label)
     os.makedirs(out, exist_ok=True)
     for grid, merged in results.items():
         write_grid(out, merged, arrays[grid])
     write_json_atomic(os.path.join(out, "summary.json"), summary)
+    if hasattr(module, "figures"):  # an experiment's own figures of its summary (hopper_ablation's alpha lines)
+        module.figures(summary, out)
     progress(f"[assemble] {', '.join(summary['arms'])} on {', '.join(grids)}: wrote {out}/summary.json")
     return summary
 

@@ -49,13 +49,20 @@ class Arm:
     label: str
     changes: Tuple[Tuple[str, object], ...]  # Config fields set over the base, e.g. (("method", "pr"),)
     alphas: Tuple[float, ...] = (0.1,)
+    # An arm of an alpha sweep names every alpha's members "<label> a=<alpha>", however many alphas a call
+    # trains, so that calls split over the alphas can be merged (experiments.assemble).
+    alpha_axis: bool = False
 
     def config(self, base: Config) -> Config:
         return validate(base.replace(**dict(self.changes)))
 
+    def member_label(self, alpha: float) -> str:
+        """The summary's label of this arm's members at ``alpha``."""
+        return self.label if len(self.alphas) == 1 and not self.alpha_axis else f"{self.label} a={alpha:g}"
 
-def arm(label: str, alphas=(0.1,), **changes) -> Arm:
-    return Arm(label, tuple(sorted(changes.items())), tuple(float(a) for a in alphas))
+
+def arm(label: str, alphas=(0.1,), alpha_axis: bool = False, **changes) -> Arm:
+    return Arm(label, tuple(sorted(changes.items())), tuple(float(a) for a in alphas), alpha_axis)
 
 
 def slug(label: str) -> str:
@@ -352,8 +359,7 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
                                                      memory_fraction=memory_fraction))
         for a, c in group:
             for alpha in a.alphas:
-                label = a.label if len(a.alphas) == 1 else f"{a.label} a={alpha:g}"
-                members[label] = (a, alpha, [by_ratio[c.ratio][(alpha, s)][0] for s in seeds])
+                members[a.member_label(alpha)] = (a, alpha, [by_ratio[c.ratio][(alpha, s)][0] for s in seeds])
     return members
 
 

@@ -31,8 +31,12 @@ def arms(full: bool, methods=METHODS, ratios=None, explorations=None, alphas=ALP
     """The grid's arms: ``full`` or the reduced one, with any axis given replacing its default."""
     ratios = ratios or ((1, 2, 5, 10, 20) if full else (10,))
     explorations = explorations or (("none", "ou", "param") if full else ("param",))
-    return [arm(f"{m.upper()} N={n} {x}", alphas=alphas, method=m, ratio=n, exploration=x)
+    return [arm(f"{m.upper()} N={n} {x}", alphas=alphas, alpha_axis=True, method=m, ratio=n, exploration=x)
             for m in methods for n in ratios for x in explorations]
+
+
+# Every arm the command can train, for experiments.assemble: calls split over the alphas or the arms merge.
+ARMS = arms(full=True)
 
 
 def parse_alphas(text: str) -> tuple:
@@ -56,6 +60,14 @@ def ablation_table(summary: dict) -> dict:
     return table
 
 
+def figures(summary: dict, out: str) -> None:
+    """``out/alpha_ablation.png`` where an arm has two alphas or more (a line needs two points)."""
+    from arjax.plots import plot_alpha_ablation
+    table = ablation_table(summary)
+    if any(len(row["alphas"]) > 1 for row in table.values()):
+        plot_alpha_ablation(table, os.path.join(out, "alpha_ablation.png"))
+
+
 def main(argv=None) -> int:
     p = common_parser("python -m experiments.hopper_ablation", __doc__, "results/hopper_ablation")
     p.add_argument("--full", action="store_true", help="N in {2,5,10,20} x exploration in {none,ou,param}, 5 seeds")
@@ -69,7 +81,6 @@ def main(argv=None) -> int:
         args.seeds = 5
 
     def go():
-        from arjax.plots import plot_alpha_ablation
         base = base_config(args, args.env)
         grid = arms(args.full, parse_choices(args.methods, "methods", METHODS) if args.methods else METHODS,
                     parse_counts(args.ratios, "ratios") if args.ratios else None,
@@ -84,9 +95,7 @@ def main(argv=None) -> int:
                                  command=command_line("experiments.hopper_ablation", argv),
                                  include_buffer=not args.no_buffer_checkpoint,
                                  memory_fraction=args.memory_fraction)
-        table = ablation_table(summary)
-        if any(len(row["alphas"]) > 1 for row in table.values()):  # a line needs two alphas
-            plot_alpha_ablation(table, os.path.join(args.out, "alpha_ablation.png"))
+        figures(summary, args.out)
         return 0
 
     return main_guard(go)

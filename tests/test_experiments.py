@@ -435,3 +435,41 @@ def test_a_verdict_needs_a_baseline_that_learned():
     assert " agrees with" in paper_check(summary(bar + 500))
     (row,) = [r for r in domains_overview([summary(bar - 1)]) if r.startswith("| hopper |")]
     assert "not learned at this budget" in row and "agrees" not in row
+
+
+def test_an_alpha_sweep_split_over_calls_assembles_as_the_whole(tmp_path):
+    # The alpha ablation in two calls, one over alphas {0, 0.1} and one over {0.2}, each with its own runs
+    # folder (as on two machines), merges into the summary of one evaluation of all the members at once: every
+    # member's label names its alpha, however many alphas a call was given.
+    from arjax.evaluate import evaluate_runs
+    from experiments import hopper_ablation
+    from experiments.assemble import assemble
+    from experiments.common import run_experiment
+
+    def sweep(alphas, name):
+        return run_experiment("hopper_ablation", tiny(), hopper_ablation.arms(False, ("pr",), alphas=alphas), [0, 1],
+                              str(tmp_path / "runs" / name), str(tmp_path / name), ("mass",), episodes=1,
+                              progress=lambda s: None, command="test")
+    parts = {"low": sweep((0.0, 0.1), "low"), "high": sweep((0.2,), "high")}
+    assert list(parts["high"]["arms"]) == ["PR N=10 param a=0.2"]
+    training = [str(tmp_path / "runs" / name / "PR_N=10_param") for name in parts]
+    merged = assemble("hopper_ablation", [str(tmp_path / name) for name in parts], training, str(tmp_path / "merged"),
+                      "cpu", "test")
+    labels = [f"PR N=10 param a={a:g}" for a in (0.0, 0.1, 0.2)]
+    assert list(merged["arms"]) == labels and merged["experiment"] == "hopper_ablation"
+    assert [merged["arms"][label]["alpha"] for label in labels] == [0.0, 0.1, 0.2]
+    at_once = evaluate_runs([f for p in parts.values() for e in p["arms"].values() for f in e["runs"]], ["mass"],
+                            str(tmp_path / "at_once"), 1, progress=lambda s: None,
+                            labels={f: label for p in parts.values() for label, e in p["arms"].items()
+                                    for f in e["runs"]})["mass"]
+    for label in labels:
+        entry = {**parts["low"]["arms"], **parts["high"]["arms"]}[label]
+        for key in ("alpha", "changes", "critic_updates", "runs", "curves"):
+            assert merged["arms"][label][key] == entry[key], key
+        per_seed = np.asarray(at_once["methods"][label]["per_seed_mean"])[:, :, 0]  # seeds x masses
+        np.testing.assert_allclose(merged["arms"][label]["mass_mean"]["per_seed"], per_seed.mean(axis=1), rtol=1e-5)
+        np.testing.assert_allclose(merged["arms"][label]["mass_worst"]["per_seed"], per_seed.min(axis=1), rtol=1e-5)
+    assert (tmp_path / "merged" / "alpha_ablation.png").exists()
+    with pytest.raises(ConfigError, match="not arms of experiments.hopper_ablation"):
+        assemble("hopper_ablation", [str(tmp_path / "low")], training, str(tmp_path / "x"), "cpu", "test",
+                 arms=hopper_ablation.arms(False, ("nr",)))
