@@ -296,6 +296,22 @@ def fair_verdict(summary: dict) -> str:
     return f"{found}. At this training budget, this {verdict} the paper, which reports PR {claim} the baseline here."
 
 
+def twin_lines(summary: dict) -> list:
+    """One line per robust arm against its twin at alpha 0 on the mass and noise grids: the twin shares the
+    schedule, nets and exploration, so the two differ in alpha alone."""
+    sides = {"above": "above it", "below": "below it", "": "not told apart"}
+    grids = [(name, fair_improvements(summary, summary_grids(summary, key)))
+             for name, key in (("mass", "mass_grid"), ("noise", "noise_grid"))]
+    lines = []
+    for label, name in FAIR_ROBUST:
+        found = [(grid, poi[label][FAIR_TWIN[label]]) for grid, poi in grids
+                 if FAIR_TWIN[label] in poi.get(label, {})]
+        if found:
+            lines.append(f"{name} against its twin at alpha 0 (alpha alone differs): P(improvement) " + ", ".join(
+                f"{estimate_cell(e, 2)} on the {grid} grid ({sides[poi_side(e)]})" for grid, e in found) + ".")
+    return lines
+
+
 def stopped_rising(curves) -> tuple:
     """(stopped?, mean of the last fifth of evaluations, mean of the fifth before) over the seed-mean curve
     of the given per-seed curves ([env_steps, critic_updates, wall_time, return] rows)."""
@@ -473,7 +489,7 @@ def section(path: str, root: str) -> str:
     drawn = []
     if s["experiment"].startswith("fair/"):
         lines += fair_table(s, folder)
-        checks = [c for c in (fair_verdict(s), budget_note(s)) if c]
+        checks = [c for c in [fair_verdict(s)] + twin_lines(s) + [budget_note(s)] if c]
         drawn = learning_figure(s, FAIR_BASELINES + FAIR_ROBUST, folder, "learning_fair.png",
                                 "deterministic nominal return over training")
     else:
