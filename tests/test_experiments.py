@@ -439,9 +439,9 @@ def test_a_verdict_needs_a_baseline_that_learned():
 
 def test_an_alpha_sweep_split_over_calls_assembles_as_the_whole(tmp_path):
     # The alpha ablation in two calls, one over alphas {0, 0.1} and one over {0.2}, each with its own runs
-    # folder (as on two machines), merges into the summary of one evaluation of all the members at once: every
-    # member's label names its alpha, however many alphas a call was given.
-    from arjax.evaluate import evaluate_runs
+    # folder (as on two machines), merges into one summary of all three alphas with each call's numbers (that a
+    # merged grid equals one evaluation of every member at once, test_domains_arms_summary_and_report holds):
+    # every member's label names its alpha, however many alphas a call was given.
     from experiments import hopper_ablation
     from experiments.assemble import assemble
     from experiments.common import run_experiment
@@ -458,17 +458,10 @@ def test_an_alpha_sweep_split_over_calls_assembles_as_the_whole(tmp_path):
     labels = [f"PR N=10 param a={a:g}" for a in (0.0, 0.1, 0.2)]
     assert list(merged["arms"]) == labels and merged["experiment"] == "hopper_ablation"
     assert [merged["arms"][label]["alpha"] for label in labels] == [0.0, 0.1, 0.2]
-    at_once = evaluate_runs([f for p in parts.values() for e in p["arms"].values() for f in e["runs"]], ["mass"],
-                            str(tmp_path / "at_once"), 1, progress=lambda s: None,
-                            labels={f: label for p in parts.values() for label, e in p["arms"].items()
-                                    for f in e["runs"]})["mass"]
     for label in labels:
         entry = {**parts["low"]["arms"], **parts["high"]["arms"]}[label]
-        for key in ("alpha", "changes", "critic_updates", "runs", "curves"):
+        for key in ("alpha", "changes", "critic_updates", "runs", "curves", "nominal", "mass_mean", "mass_worst"):
             assert merged["arms"][label][key] == entry[key], key
-        per_seed = np.asarray(at_once["methods"][label]["per_seed_mean"])[:, :, 0]  # seeds x masses
-        np.testing.assert_allclose(merged["arms"][label]["mass_mean"]["per_seed"], per_seed.mean(axis=1), rtol=1e-5)
-        np.testing.assert_allclose(merged["arms"][label]["mass_worst"]["per_seed"], per_seed.min(axis=1), rtol=1e-5)
     assert (tmp_path / "merged" / "alpha_ablation.png").exists()
     with pytest.raises(ConfigError, match="not arms of experiments.hopper_ablation"):
         assemble("hopper_ablation", [str(tmp_path / "low")], training, str(tmp_path / "x"), "cpu", "test",
