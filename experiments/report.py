@@ -261,6 +261,12 @@ def fair_improvements(summary: dict, grids: Optional[dict] = None) -> dict:
             for label, _ in FAIR_ROBUST if label in grids}
 
 
+def grid_improvements(summary: dict) -> dict:
+    """{"mass": ..., "noise": ...}: ``fair_improvements`` over the summary's mass and noise grids ({} for a
+    grid it lacks), computed once for a section's tables and lines."""
+    return {grid: fair_improvements(summary, summary_grids(summary, f"{grid}_grid")) for grid in ("mass", "noise")}
+
+
 def heatmap_grids(folder: str) -> dict:
     """{label: seeds x (masses x noise probabilities) mean returns} from the folder's eval_mass_noise.npz, or {}
     where it has none."""
@@ -277,10 +283,12 @@ def poi_side(e) -> str:
     return "above" if e.lo > 0.5 else "below" if e.hi < 0.5 else ""
 
 
-def fair_verdict(summary: dict) -> str:
-    """PR against the tuned DDPG by the probability of improvement on the mass grid, checked against the
-    paper's claim where the tuned DDPG learned."""
-    poi = fair_improvements(summary).get("PR a=0.1 N=10", {}).get("DDPG")
+def fair_verdict(summary: dict, mass_improvements: Optional[dict] = None) -> str:
+    """PR against the tuned DDPG by the probability of improvement on the mass grid (``mass_improvements``,
+    else computed), checked against the paper's claim where the tuned DDPG learned."""
+    if mass_improvements is None:
+        mass_improvements = fair_improvements(summary)
+    poi = mass_improvements.get("PR a=0.1 N=10", {}).get("DDPG")
     if poi is None:
         return ""
     claim = "above" if PAPER_PR_ABOVE_BASELINE.get(summary["env"], True) else "below"
@@ -296,15 +304,13 @@ def fair_verdict(summary: dict) -> str:
     return f"{found}. At this training budget, this {verdict} the paper, which reports PR {claim} the baseline here."
 
 
-def twin_lines(summary: dict) -> list:
-    """One line per robust arm against its twin at alpha 0 on the mass and noise grids: the twin shares the
-    schedule, nets and exploration, so the two differ in alpha alone."""
+def twin_lines(improvements: dict) -> list:
+    """One line per robust arm against its twin at alpha 0 on the mass and noise grids (``grid_improvements``):
+    the twin shares the schedule, nets and exploration, so the two differ in alpha alone."""
     sides = {"above": "above it", "below": "below it", "": "not told apart"}
-    grids = [(name, fair_improvements(summary, summary_grids(summary, key)))
-             for name, key in (("mass", "mass_grid"), ("noise", "noise_grid"))]
     lines = []
     for label, name in FAIR_ROBUST:
-        found = [(grid, poi[label][FAIR_TWIN[label]]) for grid, poi in grids
+        found = [(grid, poi[label][FAIR_TWIN[label]]) for grid, poi in improvements.items()
                  if FAIR_TWIN[label] in poi.get(label, {})]
         if found:
             lines.append(f"{name} against its twin at alpha 0 (alpha alone differs): P(improvement) " + ", ".join(
@@ -355,7 +361,10 @@ def improvement_table(poi: dict, what: str) -> list:
     return lines
 
 
-def fair_table(summary: dict, folder: str = "") -> list:
+def fair_table(summary: dict, folder: str = "", improvements: Optional[dict] = None) -> list:
+    """The arms' table and the probability-of-improvement tables (``improvements``: ``grid_improvements``,
+    else computed)."""
+    improvements = improvements or grid_improvements(summary)
     arms = summary["arms"]
     rounds = arms.get("DDPG", {}).get("changes", {}).get("rounds_per_step")
     exploration = arms.get("DDPG", {}).get("changes", {}).get("exploration", "param")
@@ -372,14 +381,12 @@ def fair_table(summary: dict, folder: str = "") -> list:
         cols += [cell(arms[label].get(k)) for k in ("mass_worst", "noise_mean")]
         cols.append(estimate_cell(st["relative"], 2) if "relative" in st else "")
         lines.append(f"| {name} | {f'{updates[0]:,}' if updates[0] is not None else ''} | " + " | ".join(cols) + " |")
-    poi = fair_improvements(summary)
-    if poi:
-        lines += improvement_table(poi, "the mass grid (a run of the row beats a run of the column at the same "
-                                        "mass, averaged over the masses")
-    noise = summary_grids(summary, "noise_grid")
-    if noise:
-        lines += improvement_table(fair_improvements(summary, noise), "the noise grid (at the same probability of "
-                                   "a random action, averaged over the probabilities")
+    if improvements["mass"]:
+        lines += improvement_table(improvements["mass"], "the mass grid (a run of the row beats a run of the column "
+                                                         "at the same mass, averaged over the masses")
+    if improvements["noise"]:
+        lines += improvement_table(improvements["noise"], "the noise grid (at the same probability of a random "
+                                                          "action, averaged over the probabilities")
     heat = fair_improvements(summary, heatmap_grids(folder)) if folder else {}
     if heat:
         lines += improvement_table(heat, "the mass x noise grid of the heatmaps (at the same mass and noise "
@@ -488,8 +495,10 @@ def section(path: str, root: str) -> str:
         lines += [s["note"], ""]
     drawn = []
     if s["experiment"].startswith("fair/"):
-        lines += fair_table(s, folder)
-        checks = [c for c in [fair_verdict(s)] + twin_lines(s) + [budget_note(s)] if c]
+        improvements = grid_improvements(s)
+        lines += fair_table(s, folder, improvements)
+        checks = [c for c in [fair_verdict(s, improvements["mass"])] + twin_lines(improvements) + [budget_note(s)]
+                  if c]
         drawn = learning_figure(s, FAIR_BASELINES + FAIR_ROBUST, folder, "learning_fair.png",
                                 "deterministic nominal return over training")
     else:

@@ -287,7 +287,7 @@ def test_fair_tables_against_loops_and_the_verdict_rules(tmp_path):
     assert "| PR alpha 0.1, N 10 | 6,000 | " in table and "| 1.00 [1.00, 1.00] |" in table
     assert report.fair_verdict(summary).endswith("this agrees with the paper, which reports PR above the baseline here.")
     # PR's level is 400 above its twin's: above it on both grids, every pair of runs.
-    twins = report.twin_lines(summary)
+    twins = report.twin_lines(report.grid_improvements(summary))
     assert twins[1] == ("PR alpha 0.1, N 10 against its twin at alpha 0 (alpha alone differs): P(improvement) "
                         "1.00 [1.00, 1.00] on the mass grid (above it), 1.00 [1.00, 1.00] on the noise grid (above it).")
     assert twins[0].startswith("NR alpha 0.1, N 1 against its twin at alpha 0") and len(twins) == 2
@@ -296,7 +296,7 @@ def test_fair_tables_against_loops_and_the_verdict_rules(tmp_path):
     pr, twin = swapped["arms"]["PR a=0.1 N=10"], swapped["arms"]["PR a=0.0 N=10"]
     twin["mass_grid"], twin["noise_grid"] = pr["mass_grid"], json.loads(json.dumps(pr["noise_grid"]))
     twin["noise_grid"]["per_seed"] = (np.asarray(pr["noise_grid"]["per_seed"]) + 400).tolist()
-    assert report.twin_lines(swapped)[1].endswith("on the mass grid (not told apart), "
+    assert report.twin_lines(report.grid_improvements(swapped))[1].endswith("on the mass grid (not told apart), "
                                                   "0.00 [0.00, 0.00] on the noise grid (below it).")
     pendulum = synthetic_fair("inverted_pendulum", ddpg_nominal=950.0)
     assert "**disagrees** with the paper, which reports PR below" in report.fair_verdict(pendulum)
