@@ -40,7 +40,7 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import Arm, arm_entry, experiment_parser, main_guard, summary_name
+from experiments.common import Arm, arm_entry, experiment_parser, main_guard, split_member_label, summary_name
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
 
@@ -93,7 +93,7 @@ def arm_and_alpha(label: str, arms: Dict[str, Arm]) -> Optional[tuple]:
     sweep's arm as "<label> a=<alpha>" (Arm.member_label); None for neither."""
     if label in arms and not arms[label].alpha_axis:
         return arms[label], arms[label].alphas[0]
-    name, _, alpha = label.rpartition(" a=")
+    name, alpha = split_member_label(label)
     try:
         return (arms[name], float(alpha)) if name in arms and arms[name].alpha_axis else None
     except ValueError:

@@ -21,7 +21,7 @@ import sys
 
 from arjax.config import EXPLORATIONS, ConfigError
 from experiments.common import (arm, base_config, command_line, common_parser, main_guard, parse_choices,
-                                parse_counts, print_plan, run_experiment, runs_folder, select_arms)
+                                parse_counts, print_plan, run_experiment, runs_folder, select_arms, split_member_label)
 
 ALPHAS = (0.0, 0.01, 0.05, 0.1, 0.15, 0.2)
 METHODS = ("pr", "nr")
@@ -52,7 +52,7 @@ def ablation_table(summary: dict) -> dict:
     """{arm: {alphas, mean, ci_low, ci_high}} of the nominal return, for plots.plot_alpha_ablation."""
     table = {}
     for label, entry in summary["arms"].items():
-        name = label.rsplit(" a=", 1)[0]
+        name = split_member_label(label)[0]
         row = table.setdefault(name, {"alphas": [], "mean": [], "ci_low": [], "ci_high": []})
         row["alphas"].append(entry["alpha"])
         for k in ("mean", "ci_low", "ci_high"):

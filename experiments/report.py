@@ -20,7 +20,7 @@ from typing import Optional
 
 import numpy as np
 
-from experiments.common import experiment_parser
+from experiments.common import experiment_parser, split_member_label
 
 COLUMNS = (("nominal", "nominal (m=1)"), ("mass_mean", "mass-grid mean"), ("mass_worst", "mass-grid worst"),
            ("noise_mean", "noise-grid mean"), ("noise_worst", "noise-grid worst"))
@@ -190,7 +190,7 @@ def ablation_checks(summary: dict) -> list:
     groups = {}
     for label, a in summary["arms"].items():
         if label.startswith("PR") and " a=" in label and a["alpha"] > 0:
-            groups.setdefault(label.rsplit(" a=", 1)[0], []).append(a)
+            groups.setdefault(split_member_label(label)[0], []).append(a)
     lines = []
     lo, hi = PAPER_PR_BEST_ALPHAS
     inside = lambda a: lo - 1e-9 <= a["alpha"] <= hi + 1e-9
