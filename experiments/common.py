@@ -8,7 +8,8 @@ differ only in the ratio N (``programs``: the full Hopper grid's 24 arms are 6 p
 network shape, and all grids, in one compiled call) and ``summary.json``.
 
 Re-running a command continues it: arms whose members hold final checkpoints are not trained again,
-so a killed experiment resumes, and a finished one only re-evaluates and re-summarises.
+so a killed experiment resumes, and a summary that already evaluated the same runs, as they are trained
+now, on the same grids is kept rather than evaluated again (``kept_summary``).
 
 summary.json::
 
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import re
 import shlex
@@ -379,6 +381,10 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
     from arjax.run_io import read_metrics, write_json_atomic
 
     members = train_arms(name, base, arms, seeds, runs_dir, progress, include_buffer, memory_fraction)
+    kept = kept_summary(out, members, grids, episodes, seeds, base.total_steps)
+    if kept is not None:
+        progress(f"[{name}] {os.path.join(out, 'summary.json')} evaluated these runs as they are trained now: kept")
+        return kept
     labels = {f: label for label, (_, _, runs) in members.items() for f in runs}
     results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
                             progress=progress, labels=labels)
@@ -394,6 +400,38 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
     write_json_atomic(os.path.join(out, "summary.json"), summary)
     progress(f"[{name}] wrote {os.path.join(out, 'summary.json')}")
     return summary
+
+
+def kept_summary(out: str, members: Dict[str, tuple], grids: Sequence[str], episodes: Optional[int],
+                 seeds: Sequence[int], total_steps: int) -> Optional[dict]:
+    """The summary in ``out`` where it holds exactly ``members`` (train_arms's) with the training record
+    their metrics give now, on ``grids`` at the episodes asked for, with every grid's files beside it; else
+    None. A call cut inside a later program's evaluation then costs that program alone on the rerun."""
+    from arjax.grid import GRIDS
+    from arjax.run_io import read_metrics
+    path = os.path.join(out, "summary.json")
+    try:
+        with open(path) as f:
+            summary = json.load(f)
+    except (OSError, ValueError):
+        return None
+    wanted = {g: int(episodes or GRIDS.get(g, (None, None, 10))[2]) for g in grids}
+    if (summary.get("grids") != list(grids) or summary.get("episodes") != wanted
+            or summary.get("seeds") != list(seeds) or summary.get("total_steps") != total_steps
+            or set(summary.get("arms", {})) != set(members)
+            or not all(os.path.isfile(os.path.join(out, f"eval_{g}.{ext}")) for g in grids for ext in ("json", "npz"))):
+        return None
+    for label, (a, alpha, runs) in members.items():
+        stored = summary["arms"][label]
+        now = arm_entry(a, alpha, runs, [read_metrics(os.path.join(f, "metrics.jsonl")) for f in runs], {}, label)
+        # JSON text, so that a NaN return compares equal to itself
+        if any(json.dumps(stored.get(k)) != json.dumps(now[k]) for k in TRAINING_RECORD):
+            return None
+    return summary
+
+
+# What arm_entry reads from the runs; the rest comes from the grids.
+TRAINING_RECORD = ("changes", "alpha", "runs", "final_train_eval", "critic_updates", "curves")
 
 
 def arm_entry(a: Arm, alpha: float, runs: Sequence[str], metrics: Sequence[list], results: Dict[str, dict],

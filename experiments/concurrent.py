@@ -8,7 +8,8 @@ largest programs start first and each next one as soon as one ends. Each program
 ``--arms`` set to its arms and ``--out`` to its part in ``parts/`` of the env's runs folder; its lines are
 printed as they come, prefixed with its run-folder name. A SIGTERM reaches every program, each checkpoints
 its epoch, no other starts, and the same command continues all of them; a program that failed leaves the
-others' parts in place, and the same command trains only what is unfinished."""
+others' parts in place, and the same command trains only what is unfinished and evaluates only the programs
+whose parts do not yet hold their runs as trained (experiments.common.kept_summary)."""
 
 from __future__ import annotations
 

@@ -43,11 +43,27 @@ def test_domains_arms_summary_and_report(tmp_path):
         assert entry["curves"][0] == [[r["env_steps"], r["grad_steps"], r["wall_time"], r["eval/return"]] for r in evals]
     for name in ("summary.json", "eval_mass.png", "eval_noise.png", "eval_noise.npz"):
         assert (out / name).exists(), name
-    # Re-running the command resumes: every member is finished, so nothing trains again.
+    # Re-running the command resumes: every member is finished, so nothing trains again, and the summary
+    # evaluated these runs as they are now, so nothing is evaluated again either.
     lines = []
-    run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(runs), str(out),
-                   ("mass", "noise"), episodes=1, progress=lines.append, command="test")
+    again = run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(runs), str(out),
+                           ("mass", "noise"), episodes=1, progress=lines.append, command="test")
     assert sum("already finished" in line for line in lines) == 2
+    assert again == summary and not any(line.startswith("evaluating") for line in lines)
+    # Other episodes, or runs that trained on since the summary (its record of them differs), evaluate again.
+    import shutil
+    for name, change in (("episodes", None), ("trained_on", "critic_updates")):
+        copy = tmp_path / name
+        shutil.copytree(out, copy)
+        if change:
+            stale = json.loads((copy / "summary.json").read_text())
+            stale["arms"]["DDPG"][change][0] -= 1
+            (copy / "summary.json").write_text(json.dumps(stale))
+        lines = []
+        fresh = run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(runs), str(copy),
+                               ("mass", "noise"), episodes=1 if change else 2, progress=lines.append, command="test")
+        assert any(line.startswith("evaluating") for line in lines), name
+        assert fresh["arms"]["DDPG"]["critic_updates"] == summary["arms"]["DDPG"]["critic_updates"]
     text = report.build(str(tmp_path / "results"), str(tmp_path / "RESULTS.md"), smoke=True)
     assert "summaries trained on a CPU are left out" in report.build(str(tmp_path / "results"), str(tmp_path / "R2.md"))
     assert "| PR a=0.1 N=10 |" in text and "eval_mass.png" in text
@@ -79,7 +95,6 @@ def test_domains_arms_summary_and_report(tmp_path):
     merged = assemble("domains", parts[::-1], arm_dirs, str(merged_out), "a card", "test", note="two calls")
     # the figures name what evaluated the grid: the parts' own record, else --device
     import jax
-    import shutil
     assert json.loads((merged_out / "eval_mass.json").read_text())["device"] == jax.devices()[0].device_kind
     assert merged["device"] == "a card"
     unrecorded = tmp_path / "unrecorded"
