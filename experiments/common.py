@@ -9,7 +9,7 @@ network shape, and all grids, in one compiled call) and ``summary.json``.
 
 Re-running a command continues it: arms whose members hold final checkpoints are not trained again,
 so a killed experiment resumes, and a summary that already evaluated the same runs, as they are trained
-now, on the same grids is kept rather than evaluated again (``kept_summary``).
+now, on the same grids is kept rather than evaluated again (``kept_summary``; delete it to evaluate again).
 
 summary.json::
 
