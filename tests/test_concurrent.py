@@ -194,3 +194,12 @@ def test_concurrent_programs_match_the_same_programs_trained_in_turn(name, arms_
     for file in ("eval_mass.json", "eval_noise.npz", "eval_mass.png"):
         assert (out / file).exists()
 
+    if per_env:
+        # The same command again: every program is trained and evaluated, so none evaluates again.
+        again = []
+        assert run_concurrently(name, args, argv, {"inverted_pendulum": tiny()}, arms, per_env, again.append,
+                                launcher=(sys.executable, os.path.join(HERE, "tiny_experiment.py"))) == 0
+        assert not any("] evaluating " in line for line in again)
+        assert sum(line.endswith("as they are trained now: kept") for line in again) == 2
+        with open(out / "summary.json") as f:
+            assert json.load(f)["arms"] == summary["arms"]
