@@ -13,7 +13,8 @@ alone (common random numbers): a policy evaluated apart meets the same episodes 
 together. Only float rounding can differ, from the policy's place in the batch (``make_grid_evaluator``
 says how much), so a merged table is sound for the means and intervals but not bit-identical to one
 call's. So the parts must agree on the env, the grid points, the episodes, the scaled bodies and the
-seed, and no label may appear twice.
+seed, and no label may appear twice. Each grid is merged from the folders that hold it (the heatmaps'
+``mass_noise`` may come from calls of their own), and every grid must end up with the same methods.
 
 ``--training`` names sweep folders holding the members (``config.json`` and ``metrics.jsonl`` each, as
 ``arjax.sweep`` lays them out, or gathered into one ``members.json`` by ``experiments.gather``); their configs name the arm, as ``arjax.evaluate`` names its methods,
@@ -148,10 +149,9 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     results: Dict[str, dict] = {}
     arrays: Dict[str, dict] = {}
     for grid in grids:
-        paths = [os.path.join(d, f"eval_{grid}.json") for d in evals]
-        missing = [p for p in paths if not os.path.isfile(p)]
-        if missing:
-            raise ConfigError(f"grid {grid!r} is missing from {', '.join(missing)}")
+        # A grid comes from the folders that hold it: the heatmaps can be evaluated apart from the grids
+        # that trained beside them, in calls of their own.
+        paths = [p for p in (os.path.join(d, f"eval_{grid}.json") for d in evals) if os.path.isfile(p)]
         parts, npzs = [], []
         for path in paths:
             with open(path) as f, np.load(path[:-len(".json")] + ".npz") as z:
@@ -162,6 +162,10 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         # another device than the one that trained), or --device where a part from an older file lacks it.
         recorded = [p.get("device") for p in parts]
         results[grid]["device"] = " + ".join(sorted(set(recorded))) if all(recorded) else device
+    methods = {grid: sorted(results[grid]["methods"]) for grid in grids}
+    if any(m != methods[grids[0]] for m in methods.values()):
+        raise ConfigError("the grids hold different methods: " + "; ".join(f"{g}: {', '.join(m)}"
+                                                                           for g, m in methods.items()))
     members, metrics = training_members(training)
     evaluated = results[grids[0]]["methods"]
     resolved = {label: arm_and_alpha(label, arms) for label in evaluated}

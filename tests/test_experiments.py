@@ -124,6 +124,20 @@ def test_domains_arms_summary_and_report(tmp_path):
         i = [str(x) for x in joint["labels"]].index(label)
         np.testing.assert_allclose(split[f"returns_{j}"], joint[f"returns_{i}"], rtol=1e-5)
     assert (merged_out / "eval_noise.png").exists()
+    # Each grid merges from the folders that hold it: the grids split over four folders, one grid each, give
+    # the same summary; a grid that lacks a method is refused.
+    by_grid = []
+    for part in parts:
+        for grid in ("mass", "noise"):
+            by_grid.append(str(tmp_path / "by_grid" / f"{os.path.basename(part)}-{grid}"))
+            os.makedirs(by_grid[-1])
+            for ext in ("json", "npz"):
+                shutil.copy(os.path.join(part, f"eval_{grid}.{ext}"), by_grid[-1])
+    split_grids = assemble("domains", by_grid, arm_dirs, str(tmp_path / "split_grids"), "a card", "test",
+                           note="two calls")
+    assert split_grids["arms"] == merged["arms"]
+    with pytest.raises(ConfigError, match="the grids hold different methods: mass: DDPG, PR a=0.1 N=10; noise: "):
+        assemble("domains", by_grid[:3], arm_dirs, str(tmp_path / "lacking"), "a card", "test")
     # Members gathered into one members.json per sweep (as results/ keeps them) assemble the same summary.
     copies = []
     for d in arm_dirs:
