@@ -46,7 +46,8 @@ import time
 import numpy as np
 
 from arjax.cli import run_command
-from arjax.grid import (GRIDS, MAX_PARALLEL_EPISODES, EvaluationError, call_size, grid_names, make_adversarial_policy, make_grid_evaluator, make_policy)
+from arjax.grid import (GRIDS, MAX_PARALLEL_EPISODES, EvaluationError, call_size, grid_names, grid_spec,
+                        make_adversarial_policy, make_grid_evaluator, make_policy)
 from arjax.run_io import POLICIES, load_policies, load_runs, write_grid
 from arjax.stats import bootstrap_ci
 
@@ -67,8 +68,7 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
     names = grid_names(grid)
     specs = {}
     for name in names:
-        g_masses, g_probs, g_episodes = GRIDS.get(name, ((1.0,), (0.0,), 10))
-        specs[name] = (tuple(masses or g_masses), tuple(probs or g_probs), int(episodes or g_episodes))
+        specs[name] = grid_spec(name, masses, probs, episodes)
         if any(m <= 0 for m in specs[name][0]):
             raise EvaluationError(f"masses must be > 0, got {specs[name][0]}")
         if any(not 0 <= q <= 1 for q in specs[name][1]):

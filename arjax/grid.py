@@ -30,6 +30,13 @@ GRIDS = {
 }
 
 
+def grid_spec(name: str, masses=(), probs=(), episodes=None) -> tuple:
+    """(masses, noise probabilities, episodes per point) of grid ``name``, each replaced where given; a name
+    that is not one of GRIDS is the nominal point alone, at 10 episodes."""
+    g_masses, g_probs, g_episodes = GRIDS.get(name, ((1.0,), (0.0,), 10))
+    return tuple(masses or g_masses), tuple(probs or g_probs), int(episodes or g_episodes)
+
+
 MAX_PARALLEL_EPISODES = 32768  # episodes in flight at once; ~0.6 GiB of Hopper MJX state on a GPU
 
 

@@ -407,7 +407,7 @@ def kept_summary(out: str, members: Dict[str, tuple], grids: Sequence[str], epis
     """The summary in ``out`` where it holds exactly ``members`` (train_arms's) with the training record
     their metrics give now, on ``grids`` at the episodes asked for, with every grid's files beside it; else
     None. A call cut inside a later program's evaluation then costs that program alone on the rerun."""
-    from arjax.grid import GRIDS
+    from arjax.grid import grid_spec
     from arjax.run_io import read_metrics
     path = os.path.join(out, "summary.json")
     try:
@@ -415,7 +415,7 @@ def kept_summary(out: str, members: Dict[str, tuple], grids: Sequence[str], epis
             summary = json.load(f)
     except (OSError, ValueError):
         return None
-    wanted = {g: int(episodes or GRIDS.get(g, (None, None, 10))[2]) for g in grids}
+    wanted = {g: grid_spec(g, episodes=episodes)[2] for g in grids}
     if (summary.get("grids") != list(grids) or summary.get("episodes") != wanted
             or summary.get("seeds") != list(seeds) or summary.get("total_steps") != total_steps
             or set(summary.get("arms", {})) != set(members)
