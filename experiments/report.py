@@ -330,6 +330,18 @@ def stopped_rising(curves) -> tuple:
     return last < before + PLATEAU_GAIN * abs(before), last, before
 
 
+def budget_verdict(summary: dict) -> str:
+    """The budget rule in a few words, for the glance table: "met", "DDPG still rising", "too few
+    evaluations", "below 5M env steps" or "no tuned DDPG"."""
+    ddpg = summary["arms"].get("DDPG")
+    if ddpg is None:
+        return "no tuned DDPG"
+    if summary.get("total_steps", MIN_STEPS) < MIN_STEPS:
+        return f"below {MIN_STEPS / 1e6:g}M env steps"
+    stopped = stopped_rising(ddpg.get("curves", []))[0]
+    return "too few evaluations" if stopped is None else "met" if stopped else "DDPG still rising"
+
+
 def budget_note(summary: dict) -> str:
     ddpg = summary["arms"].get("DDPG")
     if ddpg is None:
@@ -401,10 +413,11 @@ def fair_overview(summaries: list) -> list:
                  for label in ("DDPG", "DDPG domain-randomised", "NR a=0.1 N=1", "PR a=0.1 N=10")]
         pr = fair_improvements(s).get("PR a=0.1 N=10", {})
         pois = [estimate_cell(pr[b], 2) if b in pr else "" for b in ("DDPG", FAIR_TWIN["PR a=0.1 N=10"])]
-        return [f"{s['total_steps']:,} steps x {len(s['seeds'])} seeds", s.get("device", "?")] + means + pois
-    return overview_rows(summaries, "fair/", "| domain | budget | device | DDPG tuned | DR-DDPG | NR | PR | "
-                                             "P(PR > DDPG tuned) | P(PR > its twin) |",
-                         "|---|---|---|---:|---:|---:|---:|---:|---:|", row)
+        return ([f"{s['total_steps']:,} steps x {len(s['seeds'])} seeds", budget_verdict(s), s.get("device", "?")]
+                + means + pois)
+    return overview_rows(summaries, "fair/", "| domain | budget | budget rule | device | DDPG tuned | DR-DDPG | NR | "
+                                             "PR | P(PR > DDPG tuned) | P(PR > its twin) |",
+                         "|---|---|---|---|---:|---:|---:|---:|---:|---:|", row)
 
 
 def calls_text(commands: list) -> str:
@@ -576,8 +589,8 @@ def build(results: str, out: str, smoke: bool = False) -> str:
              "each beside its twin at alpha 0 on the same schedule; mass-grid means with 95% bootstrap intervals "
              "over seeds, and P(PR > X): the probability that a PR run beats a run of X at the same mass, "
              "averaged over the mass grid, with its stratified bootstrap interval. Budget rule per domain: at "
-             "least 5M env steps per member, and until the tuned DDPG's nominal return has stopped rising (each "
-             "section says whether it had).", ""]
+             "least 5M env steps per member, and until the tuned DDPG's nominal return has stopped rising (the "
+             "\"budget rule\" column; each section gives its numbers).", ""]
     head += fair_overview([summaries[p] for p in fair]) + [""]
     if fair:
         folder = os.path.commonpath([os.path.dirname(os.path.dirname(p)) for p in fair])

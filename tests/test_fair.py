@@ -355,6 +355,11 @@ def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
     # tuned DDPG evaluates separately every 5 epochs, even in a command that asks the others for --eval-inline,
     # which gives the 49-epoch program 10 evaluations.
     assert "every 5 epochs" in budget_note({"arms": {"DDPG": {"curves": [curve(range(5))]}}})
+    from experiments.report import budget_verdict
+    assert [budget_verdict({"total_steps": 5_000_000, "arms": {"DDPG": {"curves": c}}})
+            for c in (rising, flat, [curve(range(5))])] == ["DDPG still rising", "met", "too few evaluations"]
+    assert budget_verdict({"total_steps": 1_000_000, "arms": {"DDPG": {"curves": flat}}}) == "below 5M env steps"
+    assert budget_verdict({"arms": {}}) == "no tuned DDPG"
     from arjax.config import PRESETS
     from arjax.loop import evaluation_due
     from experiments.fair import arms_for
