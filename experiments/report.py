@@ -224,6 +224,9 @@ FAIR_TWIN = {"NR a=0.1 N=1": "NR a=0.0 N=1", "PR a=0.1 N=10": "PR a=0.0 N=10"}
 # its last fifth of evaluations is below 1.05 x that of the fifth before.
 PLATEAU_GAIN = 0.05
 MIN_STEPS = 5_000_000
+# The most a policy can return where the domain caps it: InvertedPendulum pays 1 per upright step of the
+# 1000-step episode. Within 1/1.05 of the cap a further 5% rise cannot happen, so the rule counts as met.
+RETURN_CEILING = {"inverted_pendulum": 1000.0}
 
 
 def estimate_cell(e, digits: int = 0) -> str:
@@ -318,16 +321,18 @@ def twin_lines(improvements: dict) -> list:
     return lines
 
 
-def stopped_rising(curves) -> tuple:
+def stopped_rising(curves, ceiling: Optional[float] = None) -> tuple:
     """(stopped?, mean of the last fifth of evaluations, mean of the fifth before) over the seed-mean curve
-    of the given per-seed curves ([env_steps, critic_updates, wall_time, return] rows)."""
+    of the given per-seed curves ([env_steps, critic_updates, wall_time, return] rows); with the domain's
+    ``ceiling`` on the return, a last fifth too close to it to rise 5% more counts as stopped."""
     n = min(len(c) for c in curves) if curves else 0
     if n < 10:
         return None, float("nan"), float("nan")
     mean = np.mean([[row[3] for row in c[:n]] for c in curves], axis=0)
     fifth = n // 5
     last, before = float(mean[-fifth:].mean()), float(mean[-2 * fifth:-fifth].mean())
-    return last < before + PLATEAU_GAIN * abs(before), last, before
+    at_ceiling = ceiling is not None and last * (1 + PLATEAU_GAIN) >= ceiling
+    return at_ceiling or last < before + PLATEAU_GAIN * abs(before), last, before
 
 
 def budget_verdict(summary: dict) -> str:
@@ -338,7 +343,7 @@ def budget_verdict(summary: dict) -> str:
         return "no tuned DDPG"
     if summary.get("total_steps", MIN_STEPS) < MIN_STEPS:
         return f"below {MIN_STEPS / 1e6:g}M env steps"
-    stopped = stopped_rising(ddpg.get("curves", []))[0]
+    stopped = stopped_rising(ddpg.get("curves", []), RETURN_CEILING.get(summary.get("env")))[0]
     return "too few evaluations" if stopped is None else "met" if stopped else "DDPG still rising"
 
 
@@ -348,16 +353,21 @@ def budget_note(summary: dict) -> str:
         return ""
     short = (f" **{summary['total_steps']:,} env steps are below the rule's {MIN_STEPS:,}.**"
              if summary.get("total_steps", MIN_STEPS) < MIN_STEPS else "")
-    stopped, last, before = stopped_rising(ddpg.get("curves", []))
+    ceiling = RETURN_CEILING.get(summary.get("env"))
+    stopped, last, before = stopped_rising(ddpg.get("curves", []), ceiling)
     if stopped is None:
         return ("Budget rule: too few evaluations (fewer than 10) to tell whether the tuned DDPG had stopped rising; "
                 "its arm evaluates every 5 epochs (`experiments.fair`), 10 times in 49 epochs (5M env steps of the "
                 "`fast` preset)." + short)
+    if not stopped:
+        outcome = "**was still rising**: this budget is too short by the rule."
+    elif last >= before + PLATEAU_GAIN * abs(before):
+        outcome = f"had stopped rising as far as it can: 5% more would pass the domain's ceiling of {ceiling:.0f}."
+    else:
+        outcome = "had stopped rising."
     return (f"Budget rule (at least {MIN_STEPS / 1e6:g}M env steps, and until the tuned DDPG's nominal return stops "
             f"rising: the seed mean of its last fifth of evaluations below {1 + PLATEAU_GAIN:g}x the fifth before): "
-            f"{last:.0f} against {before:.0f}, so it " + ("had stopped rising." if stopped else
-                                                          "**was still rising**: this budget is too short by the rule.")
-            + short)
+            f"{last:.0f} against {before:.0f}, so it {outcome}" + short)
 
 
 def improvement_table(poi: dict, what: str) -> list:

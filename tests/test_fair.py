@@ -360,6 +360,14 @@ def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
             for c in (rising, flat, [curve(range(5))])] == ["DDPG still rising", "met", "too few evaluations"]
     assert budget_verdict({"total_steps": 1_000_000, "arms": {"DDPG": {"curves": flat}}}) == "below 5M env steps"
     assert budget_verdict({"arms": {}}) == "no tuned DDPG"
+    # InvertedPendulum returns at most 1000: a last fifth of 960 cannot rise 5% more, one of 940 can.
+    for top, verdict in ((960.0, "met"), (940.0, "DDPG still rising")):
+        capped = [curve(np.r_[np.linspace(0, 700, 16), np.full(4, top)]) for _ in range(3)]
+        summary = {"env": "inverted_pendulum", "total_steps": 5_000_000, "arms": {"DDPG": {"curves": capped}}}
+        assert budget_verdict(summary) == verdict
+        assert budget_verdict({**summary, "env": "hopper"}) == "DDPG still rising"
+    assert "as far as it can" in budget_note(summary | {"arms": {"DDPG": {"curves": [
+        curve(np.r_[np.linspace(0, 700, 16), np.full(4, 960.0)])]}}})
     from arjax.config import PRESETS
     from arjax.loop import evaluation_due
     from experiments.fair import arms_for
