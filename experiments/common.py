@@ -133,6 +133,10 @@ def per_env_parser(prog: str, doc: str, default_out: str, default_envs: str) -> 
     """``common_parser`` with the options of an experiment that runs over envs (``run_per_env``)."""
     p = common_parser(prog, doc, default_out)
     p.add_argument("--envs", default=default_envs, help="comma-separated (default: %(default)s)")
+    p.add_argument("--grids", default="mass,noise",
+                   help="comma-separated robustness grids each program evaluates after training, in one compiled "
+                        "call (default: %(default)s; add mass_noise for the 11 x 11 heatmap at 10 episodes a "
+                        "point, so that no later call needs the exported policies)")
     add_concurrent_option(p)
     return p
 
@@ -250,9 +254,11 @@ def summary_name(experiment: str, env: str, per_env: bool) -> str:
     return f"{experiment}/{env}" if per_env else experiment
 
 
-def run_per_env(name: str, args, arms: Sequence[Arm], argv, grids: Sequence[str] = ("mass", "noise")) -> int:
-    """``run_experiment`` for every env of ``--envs``, into ``<out>/<env>/``; every env's arm configs are
-    validated before the first compile."""
+def run_per_env(name: str, args, arms: Sequence[Arm], argv) -> int:
+    """``run_experiment`` for every env of ``--envs`` on the grids of ``--grids``, into ``<out>/<env>/``;
+    every env's arm configs are validated before the first compile."""
+    from arjax.grid import GRIDS
+    grids = parse_choices(args.grids, "grids", list(GRIDS))
     bases = {env: base_config(args, env) for env in parse_envs(args.envs)}
     arms = select_arms(arms, args.arms)
     for a in arms:

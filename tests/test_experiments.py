@@ -215,6 +215,10 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
     assert "'PR'" in capsys.readouterr().err
     assert hopper_ablation.main(["--arms", ",", "--out", "/nonexistent/x"]) == 2
     assert "each arm must be one of" in capsys.readouterr().err
+    assert domains.main(["--grids", "mass,moon", "--out", "/nonexistent/x"]) == 2
+    assert "grids='mass,moon'" in capsys.readouterr().err
+    assert hopper_ablation.main(["--arms", ",", "--out", "/nonexistent/x"]) == 2
+    assert "each arm must be one of" in capsys.readouterr().err
     from experiments import assemble
     common = ["--training", "/nonexistent/t", "--out", "/nonexistent/x", "--device", "cpu", "--command", "c"]
     assert assemble.main(["--experiment", "nowhere", "--evals", "/nonexistent/e"] + common) == 2
@@ -495,3 +499,16 @@ def test_an_alpha_sweep_split_over_calls_assembles_as_the_whole(tmp_path):
     with pytest.raises(ConfigError, match="not arms of experiments.hopper_ablation"):
         assemble("hopper_ablation", [str(tmp_path / "low")], training, str(tmp_path / "x"), "cpu", "test",
                  arms=hopper_ablation.arms(False, ("nr",)))
+
+
+def test_per_env_experiments_evaluate_the_grids_asked_for(monkeypatch, tmp_path):
+    import experiments.common as common
+    from experiments import fair
+    asked = []
+    monkeypatch.setattr(common, "run_experiment", lambda name, base, arms, seeds, runs, out, grids, *a, **k:
+                        asked.append((base.env, tuple(grids))))
+    argv = ["--envs", "inverted_pendulum,swimmer", "--ddpg-rounds", "8", "--out", str(tmp_path)]
+    assert fair.main(argv + ["--grids", "mass,noise,mass_noise"]) == 0
+    assert fair.main(argv) == 0
+    assert asked == [("inverted_pendulum", ("mass", "noise", "mass_noise")), ("swimmer", ("mass", "noise", "mass_noise")),
+                     ("inverted_pendulum", ("mass", "noise")), ("swimmer", ("mass", "noise"))]
