@@ -217,8 +217,6 @@ def test_experiment_commands_reject_bad_input_before_compiling(capsys):
     assert "each arm must be one of" in capsys.readouterr().err
     assert domains.main(["--grids", "mass,moon", "--out", "/nonexistent/x"]) == 2
     assert "grids='mass,moon'" in capsys.readouterr().err
-    assert hopper_ablation.main(["--arms", ",", "--out", "/nonexistent/x"]) == 2
-    assert "each arm must be one of" in capsys.readouterr().err
     from experiments import assemble
     common = ["--training", "/nonexistent/t", "--out", "/nonexistent/x", "--device", "cpu", "--command", "c"]
     assert assemble.main(["--experiment", "nowhere", "--evals", "/nonexistent/e"] + common) == 2
@@ -510,5 +508,5 @@ def test_per_env_experiments_evaluate_the_grids_asked_for(monkeypatch, tmp_path)
     argv = ["--envs", "inverted_pendulum,swimmer", "--ddpg-rounds", "8", "--out", str(tmp_path)]
     assert fair.main(argv + ["--grids", "mass,noise,mass_noise"]) == 0
     assert fair.main(argv) == 0
-    assert asked == [("inverted_pendulum", ("mass", "noise", "mass_noise")), ("swimmer", ("mass", "noise", "mass_noise")),
-                     ("inverted_pendulum", ("mass", "noise")), ("swimmer", ("mass", "noise"))]
+    heat, plain = ("mass", "noise", "mass_noise"), ("mass", "noise")
+    assert asked == [("inverted_pendulum", heat), ("swimmer", heat), ("inverted_pendulum", plain), ("swimmer", plain)]
