@@ -321,18 +321,28 @@ def twin_lines(improvements: dict) -> list:
     return lines
 
 
-def stopped_rising(curves, ceiling: Optional[float] = None) -> tuple:
+def stopped_rising(curves) -> tuple:
     """(stopped?, mean of the last fifth of evaluations, mean of the fifth before) over the seed-mean curve
-    of the given per-seed curves ([env_steps, critic_updates, wall_time, return] rows); with the domain's
-    ``ceiling`` on the return, a last fifth too close to it to rise 5% more counts as stopped."""
+    of the given per-seed curves ([env_steps, critic_updates, wall_time, return] rows)."""
     n = min(len(c) for c in curves) if curves else 0
     if n < 10:
         return None, float("nan"), float("nan")
     mean = np.mean([[row[3] for row in c[:n]] for c in curves], axis=0)
     fifth = n // 5
     last, before = float(mean[-fifth:].mean()), float(mean[-2 * fifth:-fifth].mean())
+    return last < before + PLATEAU_GAIN * abs(before), last, before
+
+
+def budget_rule(ddpg: dict, env: Optional[str]) -> tuple:
+    """(outcome, last fifth, fifth before, the domain's ceiling) of the rule on the tuned DDPG's curves: outcome
+    is None (too few evaluations), "rising", "stopped", or "at ceiling" where the last fifth is too close to
+    the domain's cap on the return to rise 5% more."""
+    stopped, last, before = stopped_rising(ddpg.get("curves", []))
+    ceiling = RETURN_CEILING.get(env)
+    if stopped is None or stopped:
+        return ("stopped" if stopped else None), last, before, ceiling
     at_ceiling = ceiling is not None and last * (1 + PLATEAU_GAIN) >= ceiling
-    return at_ceiling or last < before + PLATEAU_GAIN * abs(before), last, before
+    return ("at ceiling" if at_ceiling else "rising"), last, before, ceiling
 
 
 def budget_verdict(summary: dict) -> str:
@@ -343,8 +353,8 @@ def budget_verdict(summary: dict) -> str:
         return "no tuned DDPG"
     if summary.get("total_steps", MIN_STEPS) < MIN_STEPS:
         return f"below {MIN_STEPS / 1e6:g}M env steps"
-    stopped = stopped_rising(ddpg.get("curves", []), RETURN_CEILING.get(summary.get("env")))[0]
-    return "too few evaluations" if stopped is None else "met" if stopped else "DDPG still rising"
+    outcome = budget_rule(ddpg, summary.get("env"))[0]
+    return {None: "too few evaluations", "rising": "DDPG still rising"}.get(outcome, "met")
 
 
 def budget_note(summary: dict) -> str:
@@ -353,21 +363,20 @@ def budget_note(summary: dict) -> str:
         return ""
     short = (f" **{summary['total_steps']:,} env steps are below the rule's {MIN_STEPS:,}.**"
              if summary.get("total_steps", MIN_STEPS) < MIN_STEPS else "")
-    ceiling = RETURN_CEILING.get(summary.get("env"))
-    stopped, last, before = stopped_rising(ddpg.get("curves", []), ceiling)
-    if stopped is None:
+    outcome, last, before, ceiling = budget_rule(ddpg, summary.get("env"))
+    if outcome is None:
         return ("Budget rule: too few evaluations (fewer than 10) to tell whether the tuned DDPG had stopped rising; "
                 "its arm evaluates every 5 epochs (`experiments.fair`), 10 times in 49 epochs (5M env steps of the "
                 "`fast` preset)." + short)
-    if not stopped:
-        outcome = "**was still rising**: this budget is too short by the rule."
-    elif last >= before + PLATEAU_GAIN * abs(before):
-        outcome = f"had stopped rising as far as it can: 5% more would pass the domain's ceiling of {ceiling:.0f}."
+    if outcome == "rising":
+        said = "**was still rising**: this budget is too short by the rule."
+    elif outcome == "at ceiling":
+        said = f"had stopped rising as far as it can: 5% more would pass the domain's ceiling of {ceiling:.0f}."
     else:
-        outcome = "had stopped rising."
+        said = "had stopped rising."
     return (f"Budget rule (at least {MIN_STEPS / 1e6:g}M env steps, and until the tuned DDPG's nominal return stops "
             f"rising: the seed mean of its last fifth of evaluations below {1 + PLATEAU_GAIN:g}x the fifth before): "
-            f"{last:.0f} against {before:.0f}, so it {outcome}" + short)
+            f"{last:.0f} against {before:.0f}, so it {said}" + short)
 
 
 def improvement_table(poi: dict, what: str) -> list:

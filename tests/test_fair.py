@@ -366,8 +366,9 @@ def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
         summary = {"env": "inverted_pendulum", "total_steps": 5_000_000, "arms": {"DDPG": {"curves": capped}}}
         assert budget_verdict(summary) == verdict
         assert budget_verdict({**summary, "env": "hopper"}) == "DDPG still rising"
-    assert "as far as it can" in budget_note(summary | {"arms": {"DDPG": {"curves": [
-        curve(np.r_[np.linspace(0, 700, 16), np.full(4, 960.0)])]}}})
+    at_cap = [curve(np.r_[np.linspace(0, 700, 16), np.full(4, 960.0)])]
+    assert "as far as it can" in budget_note({"env": "inverted_pendulum", "total_steps": 5_000_000,
+                                              "arms": {"DDPG": {"curves": at_cap}}})
     from arjax.config import PRESETS
     from arjax.loop import evaluation_due
     from experiments.fair import arms_for
