@@ -286,25 +286,49 @@ def poi_side(e) -> str:
     return "above" if e.lo > 0.5 else "below" if e.hi < 0.5 else ""
 
 
-def fair_verdict(summary: dict, mass_improvements: Optional[dict] = None) -> str:
-    """PR against the tuned DDPG by the probability of improvement on the mass grid (``mass_improvements``,
-    else computed), checked against the paper's claim where the tuned DDPG learned."""
+def paper_agreement(summary: dict, mass_improvements: Optional[dict] = None) -> Optional[tuple]:
+    """(P(PR > tuned DDPG) on the mass grid, its side, the paper's side, and "agrees", "disagrees",
+    "inconclusive" or "not learned"), or None without both arms; ``mass_improvements`` as fair_improvements
+    gives them, else computed."""
     if mass_improvements is None:
         mass_improvements = fair_improvements(summary)
     poi = mass_improvements.get("PR a=0.1 N=10", {}).get("DDPG")
     if poi is None:
-        return ""
+        return None
     claim = "above" if PAPER_PR_ABOVE_BASELINE.get(summary["env"], True) else "below"
-    nominal = summary["arms"]["DDPG"]["nominal"]["mean"]
     side = poi_side(poi)
+    bar = BASELINE_LEARNED.get(summary["env"])
+    if bar is not None and summary["arms"]["DDPG"]["nominal"]["mean"] <= bar:
+        word = "not learned"
+    else:
+        word = "inconclusive" if not side else "agrees" if side == claim else "disagrees"
+    return poi, side, claim, word
+
+
+def fair_verdict(summary: dict, mass_improvements: Optional[dict] = None) -> str:
+    """PR against the tuned DDPG by the probability of improvement on the mass grid, checked against the
+    paper's claim where the tuned DDPG learned (paper_agreement)."""
+    agreement = paper_agreement(summary, mass_improvements)
+    if agreement is None:
+        return ""
+    poi, side, claim, word = agreement
     found = (f"P(PR > tuned DDPG) on the mass grid is {estimate_cell(poi, 2)}: PR is "
              + (f"{side} the tuned DDPG (the interval excludes 0.5)" if side else "not told apart from the tuned DDPG "
                 "(the interval holds 0.5)"))
-    bar = BASELINE_LEARNED.get(summary["env"])
-    if bar is not None and nominal <= bar:
+    if word == "not learned":
+        nominal, bar = summary["arms"]["DDPG"]["nominal"]["mean"], BASELINE_LEARNED[summary["env"]]
         return f"{found}. The tuned DDPG's nominal return {nominal:.0f} is not above {bar:.0f}: {NOT_LEARNED}."
-    verdict = "is inconclusive against" if not side else "agrees with" if side == claim else "**disagrees** with"
+    verdict = {"inconclusive": "is inconclusive against", "agrees": "agrees with", "disagrees": "**disagrees** with"}[word]
     return f"{found}. At this training budget, this {verdict} the paper, which reports PR {claim} the baseline here."
+
+
+def agreement_cell(summary: dict) -> str:
+    """The glance table's word on PR against the tuned DDPG beside the paper's side, e.g. "agrees (above)"."""
+    agreement = paper_agreement(summary)
+    if agreement is None:
+        return ""
+    word = agreement[3]
+    return ("**disagrees**" if word == "disagrees" else word) + f" (paper: {agreement[2]})"
 
 
 def twin_lines(improvements: dict) -> list:
@@ -433,10 +457,10 @@ def fair_overview(summaries: list) -> list:
         pr = fair_improvements(s).get("PR a=0.1 N=10", {})
         pois = [estimate_cell(pr[b], 2) if b in pr else "" for b in ("DDPG", FAIR_TWIN["PR a=0.1 N=10"])]
         return ([f"{s['total_steps']:,} steps x {len(s['seeds'])} seeds", budget_verdict(s), s.get("device", "?")]
-                + means + pois)
+                + means + pois + [agreement_cell(s)])
     return overview_rows(summaries, "fair/", "| domain | budget | budget rule | device | DDPG tuned | DR-DDPG | NR | "
-                                             "PR | P(PR > DDPG tuned) | P(PR > its twin) |",
-                         "|---|---|---|---|---:|---:|---:|---:|---:|---:|", row)
+                                             "PR | P(PR > DDPG tuned) | P(PR > its twin) | PR vs DDPG, against the paper |",
+                         "|---|---|---|---|---:|---:|---:|---:|---:|---:|---|", row)
 
 
 def calls_text(commands: list) -> str:
@@ -609,7 +633,8 @@ def build(results: str, out: str, smoke: bool = False) -> str:
              "over seeds, and P(PR > X): the probability that a PR run beats a run of X at the same mass, "
              "averaged over the mass grid, with its stratified bootstrap interval. Budget rule per domain: at "
              "least 5M env steps per member, and until the tuned DDPG's nominal return has stopped rising (the "
-             "\"budget rule\" column; each section gives its numbers).", ""]
+             "\"budget rule\" column; each section gives its numbers). The last column is each section's check of "
+             "P(PR > DDPG tuned) against the side the paper reports, given only where the tuned DDPG learned.", ""]
     head += fair_overview([summaries[p] for p in fair]) + [""]
     if fair:
         folder = os.path.commonpath([os.path.dirname(os.path.dirname(p)) for p in fair])

@@ -304,6 +304,10 @@ def test_fair_tables_against_loops_and_the_verdict_rules(tmp_path):
     assert report.fair_verdict(unlearned).endswith(report.NOT_LEARNED + ".")
     tied = synthetic_fair(pr_gain=0.0)  # PR at the tuned DDPG's level: the interval holds 0.5
     assert "not told apart" in report.fair_verdict(tied) and "inconclusive" in report.fair_verdict(tied)
+    # The glance table's cell says the same word as each section's check.
+    assert [report.agreement_cell(s) for s in (summary, pendulum, unlearned, tied)] == [
+        "agrees (paper: above)", "**disagrees** (paper: below)", "not learned (paper: above)",
+        "inconclusive (paper: above)"]
     # A section whose check disagrees with the paper says once that the simulator may be why; one that
     # agrees does not.
     for name, s in (("pendulum", pendulum), ("hopper", summary)):
@@ -402,6 +406,8 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
     assert "## The fair comparison at a glance" in text
     rows = [r for r in text.splitlines() if r.startswith("| ") and " steps x 5 seeds " in r]
     assert [r.split(" |")[0] for r in rows] == ["| hopper", "| walker2d"]
+    assert all(r.endswith(f" | {report.agreement_cell(synthetic_fair(env))} |") for r, env in zip(rows, ("hopper", "walker2d")))
+    assert report.agreement_cell(synthetic_fair("hopper")) == "agrees (paper: above)"
     assert text.count("not run yet") == 5 and "The paper's three arms" not in text
     assert "![fair_mass_panels.png](results/fair/fair_mass_panels.png)" in text
     assert (results / "fair" / "fair_mass_panels.png").stat().st_size > 10_000
