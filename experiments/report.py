@@ -322,9 +322,10 @@ def fair_verdict(summary: dict, mass_improvements: Optional[dict] = None) -> str
     return f"{found}. At this training budget, this {verdict} the paper, which reports PR {claim} the baseline here."
 
 
-def agreement_cell(summary: dict) -> str:
-    """The glance table's word on PR against the tuned DDPG beside the paper's side, e.g. "agrees (above)"."""
-    agreement = paper_agreement(summary)
+def agreement_cell(summary: dict, mass_improvements: Optional[dict] = None) -> str:
+    """The glance table's word on PR against the tuned DDPG beside the paper's side, e.g. "agrees (paper:
+    above)"; ``mass_improvements`` as for paper_agreement."""
+    agreement = paper_agreement(summary, mass_improvements)
     if agreement is None:
         return ""
     word = agreement[3]
@@ -454,10 +455,11 @@ def fair_overview(summaries: list) -> list:
     def row(s):
         means = [cell(s["arms"].get(label, {}).get("mass_mean")) or "not run"
                  for label in ("DDPG", "DDPG domain-randomised", "NR a=0.1 N=1", "PR a=0.1 N=10")]
-        pr = fair_improvements(s).get("PR a=0.1 N=10", {})
+        improvements = fair_improvements(s)
+        pr = improvements.get("PR a=0.1 N=10", {})
         pois = [estimate_cell(pr[b], 2) if b in pr else "" for b in ("DDPG", FAIR_TWIN["PR a=0.1 N=10"])]
         return ([f"{s['total_steps']:,} steps x {len(s['seeds'])} seeds", budget_verdict(s), s.get("device", "?")]
-                + means + pois + [agreement_cell(s)])
+                + means + pois + [agreement_cell(s, improvements)])
     return overview_rows(summaries, "fair/", "| domain | budget | budget rule | device | DDPG tuned | DR-DDPG | NR | "
                                              "PR | P(PR > DDPG tuned) | P(PR > its twin) | PR vs DDPG, against the paper |",
                          "|---|---|---|---|---:|---:|---:|---:|---:|---:|---|", row)
