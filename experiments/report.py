@@ -598,7 +598,8 @@ def mass_panels(summaries: list, folder: str, root: str) -> list:
                 devices[s["env"]] = s.get("device", "unknown")
     if not panels:
         return []
-    panels = {f"{env}, {devices[env]}": arms for env, arms in panels.items()}  # each panel names its card
+    # each panel names its card on a second line, since two cards' names are wider than a panel
+    panels = {f"{env}\n{devices[env]}": arms for env, arms in panels.items()}
     path = os.path.join(folder, "fair_mass_panels.png")
     plot_mass_panels(panels, path, "Return against relative mass, mean and 95% CI over seeds")
     return [f"![fair_mass_panels.png]({os.path.relpath(path, os.path.dirname(os.path.abspath(root)) or '.')})", ""]
