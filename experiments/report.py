@@ -527,6 +527,26 @@ def learning_figure(summary: dict, labels, folder: str, name: str, what: str) ->
     return [name]
 
 
+def fair_grid_results(results: dict) -> dict:
+    """A fair domain's grid results with its arms in the tables' order and under the tables' names (others
+    after them, as they are), so that its figure gives an arm the colour the section's learning curves do."""
+    names = dict(FAIR_BASELINES + FAIR_ROBUST)
+    methods = results["methods"]
+    order = [label for label in names if label in methods] + [label for label in methods if label not in names]
+    return {**results, "methods": {names.get(label, label): methods[label] for label in order}}
+
+
+def redraw_fair_grids(summary: dict, folder: str) -> None:
+    """Redraws each ``eval_<grid>.png`` of a fair domain from its ``eval_<grid>.json`` (fair_grid_results):
+    the evaluation drew them in the order its parts came."""
+    from arjax.plots import plot_grid
+    for grid in summary.get("grids", []):
+        path = os.path.join(folder, f"eval_{grid}.json")
+        if os.path.isfile(path):
+            with open(path) as f:
+                plot_grid(fair_grid_results(json.load(f)), os.path.join(folder, f"eval_{grid}.png"))
+
+
 def section(path: str, root: str) -> str:
     with open(path) as f:
         s = json.load(f)
@@ -559,6 +579,7 @@ def section(path: str, root: str) -> str:
                   if c]
         drawn = learning_figure(s, FAIR_BASELINES + FAIR_ROBUST, folder, "learning_fair.png",
                                 "deterministic nominal return over training")
+        redraw_fair_grids(s, folder)
     else:
         present = [(k, name) for k, name in COLUMNS if any(k in a for a in s["arms"].values())]
         lines.append("| arm | final training eval | " + " | ".join(name for _, name in present) + " |")

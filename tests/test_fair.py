@@ -423,6 +423,28 @@ def test_report_draws_the_fair_sections_and_the_seven_domain_figure(tmp_path):
     assert (results / "ddpg_schedule" / "learning_schedule.png").stat().st_size > 10_000
 
 
+def test_the_fair_grid_figures_follow_the_tables_order_and_names(tmp_path, monkeypatch):
+    from arjax import plots
+    from experiments import report
+    stats = lambda v: {"mean": [v], "ci_low": [v - 1], "ci_high": [v + 1], "seeds": [0, 1]}
+    # in the order the evaluation's parts came, with an arm the tables do not know last but one
+    results = {"grid": "mass", "env": "hopper", "episodes": 100, "masses": [1.0, 2.0], "noise_probs": [0.0],
+               "methods": {"PR a=0.1 N=10": stats(3.0), "other": stats(9.0), "DDPG": stats(1.0),
+                           "NR a=0.0 N=1": stats(2.0)}}
+    ordered = report.fair_grid_results(results)
+    assert list(ordered["methods"]) == ["DDPG, tuned schedule", "NR's twin at alpha 0", "PR alpha 0.1, N 10", "other"]
+    assert ordered["methods"]["PR alpha 0.1, N 10"] == results["methods"]["PR a=0.1 N=10"]
+    assert list(results["methods"])[0] == "PR a=0.1 N=10"  # the evaluation's own results are left as they are
+    folder = tmp_path / "results" / "fair" / "hopper"
+    folder.mkdir(parents=True)
+    (folder / "summary.json").write_text(json.dumps(synthetic_fair()))
+    (folder / "eval_mass.json").write_text(json.dumps(results))
+    drawn = []
+    monkeypatch.setattr(plots, "plot_grid", lambda r, path: drawn.append((list(r["methods"]), path)))
+    report.build(str(tmp_path / "results"), str(tmp_path / "RESULTS.md"))
+    assert drawn == [(list(ordered["methods"]), str(folder / "eval_mass.png"))]
+
+
 def test_plan_prints_the_programs_and_trains_nothing(capsys, tmp_path):
     from experiments import fair
     assert fair.main(["--envs", "hopper,walker2d", "--ddpg-rounds", "8", "--preset", "fast", "--steps", "5e6",
