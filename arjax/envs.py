@@ -56,7 +56,7 @@ class VecEnv(NamedTuple):
     action_size: int
     episode_length: int
     reset: Callable  # (key, mass (n,)) -> EnvState
-    step: Callable  # (EnvState, action (n, k), key) -> (EnvState, StepResult)
+    step: Callable  # (EnvState, action (n, k), key[, member mass range]) -> (EnvState, StepResult)
     reset_single: Callable  # (key, mass) -> brax State, for evaluation rollouts
     step_single: Callable  # (brax State, action, mass) -> brax State
     map_envs: Callable  # (fn of one env, *batched args) -> batched result: vmap, chunked on CPU (cpu_env_batch_limit)
@@ -245,7 +245,10 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
         return EnvState(brax_state=first, first_state=first, steps=jnp.zeros(n, jnp.int32), mass=mass,
                         episode_return=jnp.zeros(n, jnp.float32))
 
-    def step(state: EnvState, action, key):
+    def step(state: EnvState, action, key, member_mass_range=None):
+        """``member_mass_range`` (lo, hi), traced, replaces ``mass_range``: one member's own in a program
+        whose members randomise differently (train.make_trainer's ``mass_range_varies``); hi = 0 keeps
+        every mass, since a valid range has lo > 0."""
         nxt = batched_per_copy(step_single, state.brax_state, action, state.mass)
         steps = state.steps + 1
         terminal = nxt.done > 0.5
@@ -259,7 +262,11 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
 
         restarted = jax.tree.map(pick, state.first_state, nxt)
         mass = state.mass
-        if mass_range is not None:
+        if member_mass_range is not None:
+            lo, hi = member_mass_range[0], member_mass_range[1]
+            fresh = jax.random.uniform(key, mass.shape, minval=lo, maxval=hi)
+            mass = jnp.where(jnp.logical_and(done, hi > 0), fresh, mass)
+        elif mass_range is not None:
             fresh = jax.random.uniform(key, mass.shape, minval=mass_range[0], maxval=mass_range[1])
             mass = jnp.where(done, fresh, mass)
         new_state = EnvState(brax_state=restarted, first_state=state.first_state,

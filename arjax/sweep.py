@@ -180,7 +180,7 @@ def build_configs(args, platform: str):
 
 
 def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, learning_rates=None,
-                         shard: Optional[tuple] = None) -> None:
+                         shard: Optional[tuple] = None, mass_ranges=None) -> None:
     """sweep.json names the sweep; a folder holding another sweep, or any sweep without --resume, is refused.
     A shard accepts the same sweep written by another shard (its own member folders are checked apart)."""
     from arjax.run_io import write_json_atomic
@@ -188,6 +188,8 @@ def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, l
             "configs": {str(r): c.digest() for r, c in configs.items()}}
     if learning_rates is not None:
         spec["learning_rates"] = [list(map(float, lr)) for lr in learning_rates]
+    if mass_ranges is not None:
+        spec["mass_ranges"] = [None if m is None else list(map(float, m)) for m in mass_ranges]
     path = os.path.join(out, "sweep.json")
     if os.path.exists(path):
         with open(path) as f:
@@ -217,15 +219,18 @@ def exact_number(x: float) -> str:
     return short if float(short) == x else repr(float(x))
 
 
-def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool, lrs=None) -> str:
-    """``lrs`` (actor, adversary, critic) only where the sweep spans several learning rates."""
+def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool, lrs=None, mass_range=None) -> str:
+    """``lrs`` (actor, adversary, critic) only where the sweep spans several learning rates, ``mass_range``
+    only where it spans several mass ranges (a member without one has none in its name)."""
     return (f"a{exact_number(alpha)}-s{seed}" + (f"-N{ratio}" if several_ratios else "")
-            + (f"-lr{exact_number(lrs[0])}-{exact_number(lrs[2])}" if lrs is not None else ""))
+            + (f"-lr{exact_number(lrs[0])}-{exact_number(lrs[2])}" if lrs is not None else "")
+            + (f"-U{exact_number(mass_range[0])}-{exact_number(mass_range[1])}" if mass_range is not None else ""))
 
 
-def member_list(ratios, grid, alphas, seeds) -> list:
-    """Every (alpha, seed, learning rates, N) member of a sweep, in the order its chunks and shards take them."""
-    return [(a, s, lr, n) for n in ratios for lr in grid for a in alphas for s in seeds]
+def member_list(ratios, grid, alphas, seeds, mass_ranges=(None,)) -> list:
+    """Every (alpha, seed, learning rates, N, mass range) member of a sweep, in the order its chunks and shards
+    take them."""
+    return [(a, s, lr, n, m) for m in mass_ranges for n in ratios for lr in grid for a in alphas for s in seeds]
 
 
 def member_finished(folder: str, epochs: int) -> bool:
@@ -234,17 +239,19 @@ def member_finished(folder: str, epochs: int) -> bool:
     return checkpoint.latest_epoch(os.path.join(folder, "checkpoints")) == epochs
 
 
-def population_digest(config, members) -> str:
+def population_digest(config, members, several_mass_ranges: bool = False) -> str:
     """Names one chunk's population: the program's config (alpha, seed and learning rates aside; its
-    ratio the largest N) and its (alpha, seed, learning rates, N) list."""
+    ratio the largest N) and its (alpha, seed, learning rates, N) list, with each member's mass range
+    where they differ."""
     import hashlib
     text = json.dumps({"config": config.digest(),
                        "members": [[float(a), int(s)] + [float(x) for x in lr] + [int(n)]
-                                   for a, s, lr, n in members]})
+                                   + ([None if m is None else list(map(float, m))] if several_mass_ranges else [])
+                                   for a, s, lr, n, m in members]})
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def population_trainer(config, members_per_device: int, ratio_varies: bool = False):
+def population_trainer(config, members_per_device: int, ratio_varies: bool = False, mass_range_varies: bool = False):
     """The trainer for ``members_per_device`` members vmapped on one device. The vmap multiplies the env
     batch that jaxlib's CPU LAPACK sees, so on a CPU backend the envs step in chunks sized for all the
     members at once (``envs.cpu_env_batch_limit``); other backends step as before."""
@@ -253,16 +260,17 @@ def population_trainer(config, members_per_device: int, ratio_varies: bool = Fal
     c = config
     env = make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range,
                        parallel_copies=members_per_device)
-    return make_trainer(c, env, ratio_varies=ratio_varies)
+    return make_trainer(c, env, ratio_varies=ratio_varies, mass_range_varies=mass_range_varies)
 
 
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=MEMORY_FRACTION, trace_counter=None,
                      resume=False, max_epochs=None, devices=None, include_buffer=True, learning_rates=None,
-                     ratios=None, tracking=None, shard=None, plan_only=False):
+                     ratios=None, tracking=None, shard=None, plan_only=False, mass_ranges=None):
     """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders with
     their configs, keyed by (alpha, seed), extended by the (actor, adversary, critic) learning rates where
-    ``learning_rates`` lists several such triples, and by N where ``ratios`` lists several (grid axes of
-    the same program).
+    ``learning_rates`` lists several such triples, by N where ``ratios`` lists several, and by the mass
+    range (None: no domain randomisation) where ``mass_ranges`` lists several (grid axes of the same
+    program; the config's own mass range is then not used).
 
     Every ``checkpoint_every`` epochs the whole chunk's stacked state is saved under
     ``out/population/`` (removed once the members' own final checkpoints are written); with ``resume`` a
@@ -291,16 +299,22 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
 
     ratios = sorted({int(n) for n in ratios}) if ratios else [config.ratio]
     several_ratios = len(ratios) > 1
-    config = config.replace(ratio=ratios[-1])  # the program's update scan: the largest N
-    trainer = make_trainer(config, ratio_varies=several_ratios)
+    ranges = list(dict.fromkeys(None if m is None else tuple(map(float, m)) for m in mass_ranges)) if mass_ranges \
+        else [config.mass_range]
+    several_ranges = len(ranges) > 1
+    # the program's update scan: the largest N; where the members randomise differently, each state carries its own
+    config = config.replace(ratio=ratios[-1], mass_range=None if several_ranges else config.mass_range)
+    trainer = make_trainer(config, ratio_varies=several_ratios, mass_range_varies=several_ranges)
     grid = learning_rates or [(config.actor_lr, config.adversary_lr, config.critic_lr)]
     several_lrs = len(grid) > 1
-    members = shard_slice(member_list(ratios, [tuple(lr) for lr in grid], alphas, seeds), shard)
+    members = shard_slice(member_list(ratios, [tuple(lr) for lr in grid], alphas, seeds, ranges), shard)
     if not members:
         progress(f"[sweep] shard {shard[0]}/{shard[1]} has no members: there are fewer members than shards")
         return {}
-    key_of = lambda a, s, lr, n: (a, s) + ((lr,) if several_lrs else ()) + ((n,) if several_ratios else ())
-    name_of = lambda a, s, lr, n: member_name(a, s, n, several_ratios, lr if several_lrs else None)
+    key_of = lambda a, s, lr, n, m: ((a, s) + ((lr,) if several_lrs else ()) + ((n,) if several_ratios else ())
+                                     + ((m,) if several_ranges else ()))
+    name_of = lambda a, s, lr, n, m: member_name(a, s, n, several_ratios, lr if several_lrs else None,
+                                                 m if several_ranges else None)
     tag = "baseline" if config.method == "baseline" else "N=" + ",".join(map(str, ratios))  # DDPG has no N
     member_terms = state_terms(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
     member_bytes = sum(member_terms.values())
@@ -315,10 +329,11 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     per_chunk = -(-per_chunk // n_dev) * n_dev  # whole members per device
     n_chunks = -(-len(members) // per_chunk)
     if per_chunk // n_dev > 1:
-        trainer = population_trainer(config, per_chunk // n_dev, several_ratios)
+        trainer = population_trainer(config, per_chunk // n_dev, several_ratios, several_ranges)
     progress(f"[sweep {tag}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds"
              + (f" x {len(grid)} learning-rate triples" if several_lrs else "")
-             + (f" x {len(ratios)} ratios, one program scanning N={ratios[-1]}" if several_ratios else "") + "), "
+             + (f" x {len(ratios)} ratios, one program scanning N={ratios[-1]}" if several_ratios else "")
+             + (f" x {len(ranges)} mass ranges" if several_ranges else "") + "), "
              f"{config.epochs} epochs ({config.epochs * config.steps_per_epoch * config.num_envs:,} env steps), "
              f"{'/'.join(f'{config.replace(ratio=r).critic_updates:,}' for r in ratios)} critic updates and "
              f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}"
@@ -340,8 +355,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         return jax.random.split(jax.random.PRNGKey(seed))
 
     @counted
-    def start(k_init, alpha, lrs, n):
-        return trainer.prefill(trainer.init(k_init, alpha, tuple(lrs), n))
+    def start(k_init, alpha, lrs, n, mass_range):
+        return trainer.prefill(trainer.init(k_init, alpha, tuple(lrs), n, mass_range))
 
     @counted
     def epoch(ts):
@@ -350,7 +365,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     shardings = metric_shardings = None
     if mesh is not None:  # each chunk's members split over the devices (arjax.sharding)
         shape = jax.eval_shape(jax.vmap(start), jnp.zeros((per_chunk, 2), jnp.uint32), jnp.zeros(per_chunk),
-                               jnp.zeros((per_chunk, 3)), jnp.zeros(per_chunk, jnp.int32))
+                               jnp.zeros((per_chunk, 3)), jnp.zeros(per_chunk, jnp.int32), jnp.zeros((per_chunk, 2)))
         shardings = population_shardings(shape, mesh)
         metric_shardings = population_shardings(jax.eval_shape(jax.vmap(epoch), shape)[1], mesh)
     start_v = jit_state_fn(jax.vmap(start), shardings)
@@ -364,44 +379,46 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         part = members[chunk * per_chunk:(chunk + 1) * per_chunk]
         real = len(part)
         part = part + [part[-1]] * (per_chunk - real)  # equal chunk shapes: one compile for all chunks
-        k_inits = jnp.stack([keys_of(s)[0] for _, s, _, _ in part])
-        k_evals = jnp.stack([keys_of(s)[1] for _, s, _, _ in part])
-        alphas_arr = jnp.asarray([a for a, _, _, _ in part], jnp.float32)
-        lrs_arr = jnp.asarray([lr for _, _, lr, _ in part], jnp.float32)
-        ratios_arr = jnp.asarray([n for _, _, _, n in part], jnp.int32)
+        k_inits = jnp.stack([keys_of(m[1])[0] for m in part])
+        k_evals = jnp.stack([keys_of(m[1])[1] for m in part])
+        alphas_arr = jnp.asarray([m[0] for m in part], jnp.float32)
+        lrs_arr = jnp.asarray([m[2] for m in part], jnp.float32)
+        ratios_arr = jnp.asarray([m[3] for m in part], jnp.int32)
+        ranges_arr = jnp.asarray([(0.0, 0.0) if m[4] is None else m[4] for m in part], jnp.float32)
         pop_dir = os.path.join(out, "population", (f"shard{shard[0]}-of-{shard[1]}-" if shard else "")
                                + f"N{'-'.join(map(str, ratios))}-chunk{chunk}")
-        pop_digest = population_digest(config, part)
+        pop_digest = population_digest(config, part, several_ranges)
         finished = resume and all(member_finished(os.path.join(out, name_of(*m)), config.epochs) for m in part[:real])
         done = checkpoint.latest_epoch(pop_dir) if resume else None
         wall_before = 0.0  # the members of a chunk share one clock
         kept_rows = {}
-        for a, s, lr, n in part[:real]:
-            folder = os.path.join(out, name_of(a, s, lr, n))
+        for a, s, lr, n, mr in part[:real]:
+            folder = os.path.join(out, name_of(a, s, lr, n, mr))
             if not resume and os.path.exists(os.path.join(folder, "config.json")):
                 raise ConfigError(f"member folder {folder!r} already holds a run; pass --resume to continue it")
             os.makedirs(folder, exist_ok=True)
             member_cfg = config.replace(alpha=float(a), seed=int(s), actor_lr=float(lr[0]),
-                                        adversary_lr=float(lr[1]), critic_lr=float(lr[2]), ratio=int(n))
+                                        adversary_lr=float(lr[1]), critic_lr=float(lr[2]), ratio=int(n), mass_range=mr)
             write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds}
                              | ({"learning_rates": [list(g) for g in grid]} if several_lrs else {})
-                             | ({"ratios": ratios} if several_ratios else {}))
-            folders[key_of(a, s, lr, n)] = (folder, member_cfg)
+                             | ({"ratios": ratios} if several_ratios else {})
+                             | ({"mass_ranges": ranges} if several_ranges else {}))
+            folders[key_of(a, s, lr, n, mr)] = (folder, member_cfg)
             if finished:
                 continue
             metrics = os.path.join(folder, "metrics.jsonl")
             if done is not None:
                 wall_before = truncate_metrics(metrics, done)
-                kept_rows[(a, s, lr, n)] = read_metrics(metrics)
+                kept_rows[(a, s, lr, n, mr)] = read_metrics(metrics)
         if finished:
             progress(f"[sweep {tag}] chunk {chunk} already finished: skipped")
             continue
         t_start = time.time()
-        abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr, ratios_arr)
+        abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr, ratios_arr, ranges_arr)
 
         def start_state():
             if done is None:
-                return jax.block_until_ready(start_v(k_inits, alphas_arr, lrs_arr, ratios_arr)), 0
+                return jax.block_until_ready(start_v(k_inits, alphas_arr, lrs_arr, ratios_arr, ranges_arr)), 0
             return resume_state(pop_dir, abstract, pop_digest, placer(shardings), refill_v, config, progress,
                                 f"[sweep {tag}] chunk {chunk} ", stacked=True)
 
@@ -438,9 +455,10 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         if n_epochs < config.epochs:
             continue
         host = jax.device_get(ts)
-        for i, (a, s, lr, n) in enumerate(part[:real]):
-            member = jax.tree.map(lambda x: x[i], host)
-            folder, member_cfg = folders[key_of(a, s, lr, n)]
+        for i, (a, s, lr, n, mr) in enumerate(part[:real]):
+            # a member's own checkpoint has the state of its config trained alone, whose range is the config's
+            member = jax.tree.map(lambda x: x[i], host)._replace(mass_range=None)
+            folder, member_cfg = folders[key_of(a, s, lr, n, mr)]
             checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
                             include_buffer)
             export.export_policy(os.path.join(folder, export.LATEST), member.actor, member.obs_stats, member_cfg,
@@ -456,7 +474,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
 
 
 def members_by_ratio(folders):
-    """``train_population``'s members regrouped per N, each group keyed as a population of that N alone."""
+    """``train_population``'s members (of one mass range) regrouped per N, each group keyed as a population of
+    that N alone."""
     several_ratios = len({cfg.ratio for _, cfg in folders.values()}) > 1
     groups = {}
     for key, (folder, cfg) in folders.items():  # N is the last element of a key where there are several
@@ -538,8 +557,8 @@ def merged_members(out: str) -> dict:
     grid = [tuple(lr) for lr in spec["learning_rates"]] if spec.get("learning_rates") else [None]
     several_ratios = len(spec["configs"]) > 1
     groups, missing = {}, []
-    for a, seed, lr, ratio in member_list(sorted(int(r) for r in spec["configs"]), grid, spec["alphas"],
-                                          spec["seeds"]):
+    for a, seed, lr, ratio, _ in member_list(sorted(int(r) for r in spec["configs"]), grid, spec["alphas"],
+                                             spec["seeds"]):
         folder = os.path.join(out, member_name(a, seed, ratio, several_ratios, lr))
         cfg = read_config(folder) if os.path.exists(os.path.join(folder, "config.json")) else None
         if cfg is None or not member_finished(folder, cfg.epochs):

@@ -98,6 +98,9 @@ class TrainState(NamedTuple):
     probe: Any = None  # Probe with eval_inline, else None
     learning_rates: Any = None  # LearningRates; init always sets them
     ratio: Any = None  # int32 scalar N; traced so that one program can train members of several N
+    # (2,) float32 (lo, hi) of the member's domain randomisation under make_trainer's mass_range_varies (hi = 0:
+    # none), so that one program can train randomised and nominal members; else None
+    mass_range: Any = None
 
 
 def deterministic_policy(policy_apply, config: Config):
@@ -138,8 +141,10 @@ class Trainer(NamedTuple):
 UPDATED_BY_AN_UPDATE = ("actor", "adversary", "critic", "actor_opt", "adversary_opt", "critic_opt", "grad_steps")
 
 
-def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool = False) -> Trainer:
-    """``ratio_varies``: states may carry any N <= ``config.ratio`` (see the module docstring)."""
+def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool = False,
+                 mass_range_varies: bool = False) -> Trainer:
+    """``ratio_varies``: states may carry any N <= ``config.ratio`` (see the module docstring).
+    ``mass_range_varies``: each state carries its own domain randomisation, which replaces the config's."""
     c = config
     kind = c.method  # the criterion of robust.py: pr | nr | baseline
     env = env or make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range)
@@ -181,8 +186,9 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         return robust.first_twin(q_of(params)) if td3 else q_of(params)
 
     # ------------------------------------------------------------------ init
-    def init(key, alpha=c.alpha, learning_rates=None, ratio=c.ratio) -> TrainState:
-        """``learning_rates`` (actor, adversary, critic) default to the config's."""
+    def init(key, alpha=c.alpha, learning_rates=None, ratio=c.ratio, mass_range=None) -> TrainState:
+        """``learning_rates`` (actor, adversary, critic) default to the config's; ``mass_range`` (lo, hi),
+        read under ``mass_range_varies`` only, to the config's ((0, 0) where it has none)."""
         k_actor, k_adv, k_critic, k_env, k_na, k_nb, key = jax.random.split(key, 7)
         actor, adversary, critic = nets.policy_init(k_actor), nets.policy_init(k_adv), nets.critic_init(k_critic)
         env_state = env.reset(k_env, jnp.full((n_envs,), c.mass_scale, jnp.float32))
@@ -210,7 +216,9 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             alpha=jnp.asarray(alpha, jnp.float32), key=key,
             env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32), probe=probe,
             learning_rates=LearningRates(*(jnp.asarray(lr, jnp.float32) for lr in lrs)),
-            ratio=jnp.asarray(ratio, jnp.int32))
+            ratio=jnp.asarray(ratio, jnp.int32),
+            mass_range=jnp.asarray(mass_range if mass_range is not None else c.mass_range or (0.0, 0.0),
+                                   jnp.float32) if mass_range_varies else None)
 
     # ------------------------------------------------------------------ updates
     def critic_targets(ts: TrainState, batch: Transition, key=None):
@@ -455,11 +463,11 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             probe_obs = ts.env.brax_state.obs[n_envs:]
             env_action = jnp.concatenate([action, evaluation_policy((ts.probe.actor, ts.probe.obs_stats),
                                                                     probe_obs, None)])
-        env_state, res = env.step(ts.env, env_action, k_env)
+        env_state, res = env.step(ts.env, env_action, k_env, ts.mass_range)
         if n_probe:
             ts = ts._replace(probe=probe_rewards(ts.probe, res))
             res = jax.tree.map(lambda x: x[:n_envs], res)
-            if c.mass_range is not None:  # probes stay at nominal mass under domain randomisation
+            if c.mass_range is not None or mass_range_varies:  # probes stay at nominal mass under domain randomisation
                 env_state = env_state._replace(mass=env_state.mass.at[n_envs:].set(1.0))
         transition = Transition(obs=res.obs, action=action, reward=res.reward, next_obs=res.next_obs,
                                 discount=1.0 - res.terminal.astype(jnp.float32))

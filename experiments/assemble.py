@@ -44,6 +44,7 @@ from arjax.config import ConfigError
 from experiments.common import Arm, arm_entry, experiment_parser, main_guard, split_member_label, summary_name
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
+EVALUATION_SCHEDULE = ("eval_inline", "eval_every")
 
 
 def merge_grid(parts: Sequence[dict], npzs: Sequence[dict]) -> tuple:
@@ -176,11 +177,12 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     untrained = sorted(set(evaluated) - set(members))
     if untrained:
         raise ConfigError(f"no training folders for {untrained} under {', '.join(training)}")
-    # Labels name the method, not every setting: each member must also carry its arm's changes.
+    # Labels name the method, not every setting: each member must also carry its arm's changes, except when it
+    # was evaluated during training, which leaves what it trained unchanged (tests/test_probe.py).
     for label in evaluated:
         for folder, c in members[label]:
             a = resolved[label][0]
-            wrong = {k: getattr(c, k) for k, v in a.changes if getattr(c, k) != v}
+            wrong = {k: getattr(c, k) for k, v in a.changes if k not in EVALUATION_SCHEDULE and getattr(c, k) != v}
             if wrong:
                 raise ConfigError(f"{folder} was trained with {wrong}, but experiments.{experiment}'s arm {a.label!r} "
                                   f"sets {dict(a.changes)}")

@@ -313,22 +313,25 @@ def largest_first(groups: Sequence[Sequence[Tuple[Arm, Config]]], seeds: int) ->
 
 def programs(arms: Sequence[Arm], base: Config) -> List[List[Tuple[Arm, Config]]]:
     """The arms grouped into vmapped programs, in order of first appearance. Arms whose configs differ
-    only in the ratio N and the alpha train as one program (``train_population``'s ``ratios`` and
-    ``alphas``) where together they are every (N, alpha) pair of their Ns and alphas, so the program
-    trains no member that no arm asked for: the same-schedule twin at alpha 0 shares its robust arm's
-    program. Other arms of one config but for N train one program per list of alphas. Validates every
-    config, so bad input stops before anything compiles."""
+    only in the ratio N, the mass range (domain randomisation) and the alpha train as one program
+    (``train_population``'s ``ratios``, ``mass_ranges`` and ``alphas``) where together they are every
+    (N, mass range, alpha) cell of their Ns, ranges and alphas, so the program trains no member that no arm
+    asked for: the same-schedule twin at alpha 0 shares its robust arm's program, and domain-randomised DDPG
+    shares DDPG's. Other arms of one config but for N and the range train one program per list of alphas.
+    Validates every config, so bad input stops before anything compiles."""
     groups: Dict[Config, List[Tuple[Arm, Config]]] = {}
     for a in arms:
         config = a.config(base)
-        same = groups.setdefault(config.replace(ratio=1), [])
-        if any(c.ratio == config.ratio and set(b.alphas) & set(a.alphas) for b, c in same):
+        same = groups.setdefault(config.replace(ratio=1, mass_range=None), [])
+        if any(c.ratio == config.ratio and c.mass_range == config.mass_range and set(b.alphas) & set(a.alphas)
+               for b, c in same):
             raise ConfigError(f"arms {same[0][0].label!r} and {a.label!r} have the same config")
         same.append((a, config))
     out = []
     for group in groups.values():
-        cells = {(c.ratio, alpha) for a, c in group for alpha in a.alphas}
-        if cells == {(n, alpha) for n in program_ratios(group) for alpha in program_alphas(group)}:
+        cells = {(c.ratio, c.mass_range, alpha) for a, c in group for alpha in a.alphas}
+        if cells == {(n, m, alpha) for n in program_ratios(group) for m in program_mass_ranges(group)
+                     for alpha in program_alphas(group)}:
             out.append(group)
             continue
         by_alphas: Dict[tuple, List[Tuple[Arm, Config]]] = {}
@@ -346,9 +349,13 @@ def program_alphas(group: Sequence[Tuple[Arm, Config]]) -> List[float]:
     return list(dict.fromkeys(alpha for a, _ in group for alpha in a.alphas))
 
 
+def program_mass_ranges(group: Sequence[Tuple[Arm, Config]]) -> list:
+    return list(dict.fromkeys(c.mass_range for _, c in group))
+
+
 def program_members(group: Sequence[Tuple[Arm, Config]], seeds: int) -> int:
-    """How many members a program vmaps: each of its (N, alpha) pairs at every seed."""
-    return len(program_ratios(group)) * len(program_alphas(group)) * seeds
+    """How many members a program vmaps: each of its (N, mass range, alpha) cells at every seed."""
+    return len(program_ratios(group)) * len(program_mass_ranges(group)) * len(program_alphas(group)) * seeds
 
 
 def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str,
@@ -358,23 +365,29 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
     alpha, [run folder per seed])}, one label per arm and alpha. ``include_buffer`` (whether checkpoints hold
     the replay buffers) and ``memory_fraction`` (the device share a program plans its chunks on) go to
     ``train_population``."""
-    from arjax.sweep import members_by_ratio, prepare_sweep_folder, train_population
+    from arjax.sweep import prepare_sweep_folder, train_population
     members = {}
     for group in programs(arms, base):
-        config = group[0][1]
+        ranges = program_mass_ranges(group)
+        several_ranges = len(ranges) > 1
+        # where the members randomise differently, each carries its own range and the program's config none
+        config = group[0][1].replace(mass_range=None) if several_ranges else group[0][1]
         ratios, alphas = program_ratios(group), program_alphas(group)
         arm_dir = os.path.join(runs_dir, "+".join(slug(a.label) for a, _ in group))
-        prepare_sweep_folder(arm_dir, {c.ratio: c for _, c in group}, alphas, seeds, resume=True)
+        prepare_sweep_folder(arm_dir, {c.ratio: c.replace(mass_range=config.mass_range) for _, c in group}, alphas,
+                             seeds, resume=True, mass_ranges=ranges if several_ranges else None)
         progress(f"[{name}] arm{'s' if len(group) > 1 else ''} {', '.join(a.label for a, _ in group)}: alphas "
                  f"{alphas} x {len(seeds)} seeds{f' x N in {ratios}' if len(ratios) > 1 else ''}, "
                  f"{config.total_steps:,} env steps and "
                  f"{'/'.join(f'{n:,}' for n in dict.fromkeys(c.critic_updates for _, c in group))} critic updates each")
-        by_ratio = members_by_ratio(train_population(config, alphas, list(seeds), arm_dir, progress=progress,
-                                                     resume=True, ratios=ratios, include_buffer=include_buffer,
-                                                     memory_fraction=memory_fraction))
+        trained = train_population(config, alphas, list(seeds), arm_dir, progress=progress, resume=True, ratios=ratios,
+                                   include_buffer=include_buffer, memory_fraction=memory_fraction,
+                                   mass_ranges=ranges if several_ranges else None)
+        folder_of = {(mc.ratio, mc.mass_range, mc.alpha, mc.seed): folder for folder, mc in trained.values()}
         for a, c in group:
             for alpha in a.alphas:
-                members[a.member_label(alpha)] = (a, alpha, [by_ratio[c.ratio][(alpha, s)][0] for s in seeds])
+                members[a.member_label(alpha)] = (a, alpha, [folder_of[(c.ratio, c.mass_range, float(alpha), s)]
+                                                             for s in seeds])
     return members
 
 

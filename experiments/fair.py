@@ -32,7 +32,8 @@ DDPG_SCHEDULE = os.path.join("results", "ddpg_schedule", "summary.json")
 
 # The budget rule reads the tuned DDPG's curve and needs 10 or more evaluations (experiments/report.py), which
 # the inline probes (one a 1000-step window) give only past 10M env steps of 1024 envs; so that arm always
-# evaluates separately, every 5 epochs: 10 evaluations at 5M env steps of the `fast` preset.
+# evaluates separately, every 5 epochs: 10 evaluations at 5M env steps of the `fast` preset. DR-DDPG evaluates
+# alike, so that the two baselines are one program (experiments.common.programs) evaluated the same way.
 DDPG_EVALUATION = {"eval_inline": False, "eval_every": 5}
 
 
@@ -42,7 +43,7 @@ def arms_for(ddpg_rounds: int, ddpg_exploration: str = "param") -> List[Arm]:
         arm("DDPG", alphas=(0.0,), method="baseline", exploration=ddpg_exploration, rounds_per_step=ddpg_rounds,
             **DDPG_EVALUATION),
         arm("DDPG domain-randomised", alphas=(0.0,), method="baseline", exploration=ddpg_exploration,
-            rounds_per_step=ddpg_rounds, mass_range=DOMAIN_RANDOMISATION),
+            rounds_per_step=ddpg_rounds, mass_range=DOMAIN_RANDOMISATION, **DDPG_EVALUATION),
         arm("NR a=0.0 N=1", alphas=(0.0,), method="nr", exploration="ou", ratio=1),
         arm("NR a=0.1 N=1", method="nr", exploration="ou", ratio=1),
         arm("PR a=0.0 N=10", alphas=(0.0,), method="pr", exploration="param", ratio=10),

@@ -323,18 +323,22 @@ def test_arms_that_differ_only_in_n_are_one_program(tmp_path):
     with pytest.raises(ConfigError, match="same config"):
         programs([arm("a", method="pr"), arm("b", method="pr")], tiny())
     lines = []
-    # Two Ns, each with its twin at alpha 0 (experiments.fair's pairs): every (N, alpha), so one program.
-    four = [arm("PR N=1", method="pr", ratio=1), arm("PR N=2", method="pr", ratio=2),
-            arm("PR N=1 twin", alphas=(0.0,), method="pr", ratio=1), arm("PR N=2 twin", alphas=(0.0,), method="pr", ratio=2)]
-    summary = run_experiment("ratios", tiny(), four, [0], str(tmp_path / "runs"), str(tmp_path / "out"), ("mass",),
+    # Two Ns, each with its twin at alpha 0 (experiments.fair's pairs), each also domain-randomised (fair's
+    # baselines): every (N, mass range, alpha), so one program.
+    cells = [(n, dr, alpha) for n in (1, 2) for dr in (False, True) for alpha in (0.1, 0.0)]
+    label_of = lambda n, dr, alpha: f"PR N={n}" + (" twin" if alpha == 0 else "") + (" DR" if dr else "")
+    eight = [arm(label_of(*c), alphas=(c[2],), method="pr", ratio=c[0], mass_range=(0.5, 2.0) if c[1] else None)
+             for c in cells]
+    summary = run_experiment("ratios", tiny(), eight, [0], str(tmp_path / "runs"), str(tmp_path / "out"), ("mass",),
                              episodes=1, progress=lines.append, command="test")
-    assert sum(line.startswith("[sweep N=1,2] 4 members") for line in lines) == 1, lines
-    for label, n, alpha in (("PR N=1", 1, 0.1), ("PR N=2", 2, 0.1), ("PR N=1 twin", 1, 0.0), ("PR N=2 twin", 2, 0.0)):
-        (run,) = summary["arms"][label]["runs"]
-        assert run.endswith(f"-N{n}") and os.path.basename(run).startswith(f"a{alpha:g}-")
+    assert sum(line.startswith("[sweep N=1,2] 8 members") for line in lines) == 1, lines
+    for n, dr, alpha in cells:
+        (run,) = summary["arms"][label_of(n, dr, alpha)]["runs"]
+        assert run.endswith(f"-N{n}" + ("-U0.5-2" if dr else "")) and os.path.basename(run).startswith(f"a{alpha:g}-")
         config = json.loads(open(f"{run}/config.json").read())["config"]
-        assert config["ratio"] == n and config["alpha"] == alpha
-        assert len(summary["arms"][label]["mass_grid"]["per_seed"][0]) == len(summary["arms"][label]["mass_grid"]["masses"])
+        assert config["ratio"] == n and config["alpha"] == alpha and config["mass_range"] == ([0.5, 2.0] if dr else None)
+        grid = summary["arms"][label_of(n, dr, alpha)]["mass_grid"]
+        assert len(grid["per_seed"][0]) == len(grid["masses"])
     # Arms that are not every (N, alpha) pair of one config would train members nobody asked for: two programs.
     odd = programs([arm("PR N=5", method="pr", ratio=5), arm("PR N=10 twin", alphas=(0.0,), method="pr", ratio=10)],
                    tiny())

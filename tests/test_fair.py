@@ -2,6 +2,7 @@
 the arms and their programs, the tuned schedule's choice across calls, and the fair tables against
 brute-force counts and loops."""
 
+import dataclasses
 import json
 import os
 
@@ -17,20 +18,25 @@ TINY = validate(CPU.replace(env="hopper", num_envs=4, batch_size=32, hidden=(16,
 
 def test_fair_arms_are_named_as_evaluate_names_them_and_each_twin_shares_its_arms_program():
     from arjax.run_io import method_label
-    from experiments.common import programs
+    from experiments.common import program_members, programs
     from experiments.fair import arms_for
     arms = arms_for(7)
     assert [method_label(a.config(CPU.replace(alpha=a.alphas[0]))) for a in arms] == [a.label for a in arms]
     groups = programs(arms, TINY)
-    assert [[a.label for a, _ in g] for g in groups] == [["DDPG"], ["DDPG domain-randomised"],
+    assert [[a.label for a, _ in g] for g in groups] == [["DDPG", "DDPG domain-randomised"],
                                                           ["NR a=0.0 N=1", "NR a=0.1 N=1"],
                                                           ["PR a=0.0 N=10", "PR a=0.1 N=10"]]
-    for group in groups[2:]:  # a twin differs from its robust arm in alpha alone
+    assert [program_members(g, 5) for g in groups] == [10, 10, 10]
+    (ddpg, c0), (dr, c1) = groups[0]  # the baselines differ in the mass range alone
+    assert c1.mass_range == (0.5, 2.0) and c0 == c1.replace(mass_range=None)  # the evaluation's range (arjax.grid)
+    for group in groups[1:]:  # a twin differs from its robust arm in alpha alone
         (twin, c0), (robust, c1) = group
         assert c0 == c1 and twin.alphas == (0.0,) and robust.alphas == (0.1,)
-    assert {c.rounds_per_step for _, c in groups[0] + groups[1]} == {7}
-    assert groups[1][0][1].mass_range == (0.5, 2.0)  # the evaluation's mass range (arjax.grid.MASS_GRID)
-    assert {c.rounds_per_step for g in groups[2:] for _, c in g} == {TINY.rounds_per_step}
+    assert {c.rounds_per_step for _, c in groups[0]} == {7}
+    assert {c.rounds_per_step for g in groups[1:] for _, c in g} == {TINY.rounds_per_step}
+    # without its twin's alpha in another arm, an arm of another alpha and range trains a program of its own
+    lone = [arms[0], dataclasses.replace(arms[1], alphas=(0.1,))]
+    assert [[a.label for a, _ in g] for g in programs(lone, TINY)] == [["DDPG"], ["DDPG domain-randomised"]]
 
 
 def test_the_tuned_schedule_is_read_from_a_finished_search_only(tmp_path):
@@ -378,7 +384,9 @@ def test_the_budget_rule_says_whether_the_tuned_ddpg_stopped_rising():
     from experiments.fair import arms_for
     inline = PRESETS["fast"].replace(env="hopper", total_steps=5_000_000, eval_inline=True)
     dense = arms_for(88)[0].config(inline)
-    assert dense.epochs == 49 and not dense.eval_inline and arms_for(88)[1].config(inline).eval_inline
+    # both baselines evaluate separately (one program), the robust arms as the command says
+    assert dense.epochs == 49 and not dense.eval_inline and arms_for(88)[1].config(inline) == dense.replace(
+        mass_range=(0.5, 2.0)) and all(a.config(inline).eval_inline for a in arms_for(88)[2:])
     due = [e for e in range(dense.epochs) if evaluation_due(dense, e, dense.epochs, {}, 0)[0] == "separate"]
     assert len(due) == 10 and stopped_rising([curve(np.linspace(0, 2000, len(due)))])[0] is False
 
@@ -450,19 +458,19 @@ def test_plan_prints_the_programs_and_trains_nothing(capsys, tmp_path):
     assert fair.main(["--envs", "hopper,walker2d", "--ddpg-rounds", "8", "--preset", "fast", "--steps", "5e6",
                       "--plan", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 8 and not (tmp_path / "runs").exists() and not (tmp_path / "out").exists()
+    assert len(lines) == 6 and not (tmp_path / "runs").exists() and not (tmp_path / "out").exists()
     # fast: 1024 envs x 100 steps an epoch; 5e6 steps less the 20-step prefill are 49 epochs of 100 steps
     # at 8 rounds: DDPG 1 critic update a round, PR N + 1 = 11
-    assert lines[0] == ("[fair hopper] program 1 of 4: DDPG: 5 members, 5,000,000 env steps and 39,200 critic "
-                        "updates each")
-    assert lines[3] == ("[fair hopper] program 4 of 4: PR a=0.0 N=10, PR a=0.1 N=10: 10 members, 5,000,000 env "
+    assert lines[0] == ("[fair hopper] program 1 of 3: DDPG, DDPG domain-randomised: 10 members, 5,000,000 env steps "
+                        "and 39,200 critic updates each")
+    assert lines[2] == ("[fair hopper] program 3 of 3: PR a=0.0 N=10, PR a=0.1 N=10: 10 members, 5,000,000 env "
                         "steps and 431,200 critic updates each")
-    assert lines[4].startswith("[fair walker2d] program 1 of 4: DDPG:")
+    assert lines[3].startswith("[fair walker2d] program 1 of 3: DDPG, DDPG domain-randomised:")
     # --concurrent K adds the order its programs would start in: the most members, then the most updates, first
     assert fair.main(["--envs", "hopper", "--ddpg-rounds", "8", "--preset", "fast", "--steps", "5e6", "--plan",
                       "--concurrent", "3", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[4:] == ["[fair hopper] --concurrent 3: 3 at once, the largest first: programs 4, 3, 1, 2"]
+    assert lines[3:] == ["[fair hopper] --concurrent 3: 3 at once, the largest first: programs 3, 2, 1"]
 
 
 @pytest.mark.parametrize("module, argv, first", [

@@ -42,6 +42,7 @@ def assert_member_matches_its_run_alone(folder, cfg):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(np.asarray(ts.env_steps), np.asarray(member.env_steps))
     np.testing.assert_array_equal(np.asarray(ts.grad_steps), np.asarray(member.grad_steps))
+    np.testing.assert_array_equal(np.asarray(ts.env.mass), np.asarray(member.env.mass))  # drawn from the same keys
     return member, abstract
 
 
@@ -109,6 +110,26 @@ def test_ratios_are_a_grid_axis_of_the_same_program(tmp_path, flipped):
         assert steps[n] == cfg.critic_updates  # the count printed before training is the one made
     # every round is N + 1 critic updates; the N = 1 member's skipped updates left its count alone
     assert steps[3] * 2 == steps[1] * 4 > 0, steps
+
+
+def test_mass_ranges_are_an_axis_of_the_same_program(tmp_path):
+    """DDPG and domain-randomised DDPG in one program: each member equals its config trained alone, its envs'
+    masses included, and only the randomised member's masses move."""
+    traces = {}
+    config = TINY.replace(method="baseline", ratio=1, episode_length=5)  # episodes end, so masses are redrawn
+    folders = train_population(config, [0.0], [1], str(tmp_path), progress=lambda s: None, trace_counter=traces,
+                               mass_ranges=[None, (0.5, 2.0)])
+    assert traces == {"start": 1, "epoch": 1}, traces
+    assert sorted(folders, key=str) == [(0.0, 1, (0.5, 2.0)), (0.0, 1, None)]
+    assert sorted(os.path.basename(f) for f, _ in folders.values()) == ["a0-s1", "a0-s1-U0.5-2"]
+    masses = {}
+    for m in (None, (0.5, 2.0)):
+        folder, cfg = folders[(0.0, 1, m)]
+        assert cfg.mass_range == m
+        member, _ = assert_member_matches_its_run_alone(folder, cfg)
+        masses[m] = np.asarray(member.env.mass)
+    assert np.all(masses[None] == 1.0)
+    assert np.all((masses[(0.5, 2.0)] >= 0.5) & (masses[(0.5, 2.0)] <= 2.0)) and np.any(masses[(0.5, 2.0)] != 1.0)
 
 
 def test_seed_mean_curve_against_numpy():
