@@ -30,6 +30,7 @@ members are "<arm> a=<alpha>" in the experiment's own evaluations, and are found
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import importlib
 import json
@@ -74,6 +75,20 @@ def merge_grid(parts: Sequence[dict], npzs: Sequence[dict]) -> tuple:
     from arjax.evaluate import grid_aggregates
     merged.update(grid_aggregates(merged))
     return merged, arrays
+
+
+def as_trained(a: Arm, configs: Sequence) -> Arm:
+    """The arm with the evaluation schedule that its members were trained with, which the assembly lets differ
+    from the arm's own, so that the summary records what was run."""
+    changes = dict(a.changes)
+    for k in EVALUATION_SCHEDULE:
+        if k in changes:
+            values = {getattr(c, k) for c in configs}
+            if len(values) > 1:
+                raise ConfigError(f"the members of {a.label!r} were trained with {k} in {sorted(values)}: one arm, "
+                                  "one evaluation schedule")
+            changes[k] = values.pop()
+    return dataclasses.replace(a, changes=tuple(sorted(changes.items())))
 
 
 def training_members(folders: Sequence[str]) -> tuple:
@@ -206,7 +221,8 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
             raise ConfigError(f"{label}: trained seeds {[c.seed for _, c in runs]}, evaluated {entry['seeds']}")
         a, alpha = resolved[label]
         folders = [f for f, _ in runs]
-        summary["arms"][label] = arm_entry(a, alpha, folders, [metrics[f] for f in folders], results, label)
+        summary["arms"][label] = arm_entry(as_trained(a, [c for _, c in runs]), alpha, folders,
+                                           [metrics[f] for f in folders], results, label)
     os.makedirs(out, exist_ok=True)
     for grid, merged in results.items():
         write_grid(out, merged, arrays[grid])

@@ -178,6 +178,14 @@ def test_domains_arms_summary_and_report(tmp_path):
                                             rounds_per_step=5),) + tuple(a for a in arms if a.label != "DDPG"))
         with pytest.raises(ConfigError, match="was trained with {'rounds_per_step': 1}"):
             assemble("domains", parts, arm_dirs, str(tmp_path / "bad"), "cpu", "test")
+        # an arm that now evaluates otherwise still takes them, and the summary says how they were evaluated
+        ddpg = next(a for a in arms if a.label == "DDPG")
+        from arjax.run_io import read_config
+        trained_every = read_config(summary["arms"]["DDPG"]["runs"][0]).eval_every
+        patch.setattr(renamed, "ARMS", (arm("DDPG", alphas=(0.0,), eval_every=trained_every + 3, **dict(ddpg.changes)),)
+                      + tuple(a for a in arms if a.label != "DDPG"))
+        later = assemble("domains", parts, arm_dirs, str(tmp_path / "later"), "cpu", "test")
+        assert later["arms"]["DDPG"]["changes"] == {**dict(ddpg.changes), "eval_every": trained_every}
     # DDPG and PR are arms of experiments.baselines too, so the same parts assemble into its summary.
     rivals = assemble("baselines", parts, arm_dirs, str(tmp_path / "rivals"), "cpu", "test")
     assert list(rivals["arms"]) == list(summary["arms"]) and rivals["experiment"] == "baselines/inverted_pendulum"

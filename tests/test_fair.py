@@ -453,6 +453,18 @@ def test_the_fair_grid_figures_follow_the_tables_order_and_names(tmp_path, monke
     assert drawn == [(list(ordered["methods"]), str(folder / "eval_mass.png"))]
 
 
+def test_assembly_records_the_evaluation_schedule_the_members_had():
+    from experiments.assemble import as_trained
+    from experiments.fair import arms_for
+    dr = arms_for(88)[1]  # evaluates separately every 5 epochs now; earlier parts evaluated inline
+    earlier = [TINY.replace(eval_inline=True, eval_every=10, seed=s) for s in range(2)]
+    changes = dict(as_trained(dr, earlier).changes)
+    assert changes == {**dict(dr.changes), "eval_inline": True, "eval_every": 10}
+    assert as_trained(dr, [TINY.replace(eval_inline=False, eval_every=5)]) == dr
+    with pytest.raises(ConfigError, match="one arm, one evaluation schedule"):
+        as_trained(dr, [earlier[0], earlier[1].replace(eval_inline=False)])
+
+
 def test_plan_prints_the_programs_and_trains_nothing(capsys, tmp_path):
     from experiments import fair
     assert fair.main(["--envs", "hopper,walker2d", "--ddpg-rounds", "8", "--preset", "fast", "--steps", "5e6",
