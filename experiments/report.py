@@ -25,6 +25,8 @@ from experiments.common import experiment_parser, split_member_label
 COLUMNS = (("nominal", "nominal (m=1)"), ("mass_mean", "mass-grid mean"), ("mass_worst", "mass-grid worst"),
            ("noise_mean", "noise-grid mean"), ("noise_worst", "noise-grid worst"))
 FIGURES = ("alpha_ablation.png", "eval_mass.png", "eval_noise.png", "eval_mass_noise.png")
+# The seeds a check against the paper needs before it counts as a claim rather than an indication.
+CLAIM_SEEDS = 5
 # The paper's Section 6.2: PR beats the baseline across masses, except on InvertedPendulum.
 PAPER_PR_ABOVE_BASELINE = {"inverted_pendulum": False}
 # A verdict needs a baseline that learned: DDPG's nominal return above what the domain pays a policy that
@@ -591,6 +593,9 @@ def section(path: str, root: str) -> str:
         checks = [c for c in [paper_check(s)] + deeper_checks(s) + ablation_checks(s) if c]
     if any("**disagrees**" in c for c in checks):
         checks.append(PHYSICS_NOTE)
+    if any("no verdict" not in c for c in checks) and len(s["seeds"]) < CLAIM_SEEDS:
+        checks.append(f"These checks rest on {len(s['seeds'])} seeds, fewer than the {CLAIM_SEEDS} that a claim "
+                      "takes here (the fair comparison's): they are indicative only.")
     if checks:
         lines += [""] + [f"- {c}" if len(checks) > 1 else c for c in checks]
     lines += figure_lines([f for f in FIGURES if os.path.exists(os.path.join(folder, f))] + drawn, rel)

@@ -375,6 +375,21 @@ def test_deeper_checks_compare_twins_with_the_paper():
     assert deeper_checks({"experiment": "domains", "arms": summary["arms"]}) == []
 
 
+@pytest.mark.parametrize("seeds", [3, 5])
+def test_a_section_says_when_its_checks_rest_on_too_few_seeds(tmp_path, seeds):
+    from experiments import report
+    stat = lambda mean: {"per_seed": [mean] * seeds, "mean": mean, "ci_low": mean - 10, "ci_high": mean + 10}
+    arms = {label: {"final_train_eval": [m] * seeds, "critic_updates": [100] * seeds, "mass_mean": stat(m)}
+            for label, m in (("PR a=0.1 N=10", 900), ("PR a=0.1 N=10 off-policy", 500))}
+    path = tmp_path / "results" / "deeper" / "summary.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"experiment": "deeper", "env": "hopper", "total_steps": 5_000_000, "command": "x",
+                                "seeds": list(range(seeds)), "episodes": {"mass": 100}, "arms": arms}))
+    text = report.section(str(path), str(tmp_path / "RESULTS.md"))
+    assert "PR a=0.1 N=10 off-policy: mass-grid mean 500 against 900" in text
+    assert ("These checks rest on 3 seeds, fewer than the 5 that a claim takes here" in text) == (seeds < 5)
+
+
 def test_ablation_checks_place_prs_best_alpha_against_the_paper():
     from experiments.report import ablation_checks
 
