@@ -156,22 +156,25 @@ def test_plan_chunks():
 def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
     """A sweep sent SIGTERM during epoch 1 saves the population (it has no periodic checkpoints) and raises
     Stopped; resumed, it ends with the same member checkpoints, bit for bit, as one run through; a
-    finished chunk is then skipped."""
+    finished chunk is then skipped. One member randomises its masses (fair's baselines), which its state
+    carries through the checkpoint."""
     from arjax import checkpoint
-    config = TINY
+    config = TINY.replace(episode_length=5)  # episodes end, so the randomised member's masses are redrawn
     quiet = lambda s: None
-    whole = train_population(config, [0.3], [0, 1], str(tmp_path / "whole"), progress=quiet)
+    ranges = [None, (0.5, 2.0)]
+    whole = train_population(config, [0.3], [0], str(tmp_path / "whole"), progress=quiet, mass_ranges=ranges)
     terminate = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s.startswith("epoch     1") else None
     handler = signal.getsignal(signal.SIGTERM)
     with pytest.raises(Stopped, match="after epoch 1"):
-        train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=terminate)
+        train_population(config, [0.3], [0], str(tmp_path / "split"), progress=terminate, mass_ranges=ranges)
     assert signal.getsignal(signal.SIGTERM) == handler
     assert checkpoint.latest_epoch(str(tmp_path / "split" / "population" / "N2-chunk0")) == 1
     for metrics in glob.glob(str(tmp_path / "split" / "*" / "metrics.jsonl")):  # as if epoch 1 took 1000 s
         row = json.loads(open(metrics).read())
         open(metrics, "w").write(json.dumps({**row, "wall_time": 1000.0}) + "\n")
     said, t0 = [], time.time()
-    split = train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
+    split = train_population(config, [0.3], [0], str(tmp_path / "split"), progress=said.append, resume=True,
+                             mass_ranges=ranges)
     resumed_for = time.time() - t0
     assert any("resumed from epoch 1" in s for s in said), said
     assert not (tmp_path / "split" / "population").exists()
@@ -190,8 +193,10 @@ def test_sweep_stopped_by_sigterm_resumes_bit_identical(tmp_path):
         assert 1000.0 < walls[1] < 1000.0 + resumed_for, walls
         for a, b in zip(*map(jax.tree.leaves, states)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert np.all(np.asarray(states[1].env.mass) == 1.0) == (member[-1] is None)
     said = []
-    train_population(config, [0.3], [0, 1], str(tmp_path / "split"), progress=said.append, resume=True)
+    train_population(config, [0.3], [0], str(tmp_path / "split"), progress=said.append, resume=True,
+                     mass_ranges=ranges)
     assert any("already finished" in s for s in said), said
 
 
