@@ -14,8 +14,9 @@ swaps the roles (N adversary updates per actor update: the paper's MaxMin). ``up
 (beyond the paper) replaces the round's chain by one step of each network from the round's starting
 parameters, on the mean gradient of its batches: a chain of 1 instead of N + 1.
 ``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
-never consulted. ``alpha``, the three learning rates and N live in the TrainState, so a population of
-states with different alphas, learning rates and N can be vmapped (arjax.sweep). With
+never consulted. ``alpha``, the three learning rates and N live in the TrainState, and with
+``mass_range_varies`` the domain randomisation's mass range too, so a population of states that differ in
+them can be vmapped (arjax.sweep). With
 ``ratio_varies`` the round scans ``config.ratio`` major updates and a state whose N is smaller keeps
 its networks, optimiser states and update count through the rest: the same updates as a run of its own
 N, at the cost of the largest N's chain for every member.
