@@ -295,7 +295,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                             train_epochs)
     from arjax.runner import write_run_config
     from arjax.sharding import make_mesh, population_shardings
-    from arjax.train import make_trainer
+    from arjax.train import NO_MASS_RANGE, make_trainer
 
     ratios = sorted({int(n) for n in ratios}) if ratios else [config.ratio]
     several_ratios = len(ratios) > 1
@@ -384,7 +384,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         alphas_arr = jnp.asarray([m[0] for m in part], jnp.float32)
         lrs_arr = jnp.asarray([m[2] for m in part], jnp.float32)
         ratios_arr = jnp.asarray([m[3] for m in part], jnp.int32)
-        ranges_arr = jnp.asarray([(0.0, 0.0) if m[4] is None else m[4] for m in part], jnp.float32)
+        ranges_arr = jnp.asarray([NO_MASS_RANGE if m[4] is None else m[4] for m in part], jnp.float32)
         pop_dir = os.path.join(out, "population", (f"shard{shard[0]}-of-{shard[1]}-" if shard else "")
                                + f"N{'-'.join(map(str, ratios))}-chunk{chunk}")
         pop_digest = population_digest(config, part, several_ranges)

@@ -76,6 +76,11 @@ class LearningRates(NamedTuple):
     critic: jnp.ndarray
 
 
+# The mass range a member without domain randomisation carries under make_trainer's mass_range_varies: hi = 0,
+# which envs.make_vec_env's step reads as "keep every mass", since a valid range has lo > 0.
+NO_MASS_RANGE = (0.0, 0.0)
+
+
 class TrainState(NamedTuple):
     actor: Any
     adversary: Any
@@ -99,8 +104,8 @@ class TrainState(NamedTuple):
     probe: Any = None  # Probe with eval_inline, else None
     learning_rates: Any = None  # LearningRates; init always sets them
     ratio: Any = None  # int32 scalar N; traced so that one program can train members of several N
-    # (2,) float32 (lo, hi) of the member's domain randomisation under make_trainer's mass_range_varies (hi = 0:
-    # none), so that one program can train randomised and nominal members; else None
+    # (2,) float32 (lo, hi) of the member's domain randomisation under make_trainer's mass_range_varies
+    # (NO_MASS_RANGE: none), so that one program can train randomised and nominal members; else None
     mass_range: Any = None
 
 
@@ -189,7 +194,7 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
     # ------------------------------------------------------------------ init
     def init(key, alpha=c.alpha, learning_rates=None, ratio=c.ratio, mass_range=None) -> TrainState:
         """``learning_rates`` (actor, adversary, critic) default to the config's; ``mass_range`` (lo, hi),
-        read under ``mass_range_varies`` only, to the config's ((0, 0) where it has none)."""
+        read under ``mass_range_varies`` only, to the config's (NO_MASS_RANGE where it has none)."""
         k_actor, k_adv, k_critic, k_env, k_na, k_nb, key = jax.random.split(key, 7)
         actor, adversary, critic = nets.policy_init(k_actor), nets.policy_init(k_adv), nets.critic_init(k_critic)
         env_state = env.reset(k_env, jnp.full((n_envs,), c.mass_scale, jnp.float32))
@@ -218,7 +223,7 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32), probe=probe,
             learning_rates=LearningRates(*(jnp.asarray(lr, jnp.float32) for lr in lrs)),
             ratio=jnp.asarray(ratio, jnp.int32),
-            mass_range=jnp.asarray(mass_range if mass_range is not None else c.mass_range or (0.0, 0.0),
+            mass_range=jnp.asarray(mass_range if mass_range is not None else c.mass_range or NO_MASS_RANGE,
                                    jnp.float32) if mass_range_varies else None)
 
     # ------------------------------------------------------------------ updates
