@@ -224,13 +224,16 @@ def train_epochs(config, members, ts, epoch_fn, evaluate, *, first: int, n_epoch
                     cfg = members[i].config
                     export.export_policy(os.path.join(members[i].folder, export.BEST), actor, stats, cfg, e + 1,
                                          best[i], adversary if cfg.uses_adversary else None)
-            stopping = any_process(stop_requested()) and e + 1 < n_epochs
+            # A SIGTERM in the last epoch stops too, once its checkpoint is saved: the caller's next step (an
+            # evaluation, the next chunk) would run past the deadline the signal announced.
+            stopping = any_process(stop_requested())
             periodic = config.checkpoint_every and (e + 1) % config.checkpoint_every == 0
             reason = "stop" if stopping else "last" if e + 1 == n_epochs else "periodic" if periodic else None
             if reason and save is not None:
                 save(e + 1, ts, rows, reason)
+                stopping = any_process(stop_requested())  # also one that arrived during the save, now done
             if stopping:
-                raise Stopped(f"SIGTERM: stopped after epoch {e + 1}"
+                raise Stopped(f"SIGTERM: stopped after epoch {e + 1}" + (", the last" if e + 1 == n_epochs else "")
                               + (f", checkpointed in {checkpoints}" if save is not None else ""))
     return ts, rows
 

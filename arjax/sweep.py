@@ -412,6 +412,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 kept_rows[(a, s, lr, n, mr)] = read_metrics(metrics)
         if finished:
             progress(f"[sweep {tag}] chunk {chunk} already finished: skipped")
+            shutil.rmtree(pop_dir, ignore_errors=True)  # left by a kill after the members' final writes
             continue
         t_start = time.time()
         abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr, ratios_arr, ranges_arr)
@@ -432,8 +433,35 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                 for mb, m in zip(chunk_members, part[:real])]
 
         def save(epoch, ts, rows, reason):
-            if epoch < config.epochs:  # the final state goes into the members' own checkpoints below
+            # Called inside train_epochs, so a SIGTERM during the final writes waits for them (arjax.stopping).
+            if epoch < config.epochs:
                 checkpoint.save(pop_dir, epoch, jax.device_get(ts), pop_digest, include_buffer)
+            else:
+                save_members(jax.device_get(ts))
+
+        def save_members(host):
+            """The final state, into each member's own checkpoints: the exported policies first (small), so
+            that a kill during the checkpoints' writes still leaves every member's policy to evaluate."""
+            members_now = [(m, jax.tree.map(lambda x: x[i], host)._replace(mass_range=None))
+                           for i, m in enumerate(part[:real])]  # as its config trained alone: the config's range
+            for (a, s, lr, n, mr), member in members_now:
+                folder, member_cfg = folders[key_of(a, s, lr, n, mr)]
+                export.export_policy(os.path.join(folder, export.LATEST), member.actor, member.obs_stats, member_cfg,
+                                     config.epochs, adversary=member.adversary if config.uses_adversary else None)
+            t_writes = time.time()
+            for (a, s, lr, n, mr), member in members_now:
+                folder, member_cfg = folders[key_of(a, s, lr, n, mr)]
+                checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
+                                include_buffer)
+                plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
+                           title=f"{config.env} {config.method} alpha={a} seed={s} N={n}"
+                                 + (f" lr={lr[0]:g}/{lr[2]:g}" if several_lrs else ""))
+            progress(f"[sweep {tag}] chunk {chunk}: {real} members' final checkpoints written in "
+                     f"{time.time() - t_writes:.1f}s" + (" (with their replay buffers)" if include_buffer else ""))
+            shutil.rmtree(pop_dir, ignore_errors=True)  # the member checkpoints now hold the final state
+            population = os.path.dirname(pop_dir)
+            if os.path.isdir(population) and not os.listdir(population):  # nor an empty folder once all are done
+                os.rmdir(population)
 
         def line(e, rows, returns, seconds, epoch_seconds):
             text = (f"epoch {e + 1:5d} | population "
@@ -452,24 +480,6 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                                  first=first, n_epochs=n_epochs, stacked=True, logs=logs, save=save,
                                  progress_line=line, progress=progress, wall_before=wall_before, t_start=t_start,
                                  checkpoints=pop_dir)
-        if n_epochs < config.epochs:
-            continue
-        host = jax.device_get(ts)
-        for i, (a, s, lr, n, mr) in enumerate(part[:real]):
-            # a member's own checkpoint has the state of its config trained alone, whose range is the config's
-            member = jax.tree.map(lambda x: x[i], host)._replace(mass_range=None)
-            folder, member_cfg = folders[key_of(a, s, lr, n, mr)]
-            checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
-                            include_buffer)
-            export.export_policy(os.path.join(folder, export.LATEST), member.actor, member.obs_stats, member_cfg,
-                                 config.epochs, adversary=member.adversary if config.uses_adversary else None)
-            plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
-                       title=f"{config.env} {config.method} alpha={a} seed={s} N={n}"
-                             + (f" lr={lr[0]:g}/{lr[2]:g}" if several_lrs else ""))
-        shutil.rmtree(pop_dir, ignore_errors=True)  # the member checkpoints now hold the final state
-        population = os.path.dirname(pop_dir)
-        if os.path.isdir(population) and not os.listdir(population):  # nor an empty folder once all are done
-            os.rmdir(population)
     return folders
 
 

@@ -167,8 +167,8 @@ def test_a_run_under_one_distributed_process_is_the_run_without(tmp_path, plain_
 def test_one_run_over_two_processes_survives_a_kill_and_equals_the_run_in_one(tmp_path, plain_run):
     """tiny_runner.TINY (4 epochs, a checkpoint after each) sharded over two processes. Process 1 is
     SIGKILLed after its part of the epoch-1 checkpoint, then process 0 too. Both relaunched with --resume go
-    on from epoch 1, until a SIGTERM reaches process 1 alone during epoch 2's checkpoint: both stop after
-    epoch 3 (a resume after a SIGTERM: tests/test_reliability.py). Process 0 alone wrote the folder's
+    on from epoch 1, until a SIGTERM reaches process 1 alone as epoch 3's checkpoint is written: both stop
+    right after it (a resume after a SIGTERM: tests/test_reliability.py). Process 0 alone wrote the folder's
     files; the epoch-3 state, restored here in one process, equals the run trained in one process on one
     device."""
     import jax
@@ -192,7 +192,7 @@ def test_one_run_over_two_processes_survives_a_kill_and_equals_the_run_in_one(tm
     first[0].popen.kill()
     first[0].finish(timeout=60)
     assert checkpoint.latest_epoch(ckpt) == 1
-    again = launch_both("arjax.train", flags, out, str(hooks), resume=True, signal_after=(1, "SIGTERM 2 checkpoints"))
+    again = launch_both("arjax.train", flags, out, str(hooks), resume=True, signal_after=(1, "SIGTERM 3 checkpoints"))
     (status0, said0, err0), (status1, said1, err1) = (p.finish() for p in again)
     assert status0 == status1 == 143 and "stopped after epoch 3" in err0 and "stopped after epoch 3" in err1, \
         (err0[-3000:], err1[-3000:])

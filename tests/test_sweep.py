@@ -217,6 +217,35 @@ def test_sweep_without_buffer_checkpoints_resumes_by_refilling(tmp_path):
     assert [r["epoch"] for r in rows] == [1, 2]
 
 
+def test_sigterm_during_the_final_writes_lets_them_finish(tmp_path, monkeypatch):
+    """A SIGTERM that arrives while a sweep writes its members' final checkpoints (which hold the replay buffers,
+    gigabytes on the large domains) waits for every write, then stops; the same command then finds the chunk
+    finished and trains nothing again. Under the CLIs' handler (arjax.cli.run_command) a SIGTERM outside an
+    epoch otherwise stops at once."""
+    from arjax import checkpoint
+    from arjax.stopping import sigterm_stops_setup
+    out, sent, real_save = str(tmp_path / "sweep"), [], checkpoint.save
+
+    def save_and_terminate(directory, epoch, *args, **kwargs):
+        if directory.endswith("checkpoints") and epoch == TINY.epochs and not sent:  # the first member's final write
+            sent.append(directory)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real_save(directory, epoch, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoint, "save", save_and_terminate)
+    with sigterm_stops_setup(), pytest.raises(Stopped, match=f"after epoch {TINY.epochs}, the last"):
+        folders = train_population(TINY, [0.3], [0, 1], out, progress=lambda s: None)
+    assert len(sent) == 1
+    for name in ("a0.3-s0", "a0.3-s1"):
+        assert checkpoint.latest_epoch(os.path.join(out, name, "checkpoints")) == TINY.epochs
+        assert os.path.isfile(os.path.join(out, name, "policy.npz"))
+    assert not os.path.exists(os.path.join(out, "population"))
+    said = []
+    folders = train_population(TINY, [0.3], [0, 1], out, progress=said.append, resume=True)
+    assert any("already finished" in s for s in said) and not any(s.startswith("epoch") for s in said), said
+    assert len(folders) == 2
+
+
 def test_build_configs_applies_overrides_and_refuses_bad_ones():
     from arjax.config import ConfigError
     from arjax.sweep import build_configs, parse_args
