@@ -222,7 +222,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         a, alpha = resolved[label]
         folders = [f for f, _ in runs]
         summary["arms"][label] = arm_entry(as_trained(a, [c for _, c in runs]), alpha, folders,
-                                           [metrics[f] for f in folders], results, label)
+                                           [metrics[f] for f in folders], results, label, [c for _, c in runs])
     os.makedirs(out, exist_ok=True)
     for grid, merged in results.items():
         write_grid(out, merged, arrays[grid])

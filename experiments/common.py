@@ -454,16 +454,18 @@ TRAINING_RECORD = ("changes", "alpha", "runs", "final_train_eval", "critic_updat
 
 
 def arm_entry(a: Arm, alpha: float, runs: Sequence[str], metrics: Sequence[list], results: Dict[str, dict],
-              label: str) -> dict:
+              label: str, configs: Optional[Sequence] = None) -> dict:
     """One arm's summary.json entry: its config changes, runs, training metrics (``metrics``, the rows of
-    each run's metrics.jsonl) and grid statistics."""
+    each run's metrics.jsonl) and grid statistics. ``configs``: the runs' configs, where their folders were
+    gathered into a members.json (arjax.run_io.gather_members) and hold no config.json; else read."""
     from arjax.run_io import read_config
     finals, updates, curves = [], [], []
-    for folder, rows in zip(runs, metrics):
+    for i, (folder, rows) in enumerate(zip(runs, metrics)):
         evals = [r for r in rows if "eval/return" in r]
         finals.append(evals[-1]["eval/return"] if evals else float("nan"))
         updates.append(rows[-1].get("grad_steps") if rows else None)
-        config = read_config(folder) if any("eval/env_steps" in r for r in evals) else None
+        inline = any("eval/env_steps" in r for r in evals)
+        config = (configs[i] if configs is not None else read_config(folder)) if inline else None
         # the learning curve travels in the summary, so results/ needs no per-member files to plot it
         curves.append([[r.get("eval/env_steps", r["env_steps"]), evaluated_updates(r, config), r["wall_time"],
                         r["eval/return"]] for r in evals])

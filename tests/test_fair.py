@@ -531,3 +531,7 @@ def test_an_inline_evaluation_is_plotted_at_its_snapshots_critic_updates(tmp_pat
     assert entry["curves"][0] == [[0, 0, 1.0, 5.0], [(prefill + 40) * n, 40 * per_step, 2.0, 6.0],
                                   [(prefill + 90) * n, 90 * per_step, 3.0, 7.0]]  # the last: a separate evaluation
     assert entry["critic_updates"] == [90 * per_step]
+    # a member gathered into members.json has no folder of its own: its config comes with it
+    gathered = arm_entry(Arm("PR", (("method", "pr"),), (0.1,)), 0.1, [str(tmp_path / "gone")], [rows], {}, "PR",
+                         [config])
+    assert gathered["curves"] == entry["curves"]
