@@ -68,3 +68,35 @@ def test_a_single_row_batch_and_a_large_one(rows):
     stats = normalizer.update(normalizer.init(11), jnp.asarray(b, jnp.float32))
     np.testing.assert_allclose(stats.mean, b.mean(0), rtol=1e-3 if rows == 1 else PRIOR_TOL, atol=1e-3)
     assert float(stats.count) == pytest.approx(rows + 1e-4)
+
+
+def test_a_feature_that_never_varied_is_centred_not_scaled():
+    """Humanoid's observation holds each body's mass, fixed while a policy trains. Such a feature is centred
+    but not scaled (scikit-learn's StandardScaler's rule), so the evaluation's mass scaling moves it by its own
+    change, as a float64 reference of the rule says, instead of clipping it; the features that varied are
+    normalised as before, including one of small but real spread."""
+    rng = np.random.default_rng(3)
+    mass, tiny_spread = 4.75, 1e-3
+    data = []
+    for _ in range(4):
+        b = rng.normal(size=(4096, 3)) * np.array([2.0, tiny_spread, 1.0]) + np.array([1.0, 0.0, 0.0])
+        b[:, 2] = mass  # the fixed mass
+        data.append(b)
+    stats = normalizer.init(3)
+    for b in data:
+        stats = normalizer.update(stats, jnp.asarray(b, jnp.float32))
+    seen, w = np.concatenate(data), 1e-4  # the prior: mean 0 and var 1 at a weight of 1e-4 samples
+    n, mu = len(seen), seen.mean(0)
+    m2 = w + n * seen.var(0) + mu ** 2 * w * n / (n + w)  # the data's and the prior's moments merged
+    mean, var = mu * n / (n + w), m2 / (n + w)
+    constant = m2 <= normalizer.CONSTANT_SPREAD * (1 + mean ** 2)
+    assert constant.tolist() == [False, False, True] == np.asarray(normalizer.constant_features(stats)).tolist()
+    obs = np.array([[0.5, 2e-3, mass * 1.05], [3.0, -1e-3, mass * 0.5]])
+    scale = np.where(constant, 1.0, np.sqrt(var + 1e-8))
+    ref = np.clip((obs - mean) / scale, -10, 10)
+    got = np.asarray(normalizer.normalize(stats, jnp.asarray(obs, jnp.float32), 10.0))
+    np.testing.assert_allclose(got, ref, rtol=1e-3, atol=1e-3)
+    assert abs(got[0, 2] - 0.05 * mass) < 1e-3 and abs(got[1, 2] + 0.5 * mass) < 1e-3  # not clipped to +-10
+    at_init = normalizer.init(3)  # before any data: the identity, as before
+    np.testing.assert_allclose(normalizer.normalize(at_init, jnp.asarray(obs, jnp.float32), 10.0),
+                               np.clip(obs, -10, 10), rtol=1e-6)
