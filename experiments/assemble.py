@@ -26,6 +26,10 @@ members are "<arm> a=<alpha>" in the experiment's own evaluations, and are found
 ``fair``'s DDPG arms take the tuned schedule of ``results/ddpg_schedule/summary.json``, or
 ``--ddpg-rounds`` where the parts were trained with that option. The summary's
 ``command`` is ``--command`` followed by this call (without its ``--command`` and ``--note`` texts).
+
+``--extend FOLDER`` adds arms to a folder assembled before, whose members' folders may be gone with the
+machine that trained them: its arms keep the training record of its summary.json, its grid files join the
+parts, and its command and note come before the new ones. FOLDER may be ``--out`` itself.
 """
 
 from __future__ import annotations
@@ -42,10 +46,13 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import Arm, arm_entry, experiment_parser, main_guard, split_member_label, summary_name
+from experiments.common import (Arm, arm_entry, experiment_parser, grid_statistics, main_guard, split_member_label,
+                                summary_name)
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
 EVALUATION_SCHEDULE = ("eval_inline", "eval_every")
+# What an arm's summary entry records of its training (experiments.common.arm_entry); the rest comes from the grids.
+TRAINING_ENTRY = ("changes", "alpha", "runs", "final_train_eval", "critic_updates", "curves")
 
 
 def merge_grid(parts: Sequence[dict], npzs: Sequence[dict]) -> tuple:
@@ -129,10 +136,22 @@ def alpha_axis_members(resolved: Dict[str, tuple], members: Dict[str, list]) -> 
     return {label: runs for label, runs in found.items() if runs}
 
 
+def read_extended(folder: str) -> dict:
+    """The summary.json of an assembled folder that ``--extend`` adds arms to."""
+    path = os.path.join(folder, "summary.json")
+    if not os.path.isfile(path):
+        raise ConfigError(f"--extend {folder}: no summary.json there to add arms to")
+    with open(path) as f:
+        return json.load(f)
+
+
 def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out: str, device: str,
              command: str, note: str = "", progress=print, ddpg_rounds: Optional[int] = None,
-             arms: Optional[Sequence[Arm]] = None) -> dict:
-    """``arms``: the arms the parts were trained as (default: the experiment's own)."""
+             arms: Optional[Sequence[Arm]] = None, extend: Optional[str] = None) -> dict:
+    """``arms``: the arms the parts were trained as (default: the experiment's own). ``extend``: a folder this
+    assembly wrote before, whose members' folders may be gone (a device's disk): its arms keep their training
+    record from its summary.json, its grid files are merged as one more part, and its command and note come
+    first in the new summary's."""
     from arjax.config import CPU
     from arjax.run_io import method_label, write_grid, write_json_atomic
     try:
@@ -150,9 +169,12 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     if renamed:
         raise ConfigError(f"experiments.{experiment}'s arms {renamed} are not named as arjax.evaluate names "
                           "methods from their configs, so their evaluations cannot be told apart")
-    missing = [d for d in list(evals) + list(training) if not os.path.isdir(d)]
+    missing = [d for d in list(evals) + list(training) + ([extend] if extend else []) if not os.path.isdir(d)]
     if missing:
         raise ConfigError(f"folders {missing} do not exist")
+    previous = read_extended(extend) if extend else None
+    if extend and extend not in evals:
+        evals = [extend] + list(evals)
     found = {d: glob.glob(os.path.join(d, "eval_*.json")) for d in evals}
     for d, files in found.items():
         if not files:
@@ -183,31 +205,48 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         raise ConfigError("the grids hold different methods: " + "; ".join(f"{g}: {', '.join(m)}"
                                                                            for g, m in methods.items()))
     members, metrics = training_members(training)
+    env = results[grids[0]]["env"]
+    kept = {}
+    if previous is not None:
+        name = summary_name(experiment, env, getattr(module, "PER_ENV", False))
+        if previous.get("experiment") != name:
+            raise ConfigError(f"--extend {extend}: its summary is of {previous.get('experiment')!r}, not {name!r}")
+        kept = previous["arms"]
     evaluated = results[grids[0]]["methods"]
     resolved = {label: arm_and_alpha(label, arms) for label in evaluated}
     unknown = sorted(label for label, found in resolved.items() if found is None)
     if unknown:
         raise ConfigError(f"methods {unknown} are not arms of experiments.{experiment} ({', '.join(arms)})")
     members.update(alpha_axis_members(resolved, members))
-    untrained = sorted(set(evaluated) - set(members))
+    twice = sorted(set(kept) & set(members))
+    if twice:
+        raise ConfigError(f"{twice}: in --extend {extend}'s summary and in the training folders; an arm is added once")
+    untrained = sorted(set(evaluated) - set(members) - set(kept))
     if untrained:
         raise ConfigError(f"no training folders for {untrained} under {', '.join(training)}")
     # Labels name the method, not every setting: each member must also carry its arm's changes, except when it
     # was evaluated during training, which leaves what it trained unchanged (tests/test_probe.py).
-    for label in evaluated:
+    for label in set(evaluated) - set(kept):
         for folder, c in members[label]:
             a = resolved[label][0]
             wrong = {k: getattr(c, k) for k, v in a.changes if k not in EVALUATION_SCHEDULE and getattr(c, k) != v}
             if wrong:
                 raise ConfigError(f"{folder} was trained with {wrong}, but experiments.{experiment}'s arm {a.label!r} "
                                   f"sets {dict(a.changes)}")
-    configs = [c for label in evaluated for _, c in members[label]]
+    configs = [c for label in evaluated if label not in kept for _, c in members[label]]
     steps, num_envs = {c.total_steps for c in configs}, {c.num_envs for c in configs}
+    if previous is not None:
+        steps.add(previous["total_steps"])
+        num_envs.add(previous["preset_num_envs"])
     if len(steps) > 1 or len(num_envs) > 1:
         raise ConfigError(f"the arms differ in total_steps {sorted(steps)} or num_envs {sorted(num_envs)}")
-    env = results[grids[0]]["env"]
+    seeds = {c.seed for c in configs} | set(previous["seeds"] if previous else ())
+    if previous is not None:
+        command = f"{previous['command']}; {command}"
+        note = " ".join(n for n in (previous.get("note", ""), note) if n)
+        device = " + ".join(sorted({previous.get("device", device), device}))
     summary = {"experiment": summary_name(experiment, env, getattr(module, "PER_ENV", False)),
-               "command": command, "device": device, "env": env, "seeds": sorted({c.seed for c in configs}),
+               "command": command, "device": device, "env": env, "seeds": sorted(seeds),
                "total_steps": steps.pop(), "preset_num_envs": num_envs.pop(), "grids": grids,
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
     if note:
@@ -216,6 +255,13 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
     position = {label: i for i, label in enumerate(arms)}
     for label in sorted(evaluated, key=lambda m: (position[resolved[m][0].label], resolved[m][1])):
         entry = evaluated[label]
+        if label in kept:
+            if len(kept[label]["runs"]) != len(entry["seeds"]):
+                raise ConfigError(f"{label}: {len(kept[label]['runs'])} runs in --extend {extend}'s summary, "
+                                  f"{len(entry['seeds'])} seeds evaluated")
+            summary["arms"][label] = {k: kept[label][k] for k in TRAINING_ENTRY if k in kept[label]}
+            summary["arms"][label].update(grid_statistics(results, label))
+            continue
         runs = sorted(members[label], key=lambda fc: fc[1].seed)
         if [c.seed for _, c in runs] != sorted(entry["seeds"]) or entry["seeds"] != sorted(entry["seeds"]):
             raise ConfigError(f"{label}: trained seeds {[c.seed for _, c in runs]}, evaluated {entry['seeds']}")
@@ -244,6 +290,9 @@ def main(argv=None) -> int:
                         "its evaluation files do not record one)")
     p.add_argument("--command", required=True, help="the training and evaluation commands, as run")
     p.add_argument("--note", default="")
+    p.add_argument("--extend", default=None, metavar="FOLDER",
+                   help="a folder assembled before (its summary.json and eval files): its arms are kept as its summary "
+                        "records them, and the new parts' arms are added; FOLDER may also be --out")
     p.add_argument("--ddpg-rounds", type=int, default=None,
                    help="fair only: the DDPG schedule its parts were trained with, where it did not come from "
                         "results/ddpg_schedule/summary.json")
@@ -253,12 +302,14 @@ def main(argv=None) -> int:
         split = lambda text: [x for x in text.split(",") if x]  # noqa: E731
         this_call = " ".join(["python -m experiments.assemble"] + [
             f"--{k} {shlex.quote(getattr(args, k))}" for k in ("experiment", "evals", "training", "out", "device")])
+        if args.extend:
+            this_call += f" --extend {shlex.quote(args.extend)}"
         if args.ddpg_rounds is not None:
             if args.experiment != "fair":
                 raise ConfigError(f"--ddpg-rounds is an option of experiments.fair, not of {args.experiment}")
             this_call += f" --ddpg-rounds {args.ddpg_rounds}"
         assemble(args.experiment, split(args.evals), split(args.training), args.out, args.device,
-                 f"{args.command}; {this_call}", args.note, ddpg_rounds=args.ddpg_rounds)
+                 f"{args.command}; {this_call}", args.note, ddpg_rounds=args.ddpg_rounds, extend=args.extend)
         return 0
     return main_guard(run)
 

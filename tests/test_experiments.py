@@ -159,6 +159,26 @@ def test_domains_arms_summary_and_report(tmp_path):
             str(tmp_path / "gathered" / os.path.basename(os.path.dirname(f)) / os.path.basename(f)) for f in entry["runs"]]
         for key in ("final_train_eval", "critic_updates", "curves", "nominal", "mass_worst", "noise_mean"):
             assert again["arms"][label][key] == entry[key], key
+    # --extend: an assembled folder whose members are gone gains an arm in place, and reads as the joint merge.
+    ddpg_dir = os.path.dirname(merged["arms"]["DDPG"]["runs"][0])
+    pr_dir = os.path.dirname(merged["arms"]["PR a=0.1 N=10"]["runs"][0])
+    first = tmp_path / "first"
+    assemble("domains", [parts[0]], [ddpg_dir], str(first), "card A", "train DDPG", note="DDPG first.")
+    grown = assemble("domains", [parts[1]], [pr_dir], str(first), "card B", "train PR", note="PR later.",
+                     extend=str(first))
+    assert list(grown["arms"]) == list(merged["arms"]) and grown["seeds"] == merged["seeds"]
+    for label, entry in merged["arms"].items():
+        for key in ("final_train_eval", "critic_updates", "curves", "runs", "alpha", "changes", "nominal",
+                    "mass_mean", "noise_worst", "mass_grid"):
+            assert grown["arms"][label][key] == entry[key], (label, key)
+    assert grown["command"] == "train DDPG; train PR"  # each call's own, the earlier first
+    assert grown["note"] == "DDPG first. PR later." and grown["device"] == "card A + card B"
+    grown_poi = json.loads((first / "eval_mass.json").read_text())["probability_of_improvement"]
+    assert {a: set(row) for a, row in grown_poi.items()} == {a: set(row) for a, row in merged_poi.items()}
+    with pytest.raises(ConfigError, match="an arm is added once"):
+        assemble("domains", [], [pr_dir], str(tmp_path / "twice"), "cpu", "test", extend=str(first))
+    with pytest.raises(ConfigError, match="no summary.json there"):
+        assemble("domains", [parts[0]], [ddpg_dir], str(tmp_path / "none"), "cpu", "test", extend=str(parts[1]))
     with pytest.raises(ConfigError, match="more than one part"):
         assemble("domains", [parts[0], parts[0]], arm_dirs, str(tmp_path / "dup"), "cpu", "test")
     shutil.copytree(parts[0], tmp_path / "two")
