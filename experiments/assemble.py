@@ -226,7 +226,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         raise ConfigError(f"no training folders for {untrained} under {', '.join(training)}")
     # Labels name the method, not every setting: each member must also carry its arm's changes, except when it
     # was evaluated during training, which leaves what it trained unchanged (tests/test_probe.py).
-    for label in set(evaluated) - set(kept):
+    for label in [m for m in evaluated if m not in kept]:
         for folder, c in members[label]:
             a = resolved[label][0]
             wrong = {k: getattr(c, k) for k, v in a.changes if k not in EVALUATION_SCHEDULE and getattr(c, k) != v}
