@@ -434,23 +434,22 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
 
         def save(epoch, ts, rows, reason):
             # Called inside train_epochs, so a SIGTERM during the final writes waits for them (arjax.stopping).
+            host = jax.device_get(ts)
             if epoch < config.epochs:
-                checkpoint.save(pop_dir, epoch, jax.device_get(ts), pop_digest, include_buffer)
+                checkpoint.save(pop_dir, epoch, host, pop_digest, include_buffer)
             else:
-                save_members(jax.device_get(ts))
+                save_members(host)
 
         def save_members(host):
             """The final state, into each member's own checkpoints: the exported policies first (small), so
             that a kill during the checkpoints' writes still leaves every member's policy to evaluate."""
-            members_now = [(m, jax.tree.map(lambda x: x[i], host)._replace(mass_range=None))
+            members_now = [(m, *folders[key_of(*m)], jax.tree.map(lambda x: x[i], host)._replace(mass_range=None))
                            for i, m in enumerate(part[:real])]  # as its config trained alone: the config's range
-            for (a, s, lr, n, mr), member in members_now:
-                folder, member_cfg = folders[key_of(a, s, lr, n, mr)]
+            for _, folder, member_cfg, member in members_now:
                 export.export_policy(os.path.join(folder, export.LATEST), member.actor, member.obs_stats, member_cfg,
                                      config.epochs, adversary=member.adversary if config.uses_adversary else None)
             t_writes = time.time()
-            for (a, s, lr, n, mr), member in members_now:
-                folder, member_cfg = folders[key_of(a, s, lr, n, mr)]
+            for (a, s, lr, n, _), folder, member_cfg, member in members_now:
                 checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
                                 include_buffer)
                 plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),

@@ -46,13 +46,11 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
-from experiments.common import (Arm, arm_entry, experiment_parser, grid_statistics, main_guard, split_member_label,
-                                summary_name)
+from experiments.common import (TRAINING_RECORD, Arm, arm_entry, experiment_parser, grid_statistics, main_guard,
+                                split_member_label, summary_name)
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
 EVALUATION_SCHEDULE = ("eval_inline", "eval_every")
-# What an arm's summary entry records of its training (experiments.common.arm_entry); the rest comes from the grids.
-TRAINING_ENTRY = ("changes", "alpha", "runs", "final_train_eval", "critic_updates", "curves")
 
 
 def merge_grid(parts: Sequence[dict], npzs: Sequence[dict]) -> tuple:
@@ -259,7 +257,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
             if len(kept[label]["runs"]) != len(entry["seeds"]):
                 raise ConfigError(f"{label}: {len(kept[label]['runs'])} runs in --extend {extend}'s summary, "
                                   f"{len(entry['seeds'])} seeds evaluated")
-            summary["arms"][label] = {k: kept[label][k] for k in TRAINING_ENTRY if k in kept[label]}
+            summary["arms"][label] = {k: kept[label][k] for k in TRAINING_RECORD if k in kept[label]}
             summary["arms"][label].update(grid_statistics(results, label))
             continue
         runs = sorted(members[label], key=lambda fc: fc[1].seed)
