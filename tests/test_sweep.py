@@ -217,6 +217,24 @@ def test_sweep_without_buffer_checkpoints_resumes_by_refilling(tmp_path):
     assert [r["epoch"] for r in rows] == [1, 2]
 
 
+def test_a_resume_without_buffer_checkpoints_keeps_the_replay_it_restores(tmp_path):
+    """A chunk checkpointed with its replay and resumed under --no-buffer-checkpoint trains on from the restored
+    replay (no refill: each member matches its run alone) and leaves the replay out of the final checkpoints,
+    which on the large domains saves minutes of writes at the end of a device call."""
+    from arjax import checkpoint
+    out = str(tmp_path / "sweep")
+    terminate = lambda s: os.kill(os.getpid(), signal.SIGTERM) if s.startswith("epoch     1") else None
+    with pytest.raises(Stopped):
+        train_population(TINY, [0.3], [0, 1], out, progress=terminate)
+    said = []
+    folders = train_population(TINY, [0.3], [0, 1], out, progress=said.append, resume=True, include_buffer=False)
+    assert any("resumed from epoch 1" in s for s in said) and not any("refilling" in s for s in said), said
+    folder, cfg = folders[(0.3, 1)]
+    _, abstract = assert_member_matches_its_run_alone(folder, cfg)
+    for folder, cfg in folders.values():
+        assert checkpoint.restore(f"{folder}/checkpoints", abstract, cfg.digest())[2] is False
+
+
 def test_sigterm_during_the_final_writes_lets_them_finish(tmp_path, monkeypatch):
     """A SIGTERM that arrives while a sweep writes its members' final checkpoints (which hold the replay buffers,
     gigabytes on the large domains) waits for every write, then stops; the same command then finds the chunk
