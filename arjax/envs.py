@@ -262,13 +262,11 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
 
         restarted = jax.tree.map(pick, state.first_state, nxt)
         mass = state.mass
-        if member_mass_range is not None:
-            lo, hi = member_mass_range[0], member_mass_range[1]
+        bounds = member_mass_range if member_mass_range is not None else mass_range
+        if bounds is not None:  # each env whose episode ended draws its next mass
+            lo, hi = bounds[0], bounds[1]
             fresh = jax.random.uniform(key, mass.shape, minval=lo, maxval=hi)
             mass = jnp.where(jnp.logical_and(done, hi > 0), fresh, mass)
-        elif mass_range is not None:
-            fresh = jax.random.uniform(key, mass.shape, minval=mass_range[0], maxval=mass_range[1])
-            mass = jnp.where(done, fresh, mass)
         new_state = EnvState(brax_state=restarted, first_state=state.first_state,
                              steps=jnp.where(done, 0, steps), mass=mass,
                              episode_return=jnp.where(done, 0.0, ep_return))

@@ -563,6 +563,8 @@ def merged_members(out: str) -> dict:
         raise ConfigError(f"out={out!r} holds no sweep (no sweep.json) to merge")
     with open(path) as f:
         spec = json.load(f)
+    if spec.get("mass_ranges"):  # fused programs of experiments.fair, which summarises them itself
+        raise ConfigError(f"the sweep in {out!r} spans several mass ranges; --merge summarises a sweep of one range")
     grid = [tuple(lr) for lr in spec["learning_rates"]] if spec.get("learning_rates") else [None]
     several_ratios = len(spec["configs"]) > 1
     groups, missing = {}, []

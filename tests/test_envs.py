@@ -55,6 +55,29 @@ def test_termination_is_terminal_and_resets():
     assert terminal_seen
 
 
+def test_an_ended_episode_redraws_its_mass_from_the_range():
+    """Domain randomisation: an env whose episode ends draws its next mass from U(lo, hi) with the step's key,
+    from the env's own range or a member's (a traced range; hi = 0 keeps every mass), and the others keep theirs."""
+    env = make_vec_env("inverted_pendulum", "mjx", 2, mass_range=(0.5, 2.0))
+    step = jax.jit(env.step)
+    zeros, key = jnp.zeros((3, env.action_size)), jax.random.PRNGKey(7)
+    for member_range, drawn_from in ((None, (0.5, 2.0)), (jnp.array([0.8, 1.2]), (0.8, 1.2)),
+                                     (jnp.array([0.0, 0.0]), None)):
+        state = jax.jit(env.reset)(jax.random.PRNGKey(0), jnp.full(3, 1.5))
+        state, res = step(state, zeros, jax.random.PRNGKey(1), member_range)
+        assert not bool(jnp.any(res.done)) and np.all(np.asarray(state.mass) == 1.5)  # no episode ended yet
+        state, res = step(state, zeros, key, member_range)
+        assert bool(jnp.all(res.done))
+        mass = np.asarray(state.mass)
+        if drawn_from is None:
+            assert np.all(mass == 1.5)
+        else:
+            lo, hi = drawn_from
+            u = np.asarray(jax.random.uniform(key, (3,)), np.float64)  # U(lo, hi) as lo + (hi - lo) * U(0, 1)
+            np.testing.assert_allclose(mass, lo + (hi - lo) * u, rtol=1e-6)
+            assert np.all((lo <= mass) & (mass <= hi)) and len(set(mass.tolist())) == 3
+
+
 def test_perturb_action_extremes():
     a = jnp.full((1000, 2), 0.5)
     np.testing.assert_array_equal(perturb_action(jax.random.PRNGKey(0), a, 0.0), a)

@@ -345,9 +345,15 @@ def test_bad_shard_and_merge_of_no_sweep_are_one_line_errors(tmp_path, capsys):
     assert main(["--out", str(tmp_path / "a"), "--shard", "3/2"]) == 2
     assert main(["--out", str(tmp_path / "b"), "--merge"]) == 2
     assert main(["--merge"]) == 2  # a merge names the folder it merges: no default
+    fused = tmp_path / "fused"  # the fair baselines' program: DDPG and DR-DDPG as one sweep of two mass ranges
+    fused.mkdir()
+    (fused / "sweep.json").write_text(json.dumps({"alphas": [0.0], "seeds": [0], "configs": {"1": "x"},
+                                                  "mass_ranges": [None, [0.5, 2.0]]}))
+    assert main(["--out", str(fused), "--merge"]) == 2
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 3 and "shard='3/2'" in err[0] and "no sweep.json" in err[1], err
+    assert len(err) == 4 and "shard='3/2'" in err[0] and "no sweep.json" in err[1], err
     assert err[2] == "error: --merge needs --out: the folder of the sweep whose shards have finished", err
+    assert "spans several mass ranges" in err[3], err
 
 
 def test_without_out_a_sweep_gets_a_folder_named_by_its_axes(tmp_path, capsys, monkeypatch):
