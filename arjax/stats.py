@@ -58,10 +58,22 @@ def interval(scores, statistic: Callable = iqm, reps: int = 2000, level: float =
     x = _matrix(scores)
     runs, tasks = x.shape
     idx = _stratified_indices(np.random.default_rng(seed), runs, tasks, reps)
-    cols = np.arange(tasks)
-    values = np.array([statistic(x[idx[r], cols]) for r in range(reps)])
+    samples = x[idx, np.arange(tasks)]  # (reps, runs, tasks): draw r is x[idx[r], cols]
+    values = _statistic_per_draw(samples, statistic)
     lo, hi = np.percentile(values, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
     return Estimate(statistic(x), float(lo), float(hi))
+
+
+def _statistic_per_draw(samples: np.ndarray, statistic: Callable) -> np.ndarray:
+    """``statistic`` of each draw of ``samples`` (reps, runs, tasks); the IQM and the mean as one array
+    operation (a Python loop over 2000 draws made the grids' statistics take seconds), others draw by draw."""
+    flat = samples.reshape(samples.shape[0], -1)
+    if statistic is iqm:
+        cut = int(0.25 * flat.shape[1])
+        return np.sort(flat, axis=1)[:, cut:flat.shape[1] - cut].mean(axis=1)
+    if statistic is mean:
+        return flat.mean(axis=1)
+    return np.array([statistic(draw) for draw in samples])
 
 
 def probability_of_improvement(x, y) -> float:
@@ -81,7 +93,9 @@ def poi_interval(x, y, reps: int = 2000, level: float = 0.95, seed: int = 0) -> 
     ia = _stratified_indices(rng, a.shape[0], a.shape[1], reps)
     ib = _stratified_indices(rng, b.shape[0], b.shape[1], reps)
     cols = np.arange(a.shape[1])
-    values = np.array([probability_of_improvement(a[ia[r], cols], b[ib[r], cols]) for r in range(reps)])
+    sa, sb = a[ia, cols][:, :, None, :], b[ib, cols][:, None, :, :]  # (reps, runs of x, runs of y, tasks)
+    greater, ties = (sa > sb).mean(axis=(1, 2)), (sa == sb).mean(axis=(1, 2))
+    values = (greater + 0.5 * ties).mean(axis=1)  # probability_of_improvement of each draw
     lo, hi = np.percentile(values, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
     return Estimate(probability_of_improvement(a, b), float(lo), float(hi))
 

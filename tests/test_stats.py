@@ -74,6 +74,16 @@ def test_poi_interval_resamples_both_sides():
     x, y = RNG.normal(1.0, 1.0, size=(5, 3)), RNG.normal(0.0, 1.0, size=(5, 3))
     est = stats.poi_interval(x, y, reps=400, seed=1)
     assert est.value == stats.probability_of_improvement(x, y)
+    # The draws written out: per task, each side's runs with replacement, x's indices drawn first from one
+    # generator; small integers, so that ties count too.
+    a, b = RNG.integers(0, 3, size=(4, 5)).astype(float), RNG.integers(0, 3, size=(2, 5)).astype(float)
+    rng = np.random.default_rng(3)
+    ia, ib = rng.integers(0, 4, size=(300, 4, 5)), rng.integers(0, 2, size=(300, 2, 5))
+    pick = lambda m, i: np.array([[m[i[k, t], t] for t in range(m.shape[1])] for k in range(m.shape[0])])
+    values = [stats.probability_of_improvement(pick(a, ia[r]), pick(b, ib[r])) for r in range(300)]
+    drawn = stats.poi_interval(a, b, reps=300, seed=3)
+    lo, hi = np.percentile(values, [2.5, 97.5])
+    assert (drawn.lo, drawn.hi) == (pytest.approx(lo, abs=1e-12), pytest.approx(hi, abs=1e-12)) and lo < hi
     assert 0.0 <= est.lo <= est.value <= est.hi <= 1.0 and est.hi - est.lo > 0.05
     with pytest.raises(ValueError, match="runs, tasks"):
         stats.iqm(np.zeros((2, 2, 2)))
