@@ -43,9 +43,13 @@ def mean(scores) -> float:
 def iqm(scores) -> float:
     """Interquartile mean of all run x task scores: the mean after cutting floor(n / 4) scores from each
     end, as rliable computes it (scipy.stats.trim_mean with 0.25)."""
-    x = np.sort(_matrix(scores).ravel())
-    cut = int(0.25 * x.size)
-    return float(x[cut:x.size - cut].mean())
+    return float(_iqm_of_rows(_matrix(scores).reshape(1, -1))[0])
+
+
+def _iqm_of_rows(flat: np.ndarray) -> np.ndarray:
+    """The interquartile mean of each row of ``flat``."""
+    cut = int(0.25 * flat.shape[1])
+    return np.sort(flat, axis=1)[:, cut:flat.shape[1] - cut].mean(axis=1)
 
 
 def _stratified_indices(rng, runs: int, tasks: int, reps: int) -> np.ndarray:
@@ -69,8 +73,7 @@ def _statistic_per_draw(samples: np.ndarray, statistic: Callable) -> np.ndarray:
     operation (a Python loop over 2000 draws made the grids' statistics take seconds), others draw by draw."""
     flat = samples.reshape(samples.shape[0], -1)
     if statistic is iqm:
-        cut = int(0.25 * flat.shape[1])
-        return np.sort(flat, axis=1)[:, cut:flat.shape[1] - cut].mean(axis=1)
+        return _iqm_of_rows(flat)
     if statistic is mean:
         return flat.mean(axis=1)
     return np.array([statistic(draw) for draw in samples])
@@ -81,9 +84,14 @@ def probability_of_improvement(x, y) -> float:
     a, b = _matrix(x), _matrix(y)
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"x and y must score the same tasks: {a.shape[1]} against {b.shape[1]}")
-    greater = (a[:, None, :] > b[None, :, :]).mean(axis=(0, 1))
-    ties = (a[:, None, :] == b[None, :, :]).mean(axis=(0, 1))
-    return float(np.mean(greater + 0.5 * ties))
+    return float(_improvement_per_draw(a[None], b[None])[0])
+
+
+def _improvement_per_draw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``probability_of_improvement`` of each draw: a (draws, runs of x, tasks) against b (draws, runs of y, tasks)."""
+    sa, sb = a[:, :, None, :], b[:, None, :, :]
+    greater, ties = (sa > sb).mean(axis=(1, 2)), (sa == sb).mean(axis=(1, 2))
+    return (greater + 0.5 * ties).mean(axis=1)
 
 
 def poi_interval(x, y, reps: int = 2000, level: float = 0.95, seed: int = 0) -> Estimate:
@@ -93,9 +101,7 @@ def poi_interval(x, y, reps: int = 2000, level: float = 0.95, seed: int = 0) -> 
     ia = _stratified_indices(rng, a.shape[0], a.shape[1], reps)
     ib = _stratified_indices(rng, b.shape[0], b.shape[1], reps)
     cols = np.arange(a.shape[1])
-    sa, sb = a[ia, cols][:, :, None, :], b[ib, cols][:, None, :, :]  # (reps, runs of x, runs of y, tasks)
-    greater, ties = (sa > sb).mean(axis=(1, 2)), (sa == sb).mean(axis=(1, 2))
-    values = (greater + 0.5 * ties).mean(axis=1)  # probability_of_improvement of each draw
+    values = _improvement_per_draw(a[ia, cols], b[ib, cols])
     lo, hi = np.percentile(values, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
     return Estimate(probability_of_improvement(a, b), float(lo), float(hi))
 

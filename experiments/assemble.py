@@ -204,9 +204,9 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
                                                                            for g, m in methods.items()))
     members, metrics = training_members(training)
     env = results[grids[0]]["env"]
+    name = summary_name(experiment, env, getattr(module, "PER_ENV", False))
     kept = {}
     if previous is not None:
-        name = summary_name(experiment, env, getattr(module, "PER_ENV", False))
         if previous.get("experiment") != name:
             raise ConfigError(f"--extend {extend}: its summary is of {previous.get('experiment')!r}, not {name!r}")
         kept = previous["arms"]
@@ -243,7 +243,7 @@ def assemble(experiment: str, evals: Sequence[str], training: Sequence[str], out
         command = f"{previous['command']}; {command}"
         note = " ".join(n for n in (previous.get("note", ""), note) if n)
         device = " + ".join(sorted({previous.get("device", device), device}))
-    summary = {"experiment": summary_name(experiment, env, getattr(module, "PER_ENV", False)),
+    summary = {"experiment": name,
                "command": command, "device": device, "env": env, "seeds": sorted(seeds),
                "total_steps": steps.pop(), "preset_num_envs": num_envs.pop(), "grids": grids,
                "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
