@@ -58,6 +58,21 @@ def plot_curve(rows: list, path: str, title: str = "") -> None:
     os.replace(path + ".tmp.png", path)
 
 
+# Matplotlib's default colour cycle: more curves than this on one axes would repeat colours.
+COLOURS = 10
+
+
+def curve_panels(labels: list) -> dict:
+    """{panel title: labels} for a grid's curves: one untitled panel, unless the curves outnumber the colours
+    and their labels are alpha sweeps ("<arm> a=<alpha>"), which then get a panel per arm."""
+    if len(labels) <= COLOURS or not all(" a=" in label for label in labels):
+        return {"": labels}
+    panels = {}
+    for label in labels:
+        panels.setdefault(label.rsplit(" a=", 1)[0], []).append(label)
+    return panels
+
+
 def plot_grid(results: dict, path: str) -> None:
     """The paper's robustness figures: return vs relative mass (one curve per method, 95% CI band),
     return vs noise probability, or the mass x noise heatmap (x relative mass, y noise probability)."""
@@ -87,19 +102,30 @@ def plot_grid(results: dict, path: str) -> None:
     else:
         along_mass = len(masses) > 1
         xs = masses if along_mass else probs
-        fig, ax = plt.subplots(figsize=(5, 3.6))
-        for label, m in methods.items():
-            mean, lo, hi = (np.asarray(m[k]).reshape(-1) for k in ("mean", "ci_low", "ci_high"))
-            ax.plot(xs, mean, lw=2, label=f"{label} ({len(m['seeds'])} seeds)")
-            ax.fill_between(xs, lo, hi, alpha=0.25)
-        ax.set_xlabel("relative mass" if along_mass else "noise probability")
-        ax.set_ylabel("return")
-        ax.grid(alpha=0.3)
+        groups = curve_panels(list(methods))
+        fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.6), sharey=True, squeeze=False)
+        for ax, (group, labels) in zip(axes[0], groups.items()):
+            for label in labels:
+                m = methods[label]
+                mean, lo, hi = (np.asarray(m[k]).reshape(-1) for k in ("mean", "ci_low", "ci_high"))
+                name = label[len(group):].strip()  # the panel's title names the arm
+                ax.plot(xs, mean, lw=2, label=f"{name} ({len(m['seeds'])} seeds)")
+                ax.fill_between(xs, lo, hi, alpha=0.25)
+            ax.set_xlabel("relative mass" if along_mass else "noise probability")
+            ax.grid(alpha=0.3)
+            if group:  # each panel's legend under it, where it covers no curve
+                ax.set_title(group, fontsize=9)
+                ax.legend(fontsize=7, frameon=False, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.2))
+        axes[0, 0].set_ylabel("return")
     device = f", {results['device']}" if results.get("device") else ""
     fig.suptitle(f"{results.get('env', '')}: {results['grid']} ({results['episodes']} episodes per point{device})",
                  fontsize=9)
-    if not heatmap:  # the heatmaps' shared colour bar spaces them itself
-        _legend_below(fig, [ax])
+    if heatmap:  # the heatmaps' shared colour bar spaces them itself
+        pass
+    elif len(groups) > 1:
+        fig.tight_layout()
+    else:
+        _legend_below(fig, axes[0])
     fig.savefig(path + ".tmp.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     os.replace(path + ".tmp.png", path)

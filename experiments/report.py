@@ -207,10 +207,12 @@ def ablation_checks(summary: dict) -> list:
             verdict = "agrees with" if beaten else "is inconclusive against"
         else:
             verdict = "**disagrees** with" if rivals and len(beaten) == len(rivals) else "is inconclusive against"
-        others = ", ".join(f"{a['alpha']:g}" for a in beaten) or "none"
         where = "outside" if inside(best) else "inside"
+        beaten_alphas = ", ".join(f"{a['alpha']:g}" for a in beaten)
+        apart = (f"its interval is apart from those of alpha {beaten_alphas}" if beaten
+                 else "its interval overlaps those of every alpha")
         lines.append(f"{group}: the best {dict(COLUMNS)[key]} is at alpha {best['alpha']:g} ({cell(best[key])}); "
-                     f"its interval is apart from those of alpha {others} {where} [{lo:g}, {hi:g}]. At this "
+                     f"{apart} {where} [{lo:g}, {hi:g}]. At this "
                      f"training budget, this {verdict} the paper, which finds PR's optimum in [{lo:g}, {hi:g}] "
                      f"on Hopper.")
     return lines

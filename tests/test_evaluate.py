@@ -268,3 +268,29 @@ def test_a_grid_figures_legend_lies_below_its_axes_not_over_the_curves(tmp_path,
     assert legend_box.y1 <= ax.get_window_extent().y0  # wholly under the axes (the x label's side)
     assert len(fig.legends[0].get_texts()) == 6
     plt.close(fig)
+
+
+def test_an_alpha_ablations_curves_get_a_panel_per_arm_once_they_outnumber_the_colours(tmp_path, monkeypatch):
+    # Twelve curves on one axes repeat the colour cycle, so two arms' curves would look alike.
+    import matplotlib.pyplot as plt
+    from arjax import plots
+    drawn = []
+    monkeypatch.setattr(plots.plt, "close", lambda fig: drawn.append(fig))
+    grid = lambda labels: {"env": "hopper", "grid": "mass", "episodes": 3, "masses": [0.5, 1.0, 2.0],
+                           "noise_probs": [0.0], "methods": {label: {"mean": [[1.0]] * 3, "ci_low": [[0.0]] * 3,
+                                                                     "ci_high": [[2.0]] * 3, "seeds": [0]}
+                                                             for label in labels}}
+    sweep = [f"{m} N=10 param a={a:g}" for m in ("PR", "NR") for a in (0, 0.01, 0.05, 0.1, 0.15, 0.2)]
+    plots.plot_grid(grid(sweep), str(tmp_path / "sweep.png"))
+    plots.plot_grid(grid([f"arm {i}" for i in range(12)]), str(tmp_path / "arms.png"))
+    plots.plot_grid(grid(sweep[:6]), str(tmp_path / "one.png"))
+    by_panels, one_axes, one_arm = drawn
+    assert [ax.get_title() for ax in by_panels.axes] == ["PR N=10 param", "NR N=10 param"]
+    for ax in by_panels.axes:
+        assert [t.get_text() for t in ax.get_legend().get_texts()] == [
+            f"a={a:g} (1 seeds)" for a in (0, 0.01, 0.05, 0.1, 0.15, 0.2)]
+        assert len({line.get_color() for line in ax.get_lines()}) == 6
+    assert len(one_axes.axes) == 1 and len(one_arm.axes) == 1  # not sweeps, or within the colours
+    monkeypatch.undo()
+    for fig in drawn:
+        plt.close(fig)

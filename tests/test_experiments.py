@@ -427,7 +427,8 @@ def test_ablation_checks_place_prs_best_alpha_against_the_paper():
 
     line = check({0.01: 100, 0.1: 300, 0.15: 250, 0.2: 295})
     assert "alpha 0.1 (300 [290, 310])" in line and "alpha 0.01 outside" in line and " agrees with" in line
-    assert "is inconclusive against" in check({0.01: 100, 0.1: 300, 0.2: 295}, half=250)  # all overlap
+    overlapping = check({0.01: 100, 0.1: 300, 0.2: 295}, half=250)
+    assert "is inconclusive against" in overlapping and "overlaps those of every alpha outside" in overlapping
     assert "**disagrees**" in check({0.01: 100, 0.1: 150, 0.15: 160, 0.2: 400})  # apart from both inside
     assert "is inconclusive against" in check({0.05: 400, 0.1: 150, 0.15: 395})  # apart from 0.1 only
     # alpha 0 (the twin) is not in the paper's grid: it neither wins the check nor counts as a rival.
