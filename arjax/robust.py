@@ -19,16 +19,25 @@ A categorical critic (C51, beyond the paper) learns the return distribution on a
 The table's brackets carry over to distributions: PR's coin makes the joint policy's return distribution
 the alpha-mixture of the two players' distributions, and NR's is the distribution at the mixed action. The
 objectives read the distribution's mean, which is Q.
+
+``kind`` may also be ``Either(pr)``: PR where the traced bool ``pr`` holds, NR elsewhere, so that one vmapped
+program trains PR and NR members side by side (arjax.sweep). Each member computes what its own criterion
+computes; only NR's critic target reads its Q from a stacked pass shared with PR's two values.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 
 QFn = Callable[[jax.Array, jax.Array], jax.Array]
+
+
+class Either(NamedTuple):
+    """The criterion as data: PR where ``pr`` (a bool, traced) holds, else NR."""
+    pr: Any
 
 
 def mixed_action(alpha, actor_action, adversary_action):
@@ -41,6 +50,9 @@ def joint_action(kind: str, alpha, actor_action, adversary_action, adversary_act
 
     ``adversary_acts`` is the PR coin (bool, one per row, True w.p. alpha); it is ignored by NR and DDPG.
     """
+    if isinstance(kind, Either):
+        return jnp.where(kind.pr, joint_action("pr", alpha, actor_action, adversary_action, adversary_acts),
+                         joint_action("nr", alpha, actor_action, adversary_action))
     if kind == "baseline":
         return actor_action
     if kind == "nr":
@@ -78,6 +90,11 @@ def next_value(kind: str, alpha, q_target: QFn, next_obs, next_actor_action, nex
     """The bootstrap value of the joint target policy at s' (the bracket of the critic target). Given the
     return distributions over atoms instead of values (``event_dims=1``), the same bracket is the joint
     policy's return distribution: PR's coin makes it the alpha-mixture of the two players' distributions."""
+    if isinstance(kind, Either):  # one stacked pass: PR's two values, or NR's value at the mixed action twice
+        mixed = mixed_action(alpha, next_actor_action, next_adversary_action)
+        q_first, q_second = _q_pair(q_target, next_obs, jnp.where(kind.pr, next_actor_action, mixed),
+                                    jnp.where(kind.pr, next_adversary_action, mixed), event_dims)
+        return jnp.where(kind.pr, (1.0 - alpha) * q_first + alpha * q_second, q_first)
     if kind == "baseline":
         return q_target(next_obs, next_actor_action)
     if kind == "nr":
@@ -160,6 +177,10 @@ def smoothed(key, action, noise, clip):
 
 def actor_objective(kind: str, alpha, q: QFn, obs, actor_action, adversary_action=None):
     """The quantity the actor maximises (mean over the batch). The adversary's action is held fixed."""
+    if isinstance(kind, Either):
+        fixed = jax.lax.stop_gradient(adversary_action)
+        action = jnp.where(kind.pr, actor_action, mixed_action(alpha, actor_action, fixed))
+        return jnp.where(kind.pr, 1.0 - alpha, 1.0) * jnp.mean(q(obs, action))
     if kind == "baseline":
         return jnp.mean(q(obs, actor_action))
     if kind == "pr":
@@ -172,6 +193,10 @@ def actor_objective(kind: str, alpha, q: QFn, obs, actor_action, adversary_actio
 
 def adversary_objective(kind: str, alpha, q: QFn, obs, adversary_action, actor_action=None):
     """The quantity the adversary minimises (mean over the batch). The actor's action is held fixed."""
+    if isinstance(kind, Either):
+        fixed = jax.lax.stop_gradient(actor_action)
+        action = jnp.where(kind.pr, adversary_action, mixed_action(alpha, fixed, adversary_action))
+        return jnp.where(kind.pr, alpha, 1.0) * jnp.mean(q(obs, action))
     if kind == "pr":
         return alpha * jnp.mean(q(obs, adversary_action))
     if kind == "nr":

@@ -11,8 +11,11 @@ Which axes are vmapped, and why:
   paper's settings). With several ratios the update scan runs the largest N and a member of smaller N
   skips the rest (``arjax.train``): every member pays for the largest N's chain of updates, and in
   exchange the ratios share one compile and run side by side instead of one after another.
-- the method and the exploration pick different code, so each is its own program, run one after another
-  on the host.
+- the command line takes one method and one exploration. ``train_population``'s ``criteria`` makes them
+  an axis too, for PR and NR: each member's state says which it is (``make_trainer``'s
+  ``criterion_varies`` and ``exploration_varies``), and every member computes the branches of all of
+  them, keeping its own. The experiments use it for the alpha ablation's PR and NR and for the study of
+  exploration (``experiments.common.fuse_criteria``). DDPG's update round is other code: its own program.
 
 Memory is planned: the population is split into as few equal chunks as fit in the device's memory
 (the last chunk is padded with copies of its last member, whose results are dropped), and the plan is
@@ -37,7 +40,7 @@ from arjax.cli import (OneLineErrors, add_config_flags, add_distributed_flags, c
                        run_command, start_distributed)
 from arjax.metrics_log import add_tracking_flags, tracking_from_args
 from arjax.sweep_processes import die_with_parent
-from arjax.config import PRESETS, Config, ConfigError, validate
+from arjax.config import EXPLORATIONS, PRESETS, Config, ConfigError, validate
 from arjax.memory import MEMORY_FRACTION
 
 
@@ -180,7 +183,7 @@ def build_configs(args, platform: str):
 
 
 def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, learning_rates=None,
-                         shard: Optional[tuple] = None, mass_ranges=None) -> None:
+                         shard: Optional[tuple] = None, mass_ranges=None, criteria=None) -> None:
     """sweep.json names the sweep; a folder holding another sweep, or any sweep without --resume, is refused.
     A shard accepts the same sweep written by another shard (its own member folders are checked apart)."""
     from arjax.run_io import write_json_atomic
@@ -190,6 +193,8 @@ def prepare_sweep_folder(out: str, configs: dict, alphas, seeds, resume: bool, l
         spec["learning_rates"] = [list(map(float, lr)) for lr in learning_rates]
     if mass_ranges is not None:
         spec["mass_ranges"] = [None if m is None else list(map(float, m)) for m in mass_ranges]
+    if criteria is not None:
+        spec["criteria"] = [list(x) for x in criteria]
     path = os.path.join(out, "sweep.json")
     if os.path.exists(path):
         with open(path) as f:
@@ -219,18 +224,22 @@ def exact_number(x: float) -> str:
     return short if float(short) == x else repr(float(x))
 
 
-def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool, lrs=None, mass_range=None) -> str:
+def member_name(alpha: float, seed: int, ratio: int, several_ratios: bool, lrs=None, mass_range=None,
+                criterion=None) -> str:
     """``lrs`` (actor, adversary, critic) only where the sweep spans several learning rates, ``mass_range``
-    only where it spans several mass ranges (a member without one has none in its name)."""
+    only where it spans several mass ranges (a member without one has none in its name), ``criterion``
+    (method, exploration) only where it spans several."""
     return (f"a{exact_number(alpha)}-s{seed}" + (f"-N{ratio}" if several_ratios else "")
             + (f"-lr{exact_number(lrs[0])}-{exact_number(lrs[2])}" if lrs is not None else "")
-            + (f"-U{exact_number(mass_range[0])}-{exact_number(mass_range[1])}" if mass_range is not None else ""))
+            + (f"-U{exact_number(mass_range[0])}-{exact_number(mass_range[1])}" if mass_range is not None else "")
+            + (f"-{criterion[0]}-{criterion[1]}" if criterion is not None else ""))
 
 
-def member_list(ratios, grid, alphas, seeds, mass_ranges=(None,)) -> list:
-    """Every (alpha, seed, learning rates, N, mass range) member of a sweep, in the order its chunks and shards
-    take them."""
-    return [(a, s, lr, n, m) for m in mass_ranges for n in ratios for lr in grid for a in alphas for s in seeds]
+def member_list(ratios, grid, alphas, seeds, mass_ranges=(None,), criteria=(None,)) -> list:
+    """Every (alpha, seed, learning rates, N, mass range, (method, exploration)) member of a sweep, in the
+    order its chunks and shards take them."""
+    return [(a, s, lr, n, m, x) for x in criteria for m in mass_ranges for n in ratios for lr in grid
+            for a in alphas for s in seeds]
 
 
 def member_finished(folder: str, epochs: int) -> bool:
@@ -239,19 +248,21 @@ def member_finished(folder: str, epochs: int) -> bool:
     return checkpoint.latest_epoch(os.path.join(folder, "checkpoints")) == epochs
 
 
-def population_digest(config, members, several_mass_ranges: bool = False) -> str:
+def population_digest(config, members, several_mass_ranges: bool = False, several_criteria: bool = False) -> str:
     """Names one chunk's population: the program's config (alpha, seed and learning rates aside; its
     ratio the largest N) and its (alpha, seed, learning rates, N) list, with each member's mass range
-    where they differ."""
+    and (method, exploration) where they differ."""
     import hashlib
     text = json.dumps({"config": config.digest(),
-                       "members": [[float(a), int(s)] + [float(x) for x in lr] + [int(n)]
+                       "members": [[float(a), int(s)] + [float(v) for v in lr] + [int(n)]
                                    + ([None if m is None else list(map(float, m))] if several_mass_ranges else [])
-                                   for a, s, lr, n, m in members]})
+                                   + ([list(x)] if several_criteria else [])
+                                   for a, s, lr, n, m, x in members]})
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def population_trainer(config, members_per_device: int, ratio_varies: bool = False, mass_range_varies: bool = False):
+def population_trainer(config, members_per_device: int, ratio_varies: bool = False, mass_range_varies: bool = False,
+                       criterion_varies: bool = False, exploration_varies: bool = False):
     """The trainer for ``members_per_device`` members vmapped on one device. The vmap multiplies the env
     batch that jaxlib's CPU LAPACK sees, so on a CPU backend the envs step in chunks sized for all the
     members at once (``envs.cpu_env_batch_limit``); other backends step as before."""
@@ -260,17 +271,19 @@ def population_trainer(config, members_per_device: int, ratio_varies: bool = Fal
     c = config
     env = make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range,
                        parallel_copies=members_per_device)
-    return make_trainer(c, env, ratio_varies=ratio_varies, mass_range_varies=mass_range_varies)
+    return make_trainer(c, env, ratio_varies=ratio_varies, mass_range_varies=mass_range_varies,
+                        criterion_varies=criterion_varies, exploration_varies=exploration_varies)
 
 
 def train_population(config, alphas, seeds, out, progress=print, memory_fraction=MEMORY_FRACTION, trace_counter=None,
                      resume=False, max_epochs=None, devices=None, include_buffer=True, learning_rates=None,
-                     ratios=None, tracking=None, shard=None, plan_only=False, mass_ranges=None):
+                     ratios=None, tracking=None, shard=None, plan_only=False, mass_ranges=None, criteria=None):
     """Train every (alpha, seed) member of one config as vmapped programs. Returns member folders with
     their configs, keyed by (alpha, seed), extended by the (actor, adversary, critic) learning rates where
     ``learning_rates`` lists several such triples, by N where ``ratios`` lists several, and by the mass
-    range (None: no domain randomisation) where ``mass_ranges`` lists several (grid axes of the same
-    program; the config's own mass range is then not used).
+    range (None: no domain randomisation) where ``mass_ranges`` lists several, and by the (method,
+    exploration) pair where ``criteria`` lists several, of PR and NR (grid axes of the same program; the
+    config's own mass range, method and exploration are then not used).
 
     Every ``checkpoint_every`` epochs the whole chunk's stacked state is saved under
     ``out/population/`` (removed once the members' own final checkpoints are written); with ``resume`` a
@@ -302,20 +315,28 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     ranges = list(dict.fromkeys(None if m is None else tuple(map(float, m)) for m in mass_ranges)) if mass_ranges \
         else [config.mass_range]
     several_ranges = len(ranges) > 1
+    crits = list(dict.fromkeys(tuple(x) for x in criteria)) if criteria else [(config.method, config.exploration)]
+    several_criteria = len(crits) > 1
+    if several_criteria and any(m not in ("pr", "nr") for m, _ in crits):
+        raise ConfigError(f"criteria={crits!r}: one program trains PR and NR members together, not DDPG")
+    varies = dict(criterion_varies=len({m for m, _ in crits}) > 1, exploration_varies=len({x for _, x in crits}) > 1)
     # the program's update scan: the largest N; where the members randomise differently, each state carries its own
-    config = config.replace(ratio=ratios[-1], mass_range=None if several_ranges else config.mass_range)
-    trainer = make_trainer(config, ratio_varies=several_ratios, mass_range_varies=several_ranges)
+    config = config.replace(ratio=ratios[-1], mass_range=None if several_ranges else config.mass_range,
+                            method=crits[0][0], exploration=crits[0][1])
+    trainer = make_trainer(config, ratio_varies=several_ratios, mass_range_varies=several_ranges, **varies)
     grid = learning_rates or [(config.actor_lr, config.adversary_lr, config.critic_lr)]
     several_lrs = len(grid) > 1
-    members = shard_slice(member_list(ratios, [tuple(lr) for lr in grid], alphas, seeds, ranges), shard)
+    members = shard_slice(member_list(ratios, [tuple(lr) for lr in grid], alphas, seeds, ranges, crits), shard)
     if not members:
         progress(f"[sweep] shard {shard[0]}/{shard[1]} has no members: there are fewer members than shards")
         return {}
-    key_of = lambda a, s, lr, n, m: ((a, s) + ((lr,) if several_lrs else ()) + ((n,) if several_ratios else ())
-                                     + ((m,) if several_ranges else ()))
-    name_of = lambda a, s, lr, n, m: member_name(a, s, n, several_ratios, lr if several_lrs else None,
-                                                 m if several_ranges else None)
+    key_of = lambda a, s, lr, n, m, x: ((a, s) + ((lr,) if several_lrs else ()) + ((n,) if several_ratios else ())
+                                        + ((m,) if several_ranges else ()) + ((x,) if several_criteria else ()))
+    name_of = lambda a, s, lr, n, m, x: member_name(a, s, n, several_ratios, lr if several_lrs else None,
+                                                    m if several_ranges else None, x if several_criteria else None)
     tag = "baseline" if config.method == "baseline" else "N=" + ",".join(map(str, ratios))  # DDPG has no N
+    if several_criteria:
+        tag += " " + ",".join(f"{m}/{x}" for m, x in crits)
     member_terms = state_terms(jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
     member_bytes = sum(member_terms.values())
     mesh = make_mesh(devices)
@@ -329,11 +350,12 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     per_chunk = -(-per_chunk // n_dev) * n_dev  # whole members per device
     n_chunks = -(-len(members) // per_chunk)
     if per_chunk // n_dev > 1:
-        trainer = population_trainer(config, per_chunk // n_dev, several_ratios, several_ranges)
+        trainer = population_trainer(config, per_chunk // n_dev, several_ratios, several_ranges, **varies)
     progress(f"[sweep {tag}] {len(members)} members ({len(alphas)} alphas x {len(seeds)} seeds"
              + (f" x {len(grid)} learning-rate triples" if several_lrs else "")
              + (f" x {len(ratios)} ratios, one program scanning N={ratios[-1]}" if several_ratios else "")
-             + (f" x {len(ranges)} mass ranges" if several_ranges else "") + "), "
+             + (f" x {len(ranges)} mass ranges" if several_ranges else "")
+             + (f" x {len(crits)} criteria" if several_criteria else "") + "), "
              f"{config.epochs} epochs ({config.epochs * config.steps_per_epoch * config.num_envs:,} env steps), "
              f"{'/'.join(f'{config.replace(ratio=r).critic_updates:,}' for r in ratios)} critic updates and "
              f"{member_bytes / 2**20:.0f} MiB each: {n_chunks} chunk(s) of {per_chunk}"
@@ -355,8 +377,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         return jax.random.split(jax.random.PRNGKey(seed))
 
     @counted
-    def start(k_init, alpha, lrs, n, mass_range):
-        return trainer.prefill(trainer.init(k_init, alpha, tuple(lrs), n, mass_range))
+    def start(k_init, alpha, lrs, n, mass_range, pr, exploration_index):
+        return trainer.prefill(trainer.init(k_init, alpha, tuple(lrs), n, mass_range, pr, exploration_index))
 
     @counted
     def epoch(ts):
@@ -365,7 +387,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
     shardings = metric_shardings = None
     if mesh is not None:  # each chunk's members split over the devices (arjax.sharding)
         shape = jax.eval_shape(jax.vmap(start), jnp.zeros((per_chunk, 2), jnp.uint32), jnp.zeros(per_chunk),
-                               jnp.zeros((per_chunk, 3)), jnp.zeros(per_chunk, jnp.int32), jnp.zeros((per_chunk, 2)))
+                               jnp.zeros((per_chunk, 3)), jnp.zeros(per_chunk, jnp.int32), jnp.zeros((per_chunk, 2)),
+                               jnp.zeros(per_chunk, bool), jnp.zeros(per_chunk, jnp.int32))
         shardings = population_shardings(shape, mesh)
         metric_shardings = population_shardings(jax.eval_shape(jax.vmap(epoch), shape)[1], mesh)
     start_v = jit_state_fn(jax.vmap(start), shardings)
@@ -385,41 +408,46 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         lrs_arr = jnp.asarray([m[2] for m in part], jnp.float32)
         ratios_arr = jnp.asarray([m[3] for m in part], jnp.int32)
         ranges_arr = jnp.asarray([NO_MASS_RANGE if m[4] is None else m[4] for m in part], jnp.float32)
+        pr_arr = jnp.asarray([m[5][0] == "pr" for m in part], bool)
+        explorations_arr = jnp.asarray([EXPLORATIONS.index(m[5][1]) for m in part], jnp.int32)
+        inputs = (k_inits, alphas_arr, lrs_arr, ratios_arr, ranges_arr, pr_arr, explorations_arr)
         pop_dir = os.path.join(out, "population", (f"shard{shard[0]}-of-{shard[1]}-" if shard else "")
                                + f"N{'-'.join(map(str, ratios))}-chunk{chunk}")
-        pop_digest = population_digest(config, part, several_ranges)
+        pop_digest = population_digest(config, part, several_ranges, several_criteria)
         finished = resume and all(member_finished(os.path.join(out, name_of(*m)), config.epochs) for m in part[:real])
         done = checkpoint.latest_epoch(pop_dir) if resume else None
         wall_before = 0.0  # the members of a chunk share one clock
         kept_rows = {}
-        for a, s, lr, n, mr in part[:real]:
-            folder = os.path.join(out, name_of(a, s, lr, n, mr))
+        for a, s, lr, n, mr, x in part[:real]:
+            folder = os.path.join(out, name_of(a, s, lr, n, mr, x))
             if not resume and os.path.exists(os.path.join(folder, "config.json")):
                 raise ConfigError(f"member folder {folder!r} already holds a run; pass --resume to continue it")
             os.makedirs(folder, exist_ok=True)
             member_cfg = config.replace(alpha=float(a), seed=int(s), actor_lr=float(lr[0]),
-                                        adversary_lr=float(lr[1]), critic_lr=float(lr[2]), ratio=int(n), mass_range=mr)
+                                        adversary_lr=float(lr[1]), critic_lr=float(lr[2]), ratio=int(n), mass_range=mr,
+                                        method=x[0], exploration=x[1])
             write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds}
                              | ({"learning_rates": [list(g) for g in grid]} if several_lrs else {})
                              | ({"ratios": ratios} if several_ratios else {})
-                             | ({"mass_ranges": ranges} if several_ranges else {}))
-            folders[key_of(a, s, lr, n, mr)] = (folder, member_cfg)
+                             | ({"mass_ranges": ranges} if several_ranges else {})
+                             | ({"criteria": [list(c) for c in crits]} if several_criteria else {}))
+            folders[key_of(a, s, lr, n, mr, x)] = (folder, member_cfg)
             if finished:
                 continue
             metrics = os.path.join(folder, "metrics.jsonl")
             if done is not None:
                 wall_before = truncate_metrics(metrics, done)
-                kept_rows[(a, s, lr, n, mr)] = read_metrics(metrics)
+                kept_rows[(a, s, lr, n, mr, x)] = read_metrics(metrics)
         if finished:
             progress(f"[sweep {tag}] chunk {chunk} already finished: skipped")
             shutil.rmtree(pop_dir, ignore_errors=True)  # left by a kill after the members' final writes
             continue
         t_start = time.time()
-        abstract = jax.eval_shape(start_v, k_inits, alphas_arr, lrs_arr, ratios_arr, ranges_arr)
+        abstract = jax.eval_shape(start_v, *inputs)
 
         def start_state():
             if done is None:
-                return jax.block_until_ready(start_v(k_inits, alphas_arr, lrs_arr, ratios_arr, ranges_arr)), 0
+                return jax.block_until_ready(start_v(*inputs)), 0
             return resume_state(pop_dir, abstract, pop_digest, placer(shardings), refill_v, config, progress,
                                 f"[sweep {tag}] chunk {chunk} ", stacked=True)
 
@@ -443,17 +471,18 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         def save_members(host):
             """The final state, into each member's own checkpoints: the exported policies first (small), so
             that a kill during the checkpoints' writes still leaves every member's policy to evaluate."""
-            members_now = [(m, *folders[key_of(*m)], jax.tree.map(lambda x: x[i], host)._replace(mass_range=None))
-                           for i, m in enumerate(part[:real])]  # as its config trained alone: the config's range
+            # each as its config trained alone: the config's mass range, method and exploration
+            members_now = [(m, *folders[key_of(*m)], jax.tree.map(lambda x: x[i], host)._replace(
+                mass_range=None, pr=None, exploration=None)) for i, m in enumerate(part[:real])]
             for _, folder, member_cfg, member in members_now:
                 export.export_policy(os.path.join(folder, export.LATEST), member.actor, member.obs_stats, member_cfg,
                                      config.epochs, adversary=member.adversary if config.uses_adversary else None)
             t_writes = time.time()
-            for (a, s, lr, n, _), folder, member_cfg, member in members_now:
+            for (a, s, lr, n, _, _), folder, member_cfg, member in members_now:
                 checkpoint.save(os.path.join(folder, "checkpoints"), config.epochs, member, member_cfg.digest(),
                                 include_buffer)
                 plot_curve(read_metrics(os.path.join(folder, "metrics.jsonl")), os.path.join(folder, "curve.png"),
-                           title=f"{config.env} {config.method} alpha={a} seed={s} N={n}"
+                           title=f"{config.env} {member_cfg.method} alpha={a} seed={s} N={n}"
                                  + (f" lr={lr[0]:g}/{lr[2]:g}" if several_lrs else ""))
             progress(f"[sweep {tag}] chunk {chunk}: {real} members' final checkpoints written in "
                      f"{time.time() - t_writes:.1f}s" + (" (with their replay buffers)" if include_buffer else ""))
@@ -563,12 +592,13 @@ def merged_members(out: str) -> dict:
         raise ConfigError(f"out={out!r} holds no sweep (no sweep.json) to merge")
     with open(path) as f:
         spec = json.load(f)
-    if spec.get("mass_ranges"):  # fused programs of experiments.fair, which summarises them itself
-        raise ConfigError(f"the sweep in {out!r} spans several mass ranges; --merge summarises a sweep of one range")
+    if spec.get("mass_ranges") or spec.get("criteria"):  # fused programs of the experiments, which summarise them
+        raise ConfigError(f"the sweep in {out!r} spans several mass ranges or criteria; --merge summarises a sweep "
+                          f"of one range and one criterion")
     grid = [tuple(lr) for lr in spec["learning_rates"]] if spec.get("learning_rates") else [None]
     several_ratios = len(spec["configs"]) > 1
     groups, missing = {}, []
-    for a, seed, lr, ratio, _ in member_list(sorted(int(r) for r in spec["configs"]), grid, spec["alphas"],
+    for a, seed, lr, ratio, _, _ in member_list(sorted(int(r) for r in spec["configs"]), grid, spec["alphas"],
                                              spec["seeds"]):
         folder = os.path.join(out, member_name(a, seed, ratio, several_ratios, lr))
         cfg = read_config(folder) if os.path.exists(os.path.join(folder, "config.json")) else None

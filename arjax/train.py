@@ -16,7 +16,9 @@ parameters, on the mean gradient of its batches: a chain of 1 instead of N + 1.
 ``method='baseline'`` is DDPG: each round is one actor and one critic update, and the adversary is
 never consulted. ``alpha``, the three learning rates and N live in the TrainState, and with
 ``mass_range_varies`` the domain randomisation's mass range too, so a population of states that differ in
-them can be vmapped (arjax.sweep). With
+them can be vmapped (arjax.sweep); with ``criterion_varies`` the criterion (PR or NR) too, and with
+``exploration_varies`` the exploration (none, OU or parameter noise), each a member's own data picking what
+it computes, so one program trains PR and NR members of several explorations. With
 ``ratio_varies`` the round scans ``config.ratio`` major updates and a state whose N is smaller keeps
 its networks, optimiser states and update count through the rest: the same updates as a run of its own
 N, at the cost of the largest N's chain for every member.
@@ -40,7 +42,7 @@ import jax.numpy as jnp
 import optax
 
 from arjax import exploration, normalizer, replay, robust
-from arjax.config import Config
+from arjax.config import EXPLORATIONS, Config
 from arjax.envs import VecEnv, make_vec_env, perturb_action
 from arjax.grid import make_batch_return
 from arjax.networks import networks_of, soft_update
@@ -107,6 +109,8 @@ class TrainState(NamedTuple):
     # (2,) float32 (lo, hi) of the member's domain randomisation under make_trainer's mass_range_varies
     # (NO_MASS_RANGE: none), so that one program can train randomised and nominal members; else None
     mass_range: Any = None
+    pr: Any = None  # bool scalar under make_trainer's criterion_varies: PR, else NR; else None
+    exploration: Any = None  # int32 scalar, an index of EXPLORATIONS, under exploration_varies; else None
 
 
 def deterministic_policy(policy_apply, config: Config):
@@ -123,6 +127,14 @@ def descend(tx, params, grads, opt, lr):
     traced learning rate ``lr``."""
     direction, opt = tx.update(grads, opt, params)
     return optax.apply_updates(params, jax.tree.map(lambda d: -lr * d, direction)), opt
+
+
+def pick(flag, on, off):
+    """``on()`` where ``flag`` holds, else ``off()``: a Python bool (a config's choice) computes one branch,
+    a traced bool (a member's own) both, selected leaf by leaf."""
+    if isinstance(flag, bool):
+        return on() if flag else off()
+    return jax.tree.map(lambda x, y: jnp.where(flag, x, y), on(), off())
 
 
 def count_nonfinite(tree) -> jax.Array:
@@ -148,10 +160,15 @@ UPDATED_BY_AN_UPDATE = ("actor", "adversary", "critic", "actor_opt", "adversary_
 
 
 def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool = False,
-                 mass_range_varies: bool = False) -> Trainer:
+                 mass_range_varies: bool = False, criterion_varies: bool = False,
+                 exploration_varies: bool = False) -> Trainer:
     """``ratio_varies``: states may carry any N <= ``config.ratio`` (see the module docstring).
-    ``mass_range_varies``: each state carries its own domain randomisation, which replaces the config's."""
+    ``mass_range_varies``: each state carries its own domain randomisation, which replaces the config's.
+    ``criterion_varies`` (PR or NR, not DDPG) and ``exploration_varies``: each state carries its own, which
+    replaces the config's method or exploration."""
     c = config
+    if criterion_varies and not c.uses_adversary:
+        raise ValueError("criterion_varies picks PR or NR per member; DDPG has no adversary")
     kind = c.method  # the criterion of robust.py: pr | nr | baseline
     env = env or make_vec_env(c.env, c.resolved_backend, c.episode_length, c.ls_iterations, c.mass_range)
     nets = networks_of(c, env.obs_size, env.action_size)
@@ -170,6 +187,14 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
 
     def norm(ts, obs):
         return normalizer.normalize(ts.obs_stats, obs, c.obs_clip, c.obs_norm)
+
+    def criterion(ts):
+        """robust.py's kind: the config's, or the state's own under ``criterion_varies``."""
+        return robust.Either(ts.pr) if criterion_varies else kind
+
+    def explores(ts, name):
+        """Whether the state explores by ``name``: a Python bool from the config, or a traced one."""
+        return ts.exploration == EXPLORATIONS.index(name) if exploration_varies else c.exploration == name
 
     categorical = c.critic_atoms > 0
     support = jnp.linspace(c.critic_v_min, c.critic_v_max, c.critic_atoms) if categorical else None
@@ -192,9 +217,12 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
         return robust.first_twin(q_of(params)) if td3 else q_of(params)
 
     # ------------------------------------------------------------------ init
-    def init(key, alpha=c.alpha, learning_rates=None, ratio=c.ratio, mass_range=None) -> TrainState:
+    def init(key, alpha=c.alpha, learning_rates=None, ratio=c.ratio, mass_range=None, pr=c.method == "pr",
+             exploration_index=None) -> TrainState:
         """``learning_rates`` (actor, adversary, critic) default to the config's; ``mass_range`` (lo, hi),
-        read under ``mass_range_varies`` only, to the config's (NO_MASS_RANGE where it has none)."""
+        read under ``mass_range_varies`` only, to the config's (NO_MASS_RANGE where it has none); ``pr`` and
+        ``exploration_index`` (of EXPLORATIONS), read under ``criterion_varies`` and ``exploration_varies``
+        only, to the config's method and exploration."""
         k_actor, k_adv, k_critic, k_env, k_na, k_nb, key = jax.random.split(key, 7)
         actor, adversary, critic = nets.policy_init(k_actor), nets.policy_init(k_adv), nets.critic_init(k_critic)
         env_state = env.reset(k_env, jnp.full((n_envs,), c.mass_scale, jnp.float32))
@@ -208,7 +236,8 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
                           last_returns=jnp.zeros((n_probe,)), last_started_at=zero)
         row = Transition(obs=jnp.zeros(env.obs_size), action=jnp.zeros(env.action_size), reward=jnp.zeros(()),
                          next_obs=jnp.zeros(env.obs_size), discount=jnp.zeros(()))
-        pn_groups = groups if c.exploration == "param" else 1
+        if exploration_index is None:
+            exploration_index = EXPLORATIONS.index(c.exploration)
         lrs = (c.actor_lr, c.adversary_lr, c.critic_lr) if learning_rates is None else learning_rates
         return TrainState(
             actor=actor, adversary=adversary, critic=critic,
@@ -217,14 +246,18 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             critic_opt=critic_tx.init(critic),
             obs_stats=normalizer.init(env.obs_size), buffer=replay.init(row, c.replay_capacity), env=env_state,
             ou=exploration.ou_init(n_envs, env.action_size),
-            actor_noise=exploration.param_noise_init(k_na, actor, c.param_sigma, pn_groups),
-            adversary_noise=exploration.param_noise_init(k_nb, adversary, c.param_sigma, pn_groups),
+            # every exploration draws the perturbations, unused but by param, so that a member of any
+            # exploration has the same state in a program of several as alone
+            actor_noise=exploration.param_noise_init(k_na, actor, c.param_sigma, groups),
+            adversary_noise=exploration.param_noise_init(k_nb, adversary, c.param_sigma, groups),
             alpha=jnp.asarray(alpha, jnp.float32), key=key,
             env_steps=jnp.asarray(0, jnp.int32), grad_steps=jnp.asarray(0, jnp.int32), probe=probe,
             learning_rates=LearningRates(*(jnp.asarray(lr, jnp.float32) for lr in lrs)),
             ratio=jnp.asarray(ratio, jnp.int32),
             mass_range=jnp.asarray(mass_range if mass_range is not None else c.mass_range or NO_MASS_RANGE,
-                                   jnp.float32) if mass_range_varies else None)
+                                   jnp.float32) if mass_range_varies else None,
+            pr=jnp.asarray(pr, bool) if criterion_varies else None,
+            exploration=jnp.asarray(exploration_index, jnp.int32) if exploration_varies else None)
 
     # ------------------------------------------------------------------ updates
     def critic_targets(ts: TrainState, batch: Transition, key=None):
@@ -241,10 +274,10 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             if c.uses_adversary:
                 next_abar = robust.smoothed(k_abar, next_abar, c.target_noise, c.target_noise_clip)
         if categorical:
-            return robust.distributional_critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount,
+            return robust.distributional_critic_target(criterion(ts), ts.alpha, c.gamma, batch.reward, batch.discount,
                                                        distribution_of(ts.critic_target), support, next_obs,
                                                        next_a, next_abar, twin=td3)
-        return robust.critic_target(kind, ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
+        return robust.critic_target(criterion(ts), ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
                                     next_obs, next_a, next_abar, twin=td3)
 
     def critic_loss_fn(params, ts: TrainState, batch: Transition, y):
@@ -254,13 +287,13 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
 
     def actor_loss_fn(params, ts: TrainState, batch: Transition):
         obs = norm(ts, batch.obs)
-        abar = pi(ts.adversary, obs) if kind == "nr" else None
-        return -robust.actor_objective(kind, ts.alpha, policy_q(ts.critic), obs, pi(params, obs), abar)
+        abar = pi(ts.adversary, obs) if kind == "nr" or criterion_varies else None
+        return -robust.actor_objective(criterion(ts), ts.alpha, policy_q(ts.critic), obs, pi(params, obs), abar)
 
     def adversary_loss_fn(params, ts: TrainState, batch: Transition):
         obs = norm(ts, batch.obs)
-        a = pi(ts.actor, obs) if kind == "nr" else None
-        return robust.adversary_objective(kind, ts.alpha, policy_q(ts.critic), obs, pi(params, obs), a)
+        a = pi(ts.actor, obs) if kind == "nr" or criterion_varies else None
+        return robust.adversary_objective(criterion(ts), ts.alpha, policy_q(ts.critic), obs, pi(params, obs), a)
 
     def critic_update(ts: TrainState, batch: Transition, y):
         loss, grads = jax.value_and_grad(critic_loss_fn)(ts.critic, ts, batch, y)
@@ -396,19 +429,15 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
     def act(ts: TrainState, obs_n, key):
         """The executed action of Algorithm 1 under the configured exploration."""
         k_coin, k_pert = jax.random.split(key)
-        if c.exploration == "param":
-            a = exploration.grouped_apply(pi, exploration.perturbed_params(ts.actor_noise, ts.actor), obs_n, groups)
-        else:
-            a = pi(ts.actor, obs_n)
-        if c.exploration == "ou":
-            a = a + ts.ou
+        param, ou = explores(ts, "param"), explores(ts, "ou")
+        a = pick(param, lambda: exploration.grouped_apply(
+            pi, exploration.perturbed_params(ts.actor_noise, ts.actor), obs_n, groups), lambda: pi(ts.actor, obs_n))
+        a = pick(ou, lambda: a + ts.ou, lambda: a)
         if acts_with_adversary:
-            if c.exploration == "param" and c.noisy_adversary:
-                abar = exploration.grouped_apply(
-                    pi, exploration.perturbed_params(ts.adversary_noise, ts.adversary), obs_n, groups)
-            else:
-                abar = pi(ts.adversary, obs_n)
-            a = robust.executed_action(kind, ts.alpha, a, abar, k_coin, (n_envs,))
+            abar = pick(param if c.noisy_adversary else False, lambda: exploration.grouped_apply(
+                pi, exploration.perturbed_params(ts.adversary_noise, ts.adversary), obs_n, groups),
+                lambda: pi(ts.adversary, obs_n))
+            a = robust.executed_action(criterion(ts), ts.alpha, a, abar, k_coin, (n_envs,))
         else:
             a = jnp.clip(a, -1.0, 1.0)
         if c.train_action_noise_prob > 0:
@@ -477,9 +506,8 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
                 env_state = env_state._replace(mass=env_state.mass.at[n_envs:].set(1.0))
         transition = Transition(obs=res.obs, action=action, reward=res.reward, next_obs=res.next_obs,
                                 discount=1.0 - res.terminal.astype(jnp.float32))
-        ou = ts.ou
-        if c.exploration == "ou":
-            ou = exploration.ou_reset_done(exploration.ou_step(ou, k_ou, c.ou_theta, c.ou_sigma, c.ou_dt), res.done)
+        ou = pick(explores(ts, "ou"), lambda: exploration.ou_reset_done(
+            exploration.ou_step(ts.ou, k_ou, c.ou_theta, c.ou_sigma, c.ou_dt), res.done), lambda: ts.ou)
         ts = ts._replace(env=env_state, ou=ou, key=key, buffer=replay.insert(ts.buffer, transition),
                          obs_stats=normalizer.update(ts.obs_stats, res.obs), env_steps=ts.env_steps + n_envs)
         metrics = {"episodes": jnp.sum(res.done), "return_sum": jnp.sum(jnp.where(res.done, res.episode_return, 0.0)),
@@ -491,12 +519,16 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             smooth_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(round_keys)
             ts, upd = jax.lax.scan(update_round, ts, (batches, smooth_keys))
             metrics.update({k: jnp.mean(v) for k, v in upd.items()})
-            if c.exploration == "param":
+            param = explores(ts, "param")
+            if param is not False:
                 k_adapt, k_draw = jax.random.split(k_noise)
                 periods = ts.grad_steps // c.param_adapt_every - updates_before // c.param_adapt_every
-                ts = jax.lax.cond(periods > 0, adapt_param_noise, lambda t, k, p: t, ts, k_adapt, periods)
+                noisy = jax.lax.cond(periods > 0, adapt_param_noise, lambda t, k, p: t, ts, k_adapt, periods)
                 due = (ts.env_steps // n_envs) % c.param_interval == 0
-                ts = jax.lax.cond(due, redraw_param_noise, lambda t, k: t, ts, k_draw)
+                noisy = jax.lax.cond(due, redraw_param_noise, lambda t, k: t, noisy, k_draw)
+                ts = ts._replace(actor_noise=pick(param, lambda: noisy.actor_noise, lambda: ts.actor_noise),
+                                 adversary_noise=pick(param, lambda: noisy.adversary_noise,
+                                                      lambda: ts.adversary_noise))
         if n_probe:
             ts = probe_window(ts)
         return ts, metrics

@@ -338,6 +338,26 @@ def programs(arms: Sequence[Arm], base: Config) -> List[List[Tuple[Arm, Config]]
         for a, c in group:
             by_alphas.setdefault(a.alphas, []).append((a, c))
         out.extend(by_alphas.values())
+    return fuse_criteria(out)
+
+
+def fuse_criteria(groups: List[List[Tuple[Arm, Config]]]) -> List[List[Tuple[Arm, Config]]]:
+    """PR and NR programs that differ only in the method and the exploration, with the same (N, mass range,
+    alpha) cells, train as one program (``train_population``'s ``criteria``) where together they are every
+    (method, exploration) pair of their methods and explorations: the alpha ablation's PR and NR, or a
+    study of exploration. Other programs stay as they are."""
+    merged: Dict[tuple, List[List[Tuple[Arm, Config]]]] = {}
+    for group in groups:
+        c = group[0][1]
+        cells = frozenset((c.ratio, c.mass_range, alpha) for a, c in group for alpha in a.alphas)
+        key = (c.replace(method="pr", exploration="param", ratio=1, mass_range=None), cells) \
+            if c.method in ("pr", "nr") else (id(group),)
+        merged.setdefault(key, []).append(group)
+    out = []
+    for parts in merged.values():
+        pairs = {program_criteria(g)[0] for g in parts}
+        full = pairs == {(m, x) for m, _ in pairs for _, x in pairs}
+        out.extend([[member for g in parts for member in g]] if len(parts) > 1 and full else parts)
     return out
 
 
@@ -353,9 +373,15 @@ def program_mass_ranges(group: Sequence[Tuple[Arm, Config]]) -> list:
     return list(dict.fromkeys(c.mass_range for _, c in group))
 
 
+def program_criteria(group: Sequence[Tuple[Arm, Config]]) -> list:
+    return list(dict.fromkeys((c.method, c.exploration) for _, c in group))
+
+
 def program_members(group: Sequence[Tuple[Arm, Config]], seeds: int) -> int:
-    """How many members a program vmaps: each of its (N, mass range, alpha) cells at every seed."""
-    return len(program_ratios(group)) * len(program_mass_ranges(group)) * len(program_alphas(group)) * seeds
+    """How many members a program vmaps: each of its (method and exploration, N, mass range, alpha) cells at
+    every seed."""
+    return (len(program_criteria(group)) * len(program_ratios(group)) * len(program_mass_ranges(group))
+            * len(program_alphas(group)) * seeds)
 
 
 def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int], runs_dir: str,
@@ -368,26 +394,30 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
     from arjax.sweep import prepare_sweep_folder, train_population
     members = {}
     for group in programs(arms, base):
-        ranges = program_mass_ranges(group)
-        several_ranges = len(ranges) > 1
+        ranges, criteria = program_mass_ranges(group), program_criteria(group)
+        several_ranges, several_criteria = len(ranges) > 1, len(criteria) > 1
         # where the members randomise differently, each carries its own range and the program's config none
         config = group[0][1].replace(mass_range=None) if several_ranges else group[0][1]
         ratios, alphas = program_ratios(group), program_alphas(group)
         arm_dir = os.path.join(runs_dir, "+".join(slug(a.label) for a, _ in group))
-        prepare_sweep_folder(arm_dir, {c.ratio: c.replace(mass_range=config.mass_range) for _, c in group}, alphas,
-                             seeds, resume=True, mass_ranges=ranges if several_ranges else None)
+        prepare_sweep_folder(arm_dir, {c.ratio: c.replace(mass_range=config.mass_range, method=config.method,
+                                                          exploration=config.exploration) for _, c in group},
+                             alphas, seeds, resume=True, mass_ranges=ranges if several_ranges else None,
+                             criteria=criteria if several_criteria else None)
         progress(f"[{name}] arm{'s' if len(group) > 1 else ''} {', '.join(a.label for a, _ in group)}: alphas "
                  f"{alphas} x {len(seeds)} seeds{f' x N in {ratios}' if len(ratios) > 1 else ''}, "
                  f"{config.total_steps:,} env steps and "
                  f"{'/'.join(f'{n:,}' for n in dict.fromkeys(c.critic_updates for _, c in group))} critic updates each")
         trained = train_population(config, alphas, list(seeds), arm_dir, progress=progress, resume=True, ratios=ratios,
                                    include_buffer=include_buffer, memory_fraction=memory_fraction,
-                                   mass_ranges=ranges if several_ranges else None)
-        folder_of = {(mc.ratio, mc.mass_range, mc.alpha, mc.seed): folder for folder, mc in trained.values()}
+                                   mass_ranges=ranges if several_ranges else None,
+                                   criteria=criteria if several_criteria else None)
+        folder_of = {(mc.method, mc.exploration, mc.ratio, mc.mass_range, mc.alpha, mc.seed): folder
+                     for folder, mc in trained.values()}
         for a, c in group:
             for alpha in a.alphas:
-                members[a.member_label(alpha)] = (a, alpha, [folder_of[(c.ratio, c.mass_range, float(alpha), s)]
-                                                             for s in seeds])
+                members[a.member_label(alpha)] = (a, alpha, [folder_of[(c.method, c.exploration, c.ratio, c.mass_range,
+                                                                        float(alpha), s)] for s in seeds])
     return members
 
 

@@ -9,7 +9,8 @@ paper's grid is alpha in {0.01, ..., 0.2} and N in {2, 5, 10, 20}; alpha 0 adds 
 on the same schedule, and N 1 the ratio of NR's main runs. ``--methods``, ``--ratios``, ``--explorations``
 and ``--alphas`` replace one axis of the grid (e.g. N at alpha 0.1 alone: ``--ratios 1,2,5,10,20
 --alphas 0.1``); the alpha figure and the check of PR's best alpha need two alphas or more.
-Each (method, exploration) trains its N x alphas x seeds as one vmapped program. Writes
+The whole grid (methods x explorations x N x alphas x seeds) trains as one vmapped program: each member
+carries its own criterion, exploration, N and alpha (experiments.common.fuse_criteria). Writes
 ``results/hopper_ablation/``: summary.json, ``alpha_ablation.png`` (nominal return vs alpha, one line
 per method/N/exploration, 95% CI over seeds) and the evaluation grids (see experiments/common.py).
 """

@@ -345,9 +345,10 @@ def test_ablation_arms_and_table():
 def test_arms_that_differ_only_in_n_are_one_program(tmp_path):
     from experiments.common import arm, programs, run_experiment
     from experiments.hopper_ablation import arms
-    groups = programs(arms(True), tiny())
-    assert [[c.ratio for _, c in g] for g in groups] == [[1, 2, 5, 10, 20]] * 6
-    assert len({(c.method, c.exploration) for g in groups for _, c in g}) == 6
+    # the full grid: every (method, exploration) of PR and NR at every N, so one program (fuse_criteria)
+    (group,) = programs(arms(True), tiny())
+    assert [c.ratio for _, c in group] == [1, 2, 5, 10, 20] * 6
+    assert len({(c.method, c.exploration) for _, c in group}) == 6
     with pytest.raises(ConfigError, match="same config"):
         programs([arm("a", method="pr"), arm("b", method="pr")], tiny())
     lines = []
@@ -371,6 +372,31 @@ def test_arms_that_differ_only_in_n_are_one_program(tmp_path):
     odd = programs([arm("PR N=5", method="pr", ratio=5), arm("PR N=10 twin", alphas=(0.0,), method="pr", ratio=10)],
                    tiny())
     assert [[(a.label, c.ratio) for a, c in g] for g in odd] == [[("PR N=5", 5)], [("PR N=10 twin", 10)]]
+
+
+def test_pr_and_nr_arms_are_one_program_only_where_they_cover_every_method_and_exploration(tmp_path):
+    from experiments.common import arm, programs, run_experiment
+    pair = lambda m, x, n=2, alphas=(0.0, 0.1): arm(f"{m} {x} N={n}", alphas=alphas, alpha_axis=True, method=m,
+                                                    exploration=x, ratio=n)
+    labels = lambda groups: [[a.label for a, _ in g] for g in groups]
+    assert labels(programs([pair("pr", "param"), pair("nr", "param")], tiny())) == [["pr param N=2", "nr param N=2"]]
+    # PR with parameter noise and NR with OU would also train PR with OU and NR with parameter noise: apart
+    assert labels(programs([pair("pr", "param"), pair("nr", "ou")], tiny())) == [["pr param N=2"], ["nr ou N=2"]]
+    # other cells (experiments.fair's pairs: N 10 and N 1), or DDPG, stay apart
+    assert len(programs([pair("pr", "param", 10), pair("nr", "param", 1)], tiny())) == 2
+    assert len(programs([pair("pr", "param", alphas=(0.1,)), pair("nr", "param")], tiny())) == 2
+    assert len(programs([pair("pr", "param"), arm("DDPG", alphas=(0.0,), method="baseline")], tiny())) == 2
+    lines = []
+    summary = run_experiment("criteria", tiny(), [pair("pr", "param", alphas=(0.1,)), pair("nr", "ou", alphas=(0.1,)),
+                                                   pair("pr", "ou", alphas=(0.1,)), pair("nr", "param", alphas=(0.1,))],
+                             [0], str(tmp_path / "runs"), str(tmp_path / "out"), ("mass",), episodes=1,
+                             progress=lines.append, command="test")
+    assert sum(line.startswith("[sweep N=2 pr/param,nr/ou,pr/ou,nr/param] 4 members") for line in lines) == 1, lines
+    for m in ("pr", "nr"):
+        for x in ("param", "ou"):
+            (run,) = summary["arms"][f"{m} {x} N=2 a=0.1"]["runs"]
+            config = json.loads(open(f"{run}/config.json").read())["config"]
+            assert (config["method"], config["exploration"]) == (m, x) and run.endswith(f"-{m}-{x}")
 
 
 def test_deeper_checks_compare_twins_with_the_paper():

@@ -486,8 +486,9 @@ def test_plan_prints_the_programs_and_trains_nothing(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("module, argv, first", [
-    ("hopper_ablation", ["--full"], "[hopper_ablation hopper] program 1 of 6: PR N=1 none, PR N=2 none, PR N=5 none, "
-                                    "PR N=10 none, PR N=20 none: 150 members"),
+    # PR and NR of every N and exploration: one program (experiments.common.fuse_criteria)
+    ("hopper_ablation", ["--full"], "[hopper_ablation hopper] program 1 of 1: PR N=1 none, PR N=2 none, PR N=5 none, "
+                                    "PR N=10 none, PR N=20 none, PR N=1 ou"),
     ("deeper", [], "[deeper hopper] program 1 of 6: PR a=0.1 N=10: 3 members"),
     ("ddpg_schedule", [], "[ddpg_schedule hopper] program 1 of 3: DDPG rounds=8: 3 members")])
 def test_every_experiment_plans_without_training(module, argv, first, capsys, tmp_path):

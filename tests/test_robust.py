@@ -116,3 +116,56 @@ def test_pr_coin_frequency_and_alpha_zero():
     coins = robust.pr_coin(jax.random.PRNGKey(0), 0.1, (200_000,))
     assert abs(float(jnp.mean(coins)) - 0.1) < 0.003  # ~4.5 binomial std
     assert not bool(jnp.any(robust.pr_coin(jax.random.PRNGKey(1), 0.0, (200_000,))))
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.3])
+def test_either_criterion_computes_each_members_own_criterion_under_vmap(problem, alpha):
+    """Either(pr) as one vmapped program of a PR member and an NR member: each member's targets, objective
+    gradients and executed actions are those of its criterion, against the float64 references above."""
+    W, c, obs, next_obs, a, abar, reward, discount = problem
+    q, q_np, dq_da = quadratic_q(W, c)
+    gamma = 0.97
+    pr_flags = jnp.array([True, False])
+    targets = jax.vmap(lambda pr: robust.critic_target(robust.Either(pr), alpha, gamma, reward, discount, q,
+                                                       next_obs, a, abar))(pr_flags)
+    mix = (1 - alpha) * a + alpha * abar
+    np.testing.assert_allclose(targets[0], reward + gamma * discount * ((1 - alpha) * q_np(next_obs, a)
+                                                                       + alpha * q_np(next_obs, abar)), **TOL)
+    np.testing.assert_allclose(targets[1], reward + gamma * discount * q_np(next_obs, mix), **TOL)
+
+    rng = np.random.default_rng(1)
+    theta, theta_bar = rng.normal(size=(K, S)) * 0.3, rng.normal(size=(K, S)) * 0.3
+    pa, pabar = obs @ theta.T, obs @ theta_bar.T
+    pmix = (1 - alpha) * pa + alpha * pabar
+    grad_ref = lambda dq, scale: scale * np.einsum("bk,bs->ks", dq, obs) / B
+    g_actor = jax.vmap(lambda pr: jax.grad(lambda t: robust.actor_objective(
+        robust.Either(pr), alpha, q, obs, linear_policy(t, obs), pabar))(theta))(pr_flags)
+    g_adversary = jax.vmap(lambda pr: jax.grad(lambda t: robust.adversary_objective(
+        robust.Either(pr), alpha, q, obs, linear_policy(t, obs), pa))(theta_bar))(pr_flags)
+    np.testing.assert_allclose(g_actor[0], grad_ref(dq_da(obs, pa), 1 - alpha), **TOL)
+    np.testing.assert_allclose(g_actor[1], grad_ref(dq_da(obs, pmix), 1 - alpha), **TOL)
+    np.testing.assert_allclose(g_adversary[0], grad_ref(dq_da(obs, pabar), alpha), **TOL)
+    np.testing.assert_allclose(g_adversary[1], grad_ref(dq_da(obs, pmix), alpha), **TOL)
+
+    coin = jnp.arange(B) % 2 == 0
+    joint = jax.vmap(lambda pr: robust.joint_action(robust.Either(pr), alpha, a, abar, coin))(pr_flags)
+    np.testing.assert_array_equal(joint[0], np.where(coin[:, None], abar, a).astype(np.float32))
+    np.testing.assert_allclose(joint[1], mix, **TOL)
+
+
+def test_either_criterion_matches_the_named_ones_for_twin_and_categorical_critics(problem):
+    W, c, obs, next_obs, a, abar, reward, discount = problem
+    q, _, _ = quadratic_q(W, c)
+    twin = lambda o, x: jnp.stack([q(o, x), 0.5 * q(o, x) + 1.0])
+    support = jnp.linspace(-20.0, 20.0, 11)
+    logits = lambda o, x: jnp.stack([jnp.sin(q(o, x) + k) for k in range(11)], axis=-1)
+    dist = lambda o, x: jax.nn.softmax(logits(o, x), axis=-1)
+    for pr, name in ((True, "pr"), (False, "nr")):
+        kind = robust.Either(jnp.asarray(pr))
+        np.testing.assert_allclose(
+            robust.critic_target(kind, 0.3, 0.9, reward, discount, twin, next_obs, a, abar, twin=True),
+            robust.critic_target(name, 0.3, 0.9, reward, discount, twin, next_obs, a, abar, twin=True), **TOL)
+        np.testing.assert_allclose(
+            robust.distributional_critic_target(kind, 0.3, 0.9, reward, discount, dist, support, next_obs, a, abar),
+            robust.distributional_critic_target(name, 0.3, 0.9, reward, discount, dist, support, next_obs, a, abar),
+            **TOL)

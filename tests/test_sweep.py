@@ -9,7 +9,7 @@ import time
 import jax
 import numpy as np
 import pytest
-from arjax.config import CPU, validate
+from arjax.config import CPU, ConfigError, validate
 from arjax.stopping import Stopped
 from arjax.sweep import plan_chunks, train_population
 from arjax.sweep_summary import seed_mean_curve, summarise
@@ -130,6 +130,29 @@ def test_mass_ranges_are_an_axis_of_the_same_program(tmp_path):
         masses[m] = np.asarray(member.env.mass)
     assert np.all(masses[None] == 1.0)
     assert np.all((masses[(0.5, 2.0)] >= 0.5) & (masses[(0.5, 2.0)] <= 2.0)) and np.any(masses[(0.5, 2.0)] != 1.0)
+
+
+def test_criteria_are_an_axis_of_the_same_program(tmp_path):
+    """PR and NR members of three explorations in one program: each member equals its config trained alone,
+    so the criterion and the exploration each member computes are its own."""
+    traces = {}
+    criteria = [("pr", "param"), ("nr", "ou"), ("nr", "none"), ("pr", "ou")]
+    folders = train_population(TINY, [0.3], [1], str(tmp_path), progress=lambda s: None, trace_counter=traces,
+                               criteria=criteria)
+    assert traces == {"start": 1, "epoch": 1}, traces
+    assert sorted(os.path.basename(f) for f, _ in folders.values()) == sorted(
+        f"a0.3-s1-{m}-{x}" for m, x in criteria)
+    actors = {}
+    for m, x in criteria:
+        folder, cfg = folders[(0.3, 1, (m, x))]
+        assert (cfg.method, cfg.exploration) == (m, x)
+        member, _ = assert_member_matches_its_run_alone(folder, cfg)
+        actors[m, x] = jax.tree.leaves(member.actor)[0]
+    for a, b in ((("pr", "ou"), ("nr", "ou")), (("nr", "ou"), ("nr", "none")), (("pr", "param"), ("pr", "ou"))):
+        assert not np.allclose(actors[a], actors[b]), (a, b)  # each axis changes what is trained
+    with pytest.raises(ConfigError, match="not DDPG"):
+        train_population(TINY, [0.3], [1], str(tmp_path / "ddpg"), progress=lambda s: None,
+                         criteria=[("pr", "ou"), ("baseline", "ou")])
 
 
 def test_seed_mean_curve_against_numpy():
