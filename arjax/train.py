@@ -277,8 +277,8 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             return robust.distributional_critic_target(criterion(ts), ts.alpha, c.gamma, batch.reward, batch.discount,
                                                        distribution_of(ts.critic_target), support, next_obs,
                                                        next_a, next_abar, twin=td3)
-        return robust.critic_target(criterion(ts), ts.alpha, c.gamma, batch.reward, batch.discount, q_of(ts.critic_target),
-                                    next_obs, next_a, next_abar, twin=td3)
+        return robust.critic_target(criterion(ts), ts.alpha, c.gamma, batch.reward, batch.discount,
+                                    q_of(ts.critic_target), next_obs, next_a, next_abar, twin=td3)
 
     def critic_loss_fn(params, ts: TrainState, batch: Transition, y):
         if categorical:
