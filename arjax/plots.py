@@ -120,12 +120,11 @@ def plot_grid(results: dict, path: str) -> None:
     device = f", {results['device']}" if results.get("device") else ""
     fig.suptitle(f"{results.get('env', '')}: {results['grid']} ({results['episodes']} episodes per point{device})",
                  fontsize=9)
-    if heatmap:  # the heatmaps' shared colour bar spaces them itself
-        pass
-    elif len(groups) > 1:
-        fig.tight_layout()
-    else:
-        _legend_below(fig, axes[0])
+    if not heatmap:  # the heatmaps' shared colour bar spaces them itself
+        if len(groups) > 1:  # each panel holds its own legend
+            fig.tight_layout()
+        else:
+            _legend_below(fig, axes[0])
     fig.savefig(path + ".tmp.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
     os.replace(path + ".tmp.png", path)

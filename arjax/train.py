@@ -519,16 +519,16 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             smooth_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(round_keys)
             ts, upd = jax.lax.scan(update_round, ts, (batches, smooth_keys))
             metrics.update({k: jnp.mean(v) for k, v in upd.items()})
-            param = explores(ts, "param")
-            if param is not False:
+            if c.exploration == "param" or exploration_varies:
                 k_adapt, k_draw = jax.random.split(k_noise)
                 periods = ts.grad_steps // c.param_adapt_every - updates_before // c.param_adapt_every
                 noisy = jax.lax.cond(periods > 0, adapt_param_noise, lambda t, k, p: t, ts, k_adapt, periods)
                 due = (ts.env_steps // n_envs) % c.param_interval == 0
                 noisy = jax.lax.cond(due, redraw_param_noise, lambda t, k: t, noisy, k_draw)
-                ts = ts._replace(actor_noise=pick(param, lambda: noisy.actor_noise, lambda: ts.actor_noise),
-                                 adversary_noise=pick(param, lambda: noisy.adversary_noise,
-                                                      lambda: ts.adversary_noise))
+                actor_noise, adversary_noise = pick(explores(ts, "param"),
+                                                    lambda: (noisy.actor_noise, noisy.adversary_noise),
+                                                    lambda: (ts.actor_noise, ts.adversary_noise))
+                ts = ts._replace(actor_noise=actor_noise, adversary_noise=adversary_noise)
         if n_probe:
             ts = probe_window(ts)
         return ts, metrics

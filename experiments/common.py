@@ -349,9 +349,9 @@ def fuse_criteria(groups: List[List[Tuple[Arm, Config]]]) -> List[List[Tuple[Arm
     merged: Dict[tuple, List[List[Tuple[Arm, Config]]]] = {}
     for group in groups:
         c = group[0][1]
-        cells = frozenset((c.ratio, c.mass_range, alpha) for a, c in group for alpha in a.alphas)
+        cells = frozenset((cfg.ratio, cfg.mass_range, alpha) for a, cfg in group for alpha in a.alphas)
         key = (c.replace(method="pr", exploration="param", ratio=1, mass_range=None), cells) \
-            if c.method in ("pr", "nr") else (id(group),)
+            if c.uses_adversary else (id(group),)  # DDPG's update round is other code
         merged.setdefault(key, []).append(group)
     out = []
     for parts in merged.values():
