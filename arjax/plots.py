@@ -65,11 +65,13 @@ COLOURS = 10
 def curve_panels(labels: list) -> dict:
     """{panel title: labels} for a grid's curves: one untitled panel, unless the curves outnumber the colours
     and their labels are alpha sweeps ("<arm> a=<alpha>"), which then get a panel per arm."""
-    if len(labels) <= COLOURS or not all(" a=" in label for label in labels):
+    from arjax.run_io import split_member_label
+    arms = [split_member_label(label) for label in labels]
+    if len(labels) <= COLOURS or not all(alpha for _, alpha in arms):
         return {"": labels}
     panels = {}
-    for label in labels:
-        panels.setdefault(label.rsplit(" a=", 1)[0], []).append(label)
+    for label, (arm, _) in zip(labels, arms):
+        panels.setdefault(arm, []).append(label)
     return panels
 
 

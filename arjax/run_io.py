@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -72,6 +72,13 @@ def read_config(folder: str):
     from arjax.config import Config
     with open(os.path.join(folder, "config.json")) as f:
         return Config.from_dict(json.load(f)["config"])
+
+
+def split_member_label(label: str) -> Tuple[str, str]:
+    """``experiments.common.Arm.member_label``'s inverse: (the arm's label, the alpha as written) of
+    "<arm> a=<alpha>", and (label, "") of a label without an alpha."""
+    name, sep, alpha = label.rpartition(" a=")
+    return (name, alpha) if sep else (label, "")
 
 
 def method_label(config) -> str:

@@ -46,8 +46,9 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 
 from arjax.config import ConfigError
+from arjax.run_io import split_member_label
 from experiments.common import (TRAINING_RECORD, Arm, arm_entry, experiment_parser, grid_statistics, main_guard,
-                                split_member_label, summary_name)
+                                summary_name)
 
 MATCHING_FIELDS = ("env", "masses", "noise_probs", "episodes", "bodies", "seed")
 EVALUATION_SCHEDULE = ("eval_inline", "eval_every")

@@ -63,13 +63,6 @@ class Arm:
         return self.label if len(self.alphas) == 1 and not self.alpha_axis else f"{self.label} a={alpha:g}"
 
 
-def split_member_label(label: str) -> Tuple[str, str]:
-    """``Arm.member_label``'s inverse: (the arm's label, the alpha as written) of "<arm> a=<alpha>", and
-    (label, "") of a label without an alpha."""
-    name, sep, alpha = label.rpartition(" a=")
-    return (name, alpha) if sep else (label, "")
-
-
 def arm(label: str, alphas=(0.1,), alpha_axis: bool = False, **changes) -> Arm:
     return Arm(label, tuple(sorted(changes.items())), tuple(float(a) for a in alphas), alpha_axis)
 

@@ -21,8 +21,9 @@ import os
 import sys
 
 from arjax.config import EXPLORATIONS, ConfigError
+from arjax.run_io import split_member_label
 from experiments.common import (arm, base_config, command_line, common_parser, main_guard, parse_choices,
-                                parse_counts, print_plan, run_experiment, runs_folder, select_arms, split_member_label)
+                                parse_counts, print_plan, run_experiment, runs_folder, select_arms)
 
 ALPHAS = (0.0, 0.01, 0.05, 0.1, 0.15, 0.2)
 METHODS = ("pr", "nr")

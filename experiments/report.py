@@ -20,7 +20,8 @@ from typing import Optional
 
 import numpy as np
 
-from experiments.common import experiment_parser, split_member_label
+from arjax.run_io import split_member_label
+from experiments.common import experiment_parser
 
 COLUMNS = (("nominal", "nominal (m=1)"), ("mass_mean", "mass-grid mean"), ("mass_worst", "mass-grid worst"),
            ("noise_mean", "noise-grid mean"), ("noise_worst", "noise-grid worst"))
