@@ -242,10 +242,24 @@ def member_list(ratios, grid, alphas, seeds, mass_ranges=(None,), criteria=(None
             for a in alphas for s in seeds]
 
 
-def member_finished(folder: str, epochs: int) -> bool:
-    """Whether a member's own checkpoints hold its final epoch."""
-    from arjax import checkpoint
-    return checkpoint.latest_epoch(os.path.join(folder, "checkpoints")) == epochs
+def member_finished(folder: str, epochs: int, digest: Optional[str] = None) -> bool:
+    """Whether a member has trained its final epoch: its own checkpoints hold it, or, given its config's
+    ``digest``, its exported final policy and the metrics of every epoch do. The second is what a member
+    trained on another machine brings back without its checkpoints, and what a kill between the final
+    writes leaves (the exports are written first)."""
+    from arjax import checkpoint, export
+    from arjax.run_io import read_metrics
+    if checkpoint.latest_epoch(os.path.join(folder, "checkpoints")) == epochs:
+        return True
+    if digest is None:
+        return False
+    try:
+        meta = export.load_exported(os.path.join(folder, export.LATEST)).meta
+    except export.ExportError:
+        return False
+    metrics = os.path.join(folder, "metrics.jsonl")
+    rows = read_metrics(metrics) if os.path.isfile(metrics) else []
+    return meta["epoch"] == epochs and meta["digest"] == digest and bool(rows) and rows[-1]["epoch"] == epochs
 
 
 def population_digest(config, members, several_mass_ranges: bool = False, several_criteria: bool = False) -> str:
@@ -287,14 +301,14 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
 
     Every ``checkpoint_every`` epochs the whole chunk's stacked state is saved under
     ``out/population/`` (removed once the members' own final checkpoints are written); with ``resume`` a
-    chunk continues from its latest such checkpoint, a chunk whose members all hold final checkpoints is
-    skipped, and the result is bit-identical to an uninterrupted sweep. Without ``include_buffer`` the
-    checkpoints leave the replay buffers out and a resume refills them as a single run's does (no longer
-    bit-identical). ``max_epochs`` stops early (tests). ``tracking`` (arjax.metrics_log.Tracking) also logs
-    every member to Weights & Biases, one W&B run per member grouped by the sweep folder. ``shard`` (i, n)
-    trains only the i-th of n slices of the members (``shard_slice``), its population checkpoints apart from
-    the other shards'. ``plan_only`` prints the plan (members, chunks, updates, memory) and returns {}
-    before anything is compiled or written.
+    chunk continues from its latest such checkpoint, a chunk whose members all finished (``member_finished``:
+    final checkpoints, or final exports with their metrics) is skipped, and the result is bit-identical to an
+    uninterrupted sweep. Without ``include_buffer`` the checkpoints leave the replay buffers out and a resume
+    refills them as a single run's does (no longer bit-identical). ``max_epochs`` stops early (tests).
+    ``tracking`` (arjax.metrics_log.Tracking) also logs every member to Weights & Biases, one W&B run per
+    member grouped by the sweep folder. ``shard`` (i, n) trains only the i-th of n slices of the members
+    (``shard_slice``), its population checkpoints apart from the other shards'. ``plan_only`` prints the plan
+    (members, chunks, updates, memory) and returns {} before anything is compiled or written.
     """
     import jax
     import jax.numpy as jnp
@@ -334,6 +348,9 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
                                         + ((m,) if several_ranges else ()) + ((x,) if several_criteria else ()))
     name_of = lambda a, s, lr, n, m, x: member_name(a, s, n, several_ratios, lr if several_lrs else None,
                                                     m if several_ranges else None, x if several_criteria else None)
+    member_config = lambda a, s, lr, n, m, x: config.replace(
+        alpha=float(a), seed=int(s), actor_lr=float(lr[0]), adversary_lr=float(lr[1]), critic_lr=float(lr[2]),
+        ratio=int(n), mass_range=m, method=x[0], exploration=x[1])
     tag = "baseline" if config.method == "baseline" else "N=" + ",".join(map(str, ratios))  # DDPG has no N
     if several_criteria:
         tag += " " + ",".join(f"{m}/{x}" for m, x in crits)
@@ -414,7 +431,8 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
         pop_dir = os.path.join(out, "population", (f"shard{shard[0]}-of-{shard[1]}-" if shard else "")
                                + f"N{'-'.join(map(str, ratios))}-chunk{chunk}")
         pop_digest = population_digest(config, part, several_ranges, several_criteria)
-        finished = resume and all(member_finished(os.path.join(out, name_of(*m)), config.epochs) for m in part[:real])
+        finished = resume and all(member_finished(os.path.join(out, name_of(*m)), config.epochs,
+                                                  member_config(*m).digest()) for m in part[:real])
         done = checkpoint.latest_epoch(pop_dir) if resume else None
         wall_before = 0.0  # the members of a chunk share one clock
         kept_rows = {}
@@ -423,9 +441,7 @@ def train_population(config, alphas, seeds, out, progress=print, memory_fraction
             if not resume and os.path.exists(os.path.join(folder, "config.json")):
                 raise ConfigError(f"member folder {folder!r} already holds a run; pass --resume to continue it")
             os.makedirs(folder, exist_ok=True)
-            member_cfg = config.replace(alpha=float(a), seed=int(s), actor_lr=float(lr[0]),
-                                        adversary_lr=float(lr[1]), critic_lr=float(lr[2]), ratio=int(n), mass_range=mr,
-                                        method=x[0], exploration=x[1])
+            member_cfg = member_config(a, s, lr, n, mr, x)
             write_run_config(folder, member_cfg, sweep={"alphas": alphas, "seeds": seeds}
                              | ({"learning_rates": [list(g) for g in grid]} if several_lrs else {})
                              | ({"ratios": ratios} if several_ratios else {})
@@ -602,7 +618,7 @@ def merged_members(out: str) -> dict:
                                              spec["seeds"]):
         folder = os.path.join(out, member_name(a, seed, ratio, several_ratios, lr))
         cfg = read_config(folder) if os.path.exists(os.path.join(folder, "config.json")) else None
-        if cfg is None or not member_finished(folder, cfg.epochs):
+        if cfg is None or not member_finished(folder, cfg.epochs, cfg.digest()):
             missing.append(os.path.basename(folder))
             continue
         groups.setdefault(ratio, {})[(a, seed) + ((lr,) if lr is not None else ())] = (folder, cfg)

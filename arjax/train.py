@@ -285,14 +285,17 @@ def make_trainer(config: Config, env: VecEnv | None = None, ratio_varies: bool =
             return robust.distributional_critic_loss(critic_output(params), norm(ts, batch.obs), batch.action, y)
         return robust.critic_loss(q_of(params), norm(ts, batch.obs), batch.action, y)
 
+    # NR's objectives (and Either's, which computes NR's) read the other player's action at the same states
+    reads_other_player = kind == "nr" or criterion_varies
+
     def actor_loss_fn(params, ts: TrainState, batch: Transition):
         obs = norm(ts, batch.obs)
-        abar = pi(ts.adversary, obs) if kind == "nr" or criterion_varies else None
+        abar = pi(ts.adversary, obs) if reads_other_player else None
         return -robust.actor_objective(criterion(ts), ts.alpha, policy_q(ts.critic), obs, pi(params, obs), abar)
 
     def adversary_loss_fn(params, ts: TrainState, batch: Transition):
         obs = norm(ts, batch.obs)
-        a = pi(ts.actor, obs) if kind == "nr" or criterion_varies else None
+        a = pi(ts.actor, obs) if reads_other_player else None
         return robust.adversary_objective(criterion(ts), ts.alpha, policy_q(ts.critic), obs, pi(params, obs), a)
 
     def critic_update(ts: TrainState, batch: Transition, y):

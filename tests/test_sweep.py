@@ -287,6 +287,40 @@ def test_sigterm_during_the_final_writes_lets_them_finish(tmp_path, monkeypatch)
     assert len(folders) == 2
 
 
+def test_members_that_bring_back_only_their_exports_count_as_trained(tmp_path):
+    """A sweep trained on another machine comes back as each member's config, metrics and exported policies,
+    without checkpoints. The same call there finds every member finished and compiles nothing, so the
+    experiments can evaluate it in a job of its own; an export of an earlier epoch or of another config, or
+    metrics short of the last epoch, leave the member unfinished."""
+    import shutil
+    from arjax import export
+    from arjax.sweep import member_finished
+    trained, back = tmp_path / "trained", tmp_path / "back"
+    folders = train_population(TINY, [0.3], [0, 1], str(trained), progress=lambda s: None)
+    for path in trained.rglob("*"):
+        if path.is_file() and (path.name in ("config.json", "metrics.jsonl", "sweep.json")
+                               or path.suffix == ".npz") and "checkpoints" not in path.parts:
+            (back / path.relative_to(trained)).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(path, back / path.relative_to(trained))
+    traces, said = {}, []
+    again = train_population(TINY, [0.3], [0, 1], str(back), progress=said.append, resume=True, trace_counter=traces)
+    assert traces == {} and any("already finished" in s for s in said), (traces, said)
+    assert {k: v[1] for k, v in again.items()} == {k: v[1] for k, v in folders.items()}
+    folder, cfg = again[(0.3, 1)]
+    assert member_finished(folder, cfg.epochs, cfg.digest())
+    assert not member_finished(folder, cfg.epochs)  # without the digest only checkpoints count
+    policy = export.load_exported(os.path.join(folder, export.LATEST))
+    assert not member_finished(folder, cfg.epochs, cfg.replace(alpha=0.2).digest())
+    export.export_policy(os.path.join(folder, export.LATEST), policy.actor, policy.obs_stats, cfg, cfg.epochs - 1)
+    assert not member_finished(folder, cfg.epochs, cfg.digest())
+    export.export_policy(os.path.join(folder, export.LATEST), policy.actor, policy.obs_stats, cfg, cfg.epochs)
+    assert member_finished(folder, cfg.epochs, cfg.digest())
+    metrics = os.path.join(folder, "metrics.jsonl")
+    rows = open(metrics).read().splitlines()
+    open(metrics, "w").write("\n".join(rows[:-1]) + "\n")
+    assert not member_finished(folder, cfg.epochs, cfg.digest())
+
+
 def test_build_configs_applies_overrides_and_refuses_bad_ones():
     from arjax.config import ConfigError
     from arjax.sweep import build_configs, parse_args
