@@ -50,21 +50,22 @@ from arjax.grid import (GRIDS, MAX_PARALLEL_EPISODES, EvaluationError, call_size
                         make_adversarial_policy, make_grid_evaluator, make_policy)
 from arjax.run_io import POLICIES, load_policies, load_runs, write_grid
 from arjax.stats import bootstrap_ci
+from arjax.stopping import sigterm_waits_once_started
 
 SCHEMA_VERSION = 1
 
 
 def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, seed=0, progress=print, bodies=None,
-                  max_parallel=MAX_PARALLEL_EPISODES, labels=None, policy="latest"):
+                  max_parallel=MAX_PARALLEL_EPISODES, labels=None, policy="latest", then=None):
     """Evaluate run folders on one or more grids (``"mass,mass_noise"``) and write eval_<grid>.{npz,json,png}
     into ``out``; returns {grid: results}. ``masses``/``probs``/``episodes`` override every named grid's.
     Methods whose actors have the same shape are stacked on the policy axis, so all of them and all the
     grids run in one compiled call. ``bodies`` restricts the relative mass to the named bodies (e.g.
     ("torso",)); by default all bodies scale. At most ``max_parallel`` episodes are in flight at once
     (more run as chunks of the same program). ``labels`` ({folder: label}) names the methods. ``policy``:
-    "latest" or "best" (``load_policies``); each folder's epoch and source are printed."""
-    import jax
-
+    "latest" or "best" (``load_policies``); each folder's epoch and source are printed. A SIGTERM after the
+    first compiled call started waits until the files are written and ``then(results)`` has run (a caller's
+    own files: an experiment's summary), then raises arjax.stopping.Stopped."""
     names = grid_names(grid)
     specs = {}
     for name in names:
@@ -75,8 +76,26 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
             raise EvaluationError(f"noise probabilities must be in [0, 1], got {specs[name][1]}")
     methods = load_runs(folders, labels)
     os.makedirs(out, exist_ok=True)
-    returns = {}  # label -> [returns (seeds, M, N, E) per grid]
-    t_all, steps_all, env_name = time.time(), 0, None
+    # From the first compiled call on, a SIGTERM waits for the files: the call cannot be cut short, and
+    # stopping after it would throw its result away; during loading or a compile it still stops at once.
+    with sigterm_waits_once_started("the evaluation") as start_waiting:
+        t_all = time.time()
+        returns, steps_all, env_name = _grid_returns(methods, specs, seed, bodies, max_parallel, policy, progress,
+                                                     start_waiting)
+        written = _write_grids(out, methods, specs, returns, env_name, seed, bodies, time.time() - t_all,
+                               steps_all, progress)
+        if then is not None:
+            then(written)
+        return written
+
+
+def _grid_returns(methods, specs, seed, bodies, max_parallel, policy, progress, start_waiting):
+    """({label: [returns (seeds, M, N, E) per grid]}, env steps run, env name): one compiled call per group of
+    methods whose actors share a shape; ``start_waiting()`` is called once each call is compiled."""
+    import jax
+    names = list(specs)
+    returns, steps_all, env_name = {}, 0, None
+    key, grids = jax.random.PRNGKey(seed), tuple((m, q) for m, q, _ in specs.values())
     for group in _same_shape_groups(methods):
         loaded = [(label, *load_policies(methods[label], policy, progress)) for label in group]
         c = loaded[0][2].config
@@ -99,26 +118,32 @@ def evaluate_runs(folders, grid, out, episodes=None, masses=None, probs=None, se
         reporter = progress_reporter(progress, n_chunks, c.episode_length)
         evaluate = jax.jit(make_grid_evaluator(env, make_policy(env, c), reporter), static_argnums=(3, 4))
         t0 = time.time()
-        out_grids = evaluate(stacked, jax.random.PRNGKey(seed), tuple((m, q) for m, q, _ in specs.values()),
-                             tuple(e for _, _, e in specs.values()), max_parallel or None)
-        out_grids = [np.asarray(r) for r in out_grids]
+        compiled = evaluate.lower(stacked, key, grids, tuple(e for _, _, e in specs.values()),
+                                  max_parallel or None).compile()
+        t1 = time.time()
+        start_waiting()
+        out_grids = [np.asarray(r) for r in compiled(stacked, key, grids)]
         jax.effects_barrier()  # the last progress lines print before "done"
-        dt = time.time() - t0
+        dt = time.time() - t1
         steps_all += n_episodes * c.episode_length
-        progress(f"  done in {dt:.1f}s (compile included), {n_episodes * c.episode_length / dt:,.0f} env steps/s")
+        progress(f"  done in {time.time() - t0:.1f}s (compile {t1 - t0:.1f}s), "
+                 f"{n_episodes * c.episode_length / dt:,.0f} env steps/s after the compile")
         start = 0
         for label in group:
             k = len(methods[label])
             returns[label] = [r[start:start + k] for r in out_grids]
             start += k
-    seconds = time.time() - t_all
+    return returns, steps_all, env_name
+
+
+def _write_grids(out, methods, specs, returns, env_name, seed, bodies, seconds, steps_all, progress) -> dict:
+    """eval_<grid>.{json,npz,png} for every grid of ``specs`` (the schema above); returns {grid: results}."""
+    import jax
     written = {}
-    for i, name in enumerate(names):
-        g_masses, g_probs, g_episodes = specs[name]
+    for i, (name, (g_masses, g_probs, g_episodes)) in enumerate(specs.items()):
         results = {"schema": SCHEMA_VERSION, "grid": name, "env": env_name, "masses": list(g_masses),
                    "noise_probs": list(g_probs), "episodes": g_episodes, "bodies": list(bodies) if bodies else "all",
-                   "seed": seed,
-                   "methods": {}, "seconds": seconds, "env_steps_per_s": steps_all / seconds,
+                   "seed": seed, "methods": {}, "seconds": seconds, "env_steps_per_s": steps_all / seconds,
                    "device": jax.devices()[0].device_kind}
         for label, runs in methods.items():
             per_seed = returns[label][i].mean(axis=-1)  # seeds x M x N

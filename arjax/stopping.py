@@ -60,3 +60,30 @@ def sigterm_requests_stop():
         yield lambda: bool(arrived)
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def sigterm_waits_once_started(what: str):
+    """Yield ``start()``. Before it is called a SIGTERM inside the block stops at once (``Stopped``, not
+    resumable); after it the signal is held until the block ends without error, and then raises ``Stopped``
+    saying that ``what`` finished first. For work that a signal cannot cut short once started (one compiled
+    call, during which Python runs no handler) and whose result would otherwise be thrown away seconds
+    before it is written. Only in the main thread, where Python installs signal handlers."""
+    state = {"started": False, "arrived": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: None
+        return
+
+    def held(signum, frame):
+        if not state["started"]:
+            _stopped_early(signum, frame)
+        state["arrived"] = True
+
+    previous = signal.signal(signal.SIGTERM, held)
+    try:
+        yield lambda: state.update(started=True)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if state["arrived"]:
+        raise Stopped(f"SIGTERM during {what}: stopped once it had finished and its files were written",
+                      resumable=False)

@@ -405,12 +405,11 @@ def train_arms(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence[int
                                    include_buffer=include_buffer, memory_fraction=memory_fraction,
                                    mass_ranges=ranges if several_ranges else None,
                                    criteria=criteria if several_criteria else None)
-        folder_of = {(mc.method, mc.exploration, mc.ratio, mc.mass_range, mc.alpha, mc.seed): folder
-                     for folder, mc in trained.values()}
+        cell = lambda c, alpha, seed: (c.method, c.exploration, c.ratio, c.mass_range, float(alpha), seed)
+        folder_of = {cell(mc, mc.alpha, mc.seed): folder for folder, mc in trained.values()}
         for a, c in group:
             for alpha in a.alphas:
-                members[a.member_label(alpha)] = (a, alpha, [folder_of[(c.method, c.exploration, c.ratio, c.mass_range,
-                                                                        float(alpha), s)] for s in seeds])
+                members[a.member_label(alpha)] = (a, alpha, [folder_of[cell(c, alpha, s)] for s in seeds])
     return members
 
 
@@ -428,19 +427,22 @@ def run_experiment(name: str, base: Config, arms: Sequence[Arm], seeds: Sequence
         progress(f"[{name}] {os.path.join(out, 'summary.json')} evaluated these runs as they are trained now: kept")
         return kept
     labels = {f: label for label, (_, _, runs) in members.items() for f in runs}
-    results = evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
-                            progress=progress, labels=labels)
     import jax
     summary = {"experiment": name, "command": command,
                "device": jax.devices()[0].device_kind, "env": base.env, "seeds": list(seeds),
                "total_steps": base.total_steps,
-               "preset_num_envs": base.num_envs, "grids": list(grids),
-               "episodes": {g: r["episodes"] for g, r in results.items()}, "arms": {}}
-    for label, (a, alpha, runs) in members.items():
-        metrics = [read_metrics(os.path.join(f, "metrics.jsonl")) for f in runs]
-        summary["arms"][label] = arm_entry(a, alpha, runs, metrics, results, label)
-    write_json_atomic(os.path.join(out, "summary.json"), summary)
-    progress(f"[{name}] wrote {os.path.join(out, 'summary.json')}")
+               "preset_num_envs": base.num_envs, "grids": list(grids), "episodes": {}, "arms": {}}
+
+    def write_summary(results):  # inside the evaluation, so that a SIGTERM during it still leaves the summary
+        summary["episodes"] = {g: r["episodes"] for g, r in results.items()}
+        for label, (a, alpha, runs) in members.items():
+            metrics = [read_metrics(os.path.join(f, "metrics.jsonl")) for f in runs]
+            summary["arms"][label] = arm_entry(a, alpha, runs, metrics, results, label)
+        write_json_atomic(os.path.join(out, "summary.json"), summary)
+        progress(f"[{name}] wrote {os.path.join(out, 'summary.json')}")
+
+    evaluate_runs([f for _, _, runs in members.values() for f in runs], list(grids), out, episodes,
+                  progress=progress, labels=labels, then=write_summary)
     return summary
 
 

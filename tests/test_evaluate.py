@@ -3,6 +3,8 @@ sensitivity, and the documented result files."""
 
 import functools
 import json
+import os
+import signal
 
 import jax
 import jax.numpy as jnp
@@ -197,6 +199,21 @@ def test_evaluate_runs_writes_the_documented_files(tmp_path):
     # count those chunks (not ceil(8 / 3) = 3 of them), ending at exactly 100%.
     assert "as 4 lax.map chunks of 2" in next(x for x in lines if "lax.map chunks" in x)
     assert [x.split("%")[0].strip() for x in lines if "% of the episode" in x][-1] == "100"
+    # A SIGTERM while the grid runs (sent from inside the call, by its progress callback) waits for the
+    # files, then stops; before the compiled call it stops at once.
+    from arjax.stopping import Stopped
+    term = lambda line: os.kill(os.getpid(), signal.SIGTERM) if "% of the episode" in line else None
+    handler = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(Stopped, match="during the evaluation"):
+        evaluate_runs(folders, "custom", str(tmp_path / "stopped"), episodes=2, masses=(0.5, 2.0), probs=(0.0,),
+                      progress=term, bodies=("pole",), max_parallel=3)
+    assert signal.getsignal(signal.SIGTERM) == handler
+    assert json.loads((tmp_path / "stopped" / "eval_custom.json").read_text())["methods"] == pole["methods"]
+    with pytest.raises(Stopped, match="outside a training epoch"):
+        evaluate_runs(folders, "custom", str(tmp_path / "early"), episodes=2, masses=(0.5, 2.0), probs=(0.0,),
+                      progress=lambda line: term("  0% of the episode") if line.startswith("evaluating") else None,
+                      bodies=("pole",), max_parallel=3)
+    assert not (tmp_path / "early" / "eval_custom.json").exists()
     with pytest.raises(EvaluationError, match="head"):
         evaluate_runs(folders, "custom", str(tmp_path / "x"), episodes=1, masses=(1.0,), probs=(0.0,),
                       progress=lambda s: None, bodies=("head",))

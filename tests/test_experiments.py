@@ -64,6 +64,17 @@ def test_domains_arms_summary_and_report(tmp_path):
                                ("mass", "noise"), episodes=1 if change else 2, progress=lines.append, command="test")
         assert any(line.startswith("evaluating") for line in lines), name
         assert fresh["arms"]["DDPG"]["critic_updates"] == summary["arms"]["DDPG"]["critic_updates"]
+    # A SIGTERM during the evaluation (sent from inside the compiled call) waits for its files and the summary.
+    import signal
+    from arjax.stopping import Stopped
+    stopped = tmp_path / "stopped"
+    shutil.copytree(out, stopped)
+    (stopped / "summary.json").unlink()
+    term = lambda line: os.kill(os.getpid(), signal.SIGTERM) if "% of the episode" in line else None
+    with pytest.raises(Stopped, match="during the evaluation"):
+        run_experiment("domains/inverted_pendulum", tiny(), arms, [0, 1], str(runs), str(stopped),
+                       ("mass", "noise"), episodes=1, progress=term, command="test")
+    assert json.loads((stopped / "summary.json").read_text()) == json.loads((out / "summary.json").read_text())
     text = report.build(str(tmp_path / "results"), str(tmp_path / "RESULTS.md"), smoke=True)
     assert "summaries trained on a CPU are left out" in report.build(str(tmp_path / "results"), str(tmp_path / "R2.md"))
     assert "| PR a=0.1 N=10 |" in text and "eval_mass.png" in text
