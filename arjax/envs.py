@@ -19,6 +19,7 @@ state (as brax's wrapper does), so episode starts do not cost an extra forward p
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import types
 import warnings
@@ -205,7 +206,20 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
     the named bodies (e.g. ``("torso",)``); by default every body is scaled. ``parallel_copies`` is how
     many copies of ``reset``/``step`` a ``vmap`` around them runs at once (a sweep's members on one
     device): on a CPU their chunks shrink so that all copies together stay under
-    ``cpu_env_batch_limit``. ``map_envs``, for one flat batch (the evaluation's), keeps the whole limit."""
+    ``cpu_env_batch_limit``. ``map_envs``, for one flat batch (the evaluation's), keeps the whole limit.
+    The same arguments give the same object, so its jitted ``reset_single`` and ``step_single`` are traced
+    once per process for each shape, however many programs call them (brax's Python tracing of one step
+    takes about a second on a CPU)."""
+    return _vec_env(name, backend, episode_length, ls_iterations,
+                    None if mass_range is None else tuple(float(x) for x in mass_range),
+                    None if scaled_bodies is None else tuple(scaled_bodies), parallel_copies)
+
+
+@functools.lru_cache(maxsize=None)
+def _vec_env(name: str, backend: str, episode_length: int, ls_iterations: Optional[int],
+             mass_range: Optional[Tuple[float, float]], scaled_bodies: Optional[Tuple[str, ...]],
+             parallel_copies: int) -> VecEnv:
+    """``make_vec_env``'s env, built once per process for each set of arguments."""
     if parallel_copies < 1:
         raise ValueError(f"parallel_copies must be >= 1, got {parallel_copies}")
     env = make_brax_env(name, backend, ls_iterations)
@@ -223,11 +237,19 @@ def make_vec_env(name: str, backend: str = "", episode_length: int = 1000,
         finally:
             unwrapped.sys = saved
 
-    def reset_single(key, mass):
-        return _as_float32(with_sys(scale_mass(base_sys, mass, mask), env.reset, key))
+    # Jitted so that each is traced once per shape, not again by every program and every vmap that calls it.
+    # The system and the mask are arguments, not closed over: a multi-process runtime refuses a jitted
+    # function's closed-over arrays that it cannot address.
+    @jax.jit
+    def reset_with(sys, mask, key, mass):
+        return _as_float32(with_sys(scale_mass(sys, mass, mask), env.reset, key))
 
-    def step_single(state, action, mass):
-        return _as_float32(with_sys(scale_mass(base_sys, mass, mask), env.step, state, action))
+    @jax.jit
+    def step_with(sys, mask, state, action, mass):
+        return _as_float32(with_sys(scale_mass(sys, mass, mask), env.step, state, action))
+
+    reset_single = lambda key, mass: reset_with(base_sys, mask, key, mass)
+    step_single = lambda state, action, mass: step_with(base_sys, mask, state, action, mass)
 
     limit = cpu_env_batch_limit(int(base_sys.nv))
     per_copy = None if limit is None else max(1, limit // parallel_copies)

@@ -241,3 +241,23 @@ def test_every_brax_env_is_accepted_and_its_masses_scale():
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0), jnp.full((3,), 1.5))
     _, res = jax.eval_shape(env.step, state, jnp.zeros((3, env.action_size)), jax.random.PRNGKey(1))
     assert res.next_obs.shape == (3, env.obs_size) and env.action_size == 2
+
+
+def test_an_env_is_one_object_per_set_of_arguments_and_its_step_is_traced_once_per_shape(monkeypatch):
+    """make_vec_env's memo: the same arguments (a mass range as a list or a tuple alike) give the same env,
+    whose jitted step a second program reuses without running brax's Python again; other arguments give
+    another env."""
+    from brax.envs.inverted_pendulum import InvertedPendulum
+    calls, real = [], InvertedPendulum.step
+    monkeypatch.setattr(InvertedPendulum, "step", lambda self, *args: calls.append(1) or real(self, *args))
+    env = make_vec_env("inverted_pendulum", "spring", 37, mass_range=(0.5, 1.5))
+    assert make_vec_env("inverted_pendulum", "spring", 37, mass_range=[0.5, 1.5]) is env
+    assert make_vec_env("inverted_pendulum", "spring", 38, mass_range=(0.5, 1.5)) is not env
+    assert make_vec_env("inverted_pendulum", "spring", 37, mass_range=(0.5, 2.0)) is not env
+    state = env.reset(jax.random.PRNGKey(0), jnp.ones(2))
+    action = jnp.zeros((2, env.action_size))
+    jax.make_jaxpr(lambda s: env.step(s, action, jax.random.PRNGKey(1)))(state)
+    assert len(calls) == 1
+    second = jax.jit(lambda s, a: env.step(s, a, jax.random.PRNGKey(2))[1].reward)  # another program
+    np.testing.assert_array_equal(second(state, action), second(state, action))
+    assert len(calls) == 1
