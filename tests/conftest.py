@@ -59,12 +59,18 @@ run(Config.from_dict(json.loads(sys.argv[1])), sys.argv[2], progress=lambda s: N
 """
 
 
+# The learning run's codegen: LLVM's first optimisation level without XLA's newer CPU fusion emitters took 0.79 of
+# the default's wall time for that run, compile and updates together (docs/benchmarks-log.md).
+TRAINING_CODEGEN = "--xla_backend_optimization_level=1 --xla_cpu_use_fusion_emitters=false"
+
+
 def run_optimised(config, folder):
-    """Train ``config`` into ``folder`` in a child process whose programs are compiled with XLA's usual
-    optimisation. The 22,800 updates of the learning run are the one place where the suite's cheap codegen
-    loses: it compiles in about a third of the time but runs the updates about five times slower
-    (docs/benchmarks-log.md)."""
-    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "").replace(CHEAP_CODEGEN, "").strip())
+    """Train ``config`` into ``folder`` in a child process whose programs are compiled with LLVM's
+    optimisation on (TRAINING_CODEGEN). The 22,800 updates of the learning run are the one place where the
+    suite's cheap codegen loses: it compiles in about a third of the time but runs the updates about five
+    times slower (docs/benchmarks-log.md)."""
+    flags = os.environ.get("XLA_FLAGS", "").replace(CHEAP_CODEGEN, "")
+    env = dict(os.environ, XLA_FLAGS=(flags + " " + TRAINING_CODEGEN).strip())
     done = subprocess.run([sys.executable, "-c", RUN_CODE, json.dumps(config.to_dict()), folder], env=env,
                           capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -74,6 +80,16 @@ def run_optimised(config, folder):
 # `--dist loadfile` would make it, except files that compile the same tiny trainer programs (tiny_runner.py's
 # config). Those share a worker, and so its compilation cache (each worker has its own, above).
 SHARED_WORKER = {"test_resume.py": "tiny_runner", "test_reliability.py": "tiny_runner"}
+# The groups that take longest on 2 cores, longest first (the durations of a fresh clone's `make test
+# ARGS="--durations=0"`, docs/benchmarks-log.md). Handed out first, they leave the short groups to even out
+# the two workers' ends; xdist's own order (the most tests first) had left two long groups for the end.
+LONGEST_GROUPS = ("test_train.py", "test_sweep.py", "test_distributed.py", "test_experiments.py", "tiny_runner",
+                  "test_envs.py", "test_concurrent.py", "test_evaluate.py")
+
+
+def pytest_configure(config):
+    if hasattr(config.option, "loadscopereorder"):  # xdist >= 3.6 reorders the groups unless told not to
+        config.option.loadscopereorder = False
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -82,3 +98,6 @@ def pytest_collection_modifyitems(items):
         if item.get_closest_marker("xdist_group") is None:
             name = os.path.basename(str(item.fspath))
             item.add_marker(pytest.mark.xdist_group(SHARED_WORKER.get(name, name)))
+    group = lambda item: item.get_closest_marker("xdist_group").args[0]
+    rank = {name: i for i, name in enumerate(LONGEST_GROUPS)}
+    items.sort(key=lambda item: rank.get(group(item), len(rank)))

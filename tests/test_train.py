@@ -232,7 +232,7 @@ def test_solver_fidelity_runs_a_trained_policy(trained_pendulum, tmp_path, capsy
     assert summary["actions"] == "policy" and summary["policy"] == folder
     ref = summary["settings"]["reference"]
     assert ref["episode_return_minus_reference"]["mean"] == 0
-    # The episodes are the policy's: their lengths equal those of a step-by-step Python rollout of the same
+    # The episodes are the policy's: their lengths match those of a step-by-step Python rollout of the same
     # actor from the same initial states (seed 0's episode key), whatever the fixture learned on this CPU.
     reference_env = sf.settings("inverted_pendulum", [])[1]["reference"]
     reset, step, act_one = jax.jit(reference_env.reset), jax.jit(reference_env.step), jax.jit(act)
@@ -245,4 +245,6 @@ def test_solver_fidelity_runs_a_trained_policy(trained_pendulum, tmp_path, capsy
             if float(state.done) > 0.5:
                 break
         lengths.append(n)
-    assert ref["episode_length_mean"] == pytest.approx(np.mean(lengths)), (ref, lengths)
+    # Within a step an episode: a pole that reaches the termination bound within float rounding can end a step
+    # apart in the batched program and in this one (seen: 536 steps in all against 537, over four episodes).
+    assert ref["episode_length_mean"] == pytest.approx(np.mean(lengths), abs=1.0), (ref, lengths)
