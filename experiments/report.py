@@ -219,6 +219,32 @@ def ablation_checks(summary: dict) -> list:
     return lines
 
 
+def no_noise_checks(summary: dict, fair: Optional[dict]) -> list:
+    """One line per PR arm of an ablation that explores with no noise (e.g. "PR N=10 none"): its mass-grid mean
+    against the tuned DDPG of ``fair`` (the fair comparison's summary of the same domain and budget, or None),
+    the baseline on equal terms. The paper's Section 6.1 finds PR without exploration noise above its baseline
+    on Hopper: the adversary explores enough."""
+    if summary.get("experiment") != "hopper_ablation" or fair is None:
+        return []
+    ddpg = fair["arms"].get("DDPG", {})
+    if "mass_mean" not in ddpg or fair.get("total_steps") != summary.get("total_steps"):
+        return []
+    lines = []
+    for label, a in summary["arms"].items():
+        if not (label.startswith("PR") and split_member_label(label)[0].endswith(" none")) or "mass_mean" not in a:
+            continue
+        above, apart = a["mass_mean"]["mean"] > ddpg["mass_mean"]["mean"], _apart(a["mass_mean"], ddpg["mass_mean"])
+        found = (f"{label}: mass-grid mean {a['mass_mean']['mean']:.0f} against {ddpg['mass_mean']['mean']:.0f} for "
+                 f"the tuned DDPG of {fair['experiment']} at the same budget ({'intervals apart' if apart else 'intervals overlap'})")
+        if not baseline_learned(fair):
+            lines.append(f"{found}: {NOT_LEARNED}.")
+            continue
+        verdict = ("is inconclusive against" if not apart else "agrees with" if above else "**disagrees** with")
+        lines.append(f"{found}; at this training budget, this {verdict} the paper, which finds PR without "
+                     "exploration noise above its baseline on Hopper.")
+    return lines
+
+
 # experiments.fair's arms in the order its tables list them: (label, name in RESULTS.md). The robust arms
 # are compared with every baseline, and each with its own twin at alpha 0 (the same schedule).
 FAIR_BASELINES = (("DDPG", "DDPG, tuned schedule"), ("DDPG domain-randomised", "DR-DDPG, tuned schedule"),
@@ -552,7 +578,9 @@ def redraw_fair_grids(summary: dict, folder: str) -> None:
                 plot_grid(fair_grid_results(json.load(f)), os.path.join(folder, f"eval_{grid}.png"))
 
 
-def section(path: str, root: str) -> str:
+def section(path: str, root: str, fair: Optional[dict] = None) -> str:
+    """RESULTS.md's section of the summary at ``path``; ``fair`` ({(env, env steps): summary}) holds the fair
+    comparison's summaries, the baselines that other experiments' checks compare with."""
     with open(path) as f:
         s = json.load(f)
     folder = os.path.dirname(path)
@@ -593,7 +621,8 @@ def section(path: str, root: str) -> str:
             finals = [x for x in a["final_train_eval"] if x == x]
             final = f"{sum(finals) / len(finals):.0f}" if finals else ""
             lines.append(f"| {label} | {final} | " + " | ".join(cell(a.get(k)) for k, _ in present) + " |")
-        checks = [c for c in [paper_check(s)] + deeper_checks(s) + ablation_checks(s) if c]
+        checks = [c for c in [paper_check(s)] + deeper_checks(s) + ablation_checks(s)
+                  + no_noise_checks(s, (fair or {}).get((s["env"], s["total_steps"]))) if c]
     if any("**disagrees**" in c for c in checks):
         checks.append(PHYSICS_NOTE)
     if any("no verdict" not in c for c in checks) and len(s["seeds"]) < CLAIM_SEEDS:
@@ -679,7 +708,8 @@ def build(results: str, out: str, smoke: bool = False) -> str:
                  "alpha 0.1 N 10 with parameter noise), from every `experiments.domains` summary below; a short "
                  "budget ranks nothing about trained policies.", ""]
         head += domains_overview([summaries[p] for p in paths]) + [""]
-    text = "\n".join(head) + "\n" + "\n".join(section(p, out) for p in paths)
+    baselines = {(summaries[p]["env"], summaries[p]["total_steps"]): summaries[p] for p in fair}
+    text = "\n".join(head) + "\n" + "\n".join(section(p, out, baselines) for p in paths)
     tmp = out + ".tmp"
     with open(tmp, "w") as f:
         f.write(text)

@@ -507,6 +507,33 @@ def test_domains_overview_lists_every_domain_and_what_is_missing():
     assert row.endswith("| 100 [90, 110] | 150 [140, 160] | not run | no PR arm at this budget |")
 
 
+def test_pr_without_noise_is_checked_against_the_fair_tuned_ddpg_of_its_domain_and_budget(tmp_path):
+    """The exploration study's PR arm without noise against the fair comparison's tuned DDPG (the paper: above
+    it on Hopper), found by build() for the same domain and budget only; other arms are not checked."""
+    from experiments.report import NOT_LEARNED, build, no_noise_checks
+    stat = lambda m, half=10: {"mean": m, "ci_low": m - half, "ci_high": m + half, "per_seed": [m] * 3}
+    entry = lambda m, half=10: {"final_train_eval": [m] * 3, "mass_mean": stat(m, half), "nominal": stat(m, half),
+                                "alpha": 0.1}
+    study = {"experiment": "hopper_ablation", "command": "cmd", "env": "hopper", "seeds": [0, 1, 2],
+             "total_steps": 5_000_000, "episodes": {"mass": 100}, "device": "GPU",
+             "arms": {"PR N=10 none a=0.1": entry(1800), "PR N=10 ou a=0.1": entry(100), "NR N=10 none a=0.1": entry(50)}}
+    fair = {**study, "experiment": "fair/hopper", "seeds": list(range(5)), "arms": {"DDPG": entry(1200)}}
+    (line,) = no_noise_checks(study, fair)
+    assert line.startswith("PR N=10 none a=0.1: mass-grid mean 1800 against 1200 for the tuned DDPG of fair/hopper")
+    assert "(intervals apart)" in line and " agrees with the paper" in line
+    assert "**disagrees**" in no_noise_checks({**study, "arms": {"PR N=10 none a=0.1": entry(900)}}, fair)[0]
+    assert "is inconclusive against" in no_noise_checks({**study, "arms": {"PR N=10 none a=0.1": entry(1250, 100)}},
+                                                        fair)[0]
+    assert NOT_LEARNED in no_noise_checks(study, {**fair, "arms": {"DDPG": entry(600)}})[0]
+    assert no_noise_checks(study, {**fair, "total_steps": 10_000_000}) == []  # another budget: not on equal terms
+    assert no_noise_checks({**study, "experiment": "deeper"}, fair) == [] and no_noise_checks(study, None) == []
+    for name, s in (("hopper_explorations", study), ("fair/hopper", fair)):
+        (tmp_path / "r" / name).mkdir(parents=True)
+        (tmp_path / "r" / name / "summary.json").write_text(json.dumps(s))
+    text = build(str(tmp_path / "r"), str(tmp_path / "RESULTS.md"))
+    assert text.count("for the tuned DDPG of fair/hopper") == 1 and line in text
+
+
 def test_report_leaves_out_the_parts_an_assembled_summary_holds(tmp_path):
     from experiments.report import build
     stat = {"mean": 1.0, "ci_low": 0.5, "ci_high": 1.5, "per_seed": [1.0]}
