@@ -78,13 +78,16 @@ def run_optimised(config, folder):
 
 # Which tests share an xdist worker (tests/suite.py runs `--dist loadgroup`): each file is a group, as
 # `--dist loadfile` would make it, except files that compile the same tiny trainer programs (tiny_runner.py's
-# config). Those share a worker, and so its compilation cache (each worker has its own, above).
-SHARED_WORKER = {"test_resume.py": "tiny_runner", "test_reliability.py": "tiny_runner"}
+# config), which share a worker and so its compilation cache (each worker has its own, above), and the two
+# files whose tests each start two or more training processes: on one worker they never run at once, where
+# side by side on 2 cores they had taken twice their time (docs/benchmarks-log.md).
+SHARED_WORKER = {"test_resume.py": "tiny_runner", "test_reliability.py": "tiny_runner",
+                 "test_distributed.py": "subprocesses", "test_concurrent.py": "subprocesses"}
 # The groups that take longest on 2 cores, longest first (the durations of a fresh clone's `make test
 # ARGS="--durations=0"`, docs/benchmarks-log.md). Handed out first, they leave the short groups to even out
 # the two workers' ends; xdist's own order (the most tests first) had left two long groups for the end.
-LONGEST_GROUPS = ("test_train.py", "test_sweep.py", "test_distributed.py", "test_experiments.py", "tiny_runner",
-                  "test_envs.py", "test_concurrent.py", "test_evaluate.py")
+LONGEST_GROUPS = ("subprocesses", "test_sweep.py", "test_train.py", "test_experiments.py", "tiny_runner",
+                  "test_envs.py", "test_evaluate.py")
 
 
 def pytest_configure(config):
