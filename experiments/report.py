@@ -64,16 +64,22 @@ def pr_against_baseline(summary: dict):
     ddpg = arms.get("DDPG")
     if pr is None or ddpg is None or "mass_mean" not in ddpg:
         return None
-    above = pr["mass_mean"]["mean"] > ddpg["mass_mean"]["mean"]
-    separated = _apart(pr["mass_mean"], ddpg["mass_mean"])
     claim = PAPER_PR_ABOVE_BASELINE.get(summary["env"], True)
-    if not baseline_learned(summary):
+    above, separated, verdict = verdict_against(pr["mass_mean"], ddpg["mass_mean"], claim, baseline_learned(summary))
+    return above, separated, claim, verdict
+
+
+def verdict_against(stat: dict, baseline: dict, claim_above: bool, learned: bool = True) -> tuple:
+    """(``stat``'s mean above ``baseline``'s?, intervals apart?, the verdict on a paper's claim that it is above,
+    or below where not ``claim_above``): NOT_LEARNED where the baseline did not learn."""
+    above, apart = stat["mean"] > baseline["mean"], _apart(stat, baseline)
+    if not learned:
         verdict = NOT_LEARNED
-    elif not separated:  # overlapping intervals neither confirm nor contradict a direction
+    elif not apart:  # overlapping intervals neither confirm nor contradict a direction
         verdict = "is inconclusive against"
     else:
-        verdict = "agrees with" if above == claim else "**disagrees** with"
-    return above, separated, claim, verdict
+        verdict = "agrees with" if above == claim_above else "**disagrees** with"
+    return above, apart, verdict
 
 
 def baseline_learned(summary: dict) -> bool:
@@ -233,14 +239,11 @@ def no_noise_checks(summary: dict, fair: Optional[dict]) -> list:
     for label, a in summary["arms"].items():
         if not (label.startswith("PR") and split_member_label(label)[0].endswith(" none")) or "mass_mean" not in a:
             continue
-        above, apart = a["mass_mean"]["mean"] > ddpg["mass_mean"]["mean"], _apart(a["mass_mean"], ddpg["mass_mean"])
+        _, apart, verdict = verdict_against(a["mass_mean"], ddpg["mass_mean"], True, baseline_learned(fair))
         found = (f"{label}: mass-grid mean {a['mass_mean']['mean']:.0f} against {ddpg['mass_mean']['mean']:.0f} for "
                  f"the tuned DDPG of {fair['experiment']} at the same budget ({'intervals apart' if apart else 'intervals overlap'})")
-        if not baseline_learned(fair):
-            lines.append(f"{found}: {NOT_LEARNED}.")
-            continue
-        verdict = ("is inconclusive against" if not apart else "agrees with" if above else "**disagrees** with")
-        lines.append(f"{found}; at this training budget, this {verdict} the paper, which finds PR without "
+        lines.append(f"{found}: {NOT_LEARNED}." if verdict == NOT_LEARNED else
+                     f"{found}; at this training budget, this {verdict} the paper, which finds PR without "
                      "exploration noise above its baseline on Hopper.")
     return lines
 
